@@ -1,0 +1,73 @@
+"""Linear complementarity problems: find z >= 0 with w = M z + q >= 0 and z^T w = 0.
+
+Methods (all ``jit``- and ``vmap``-compatible, float64, failures reported as
+:class:`STATUS` codes rather than exceptions):
+
+``"lemke"`` (default)
+    Complementary pivoting; exact up to round-off, robust on degenerate problems.
+``"enumeration"``
+    Tries all 2**m complementary bases; m <= 12; a reference for small problems.
+``"pgs"``
+    Projected Gauss–Seidel; cheap per sweep, converges for symmetric positive
+    definite M.
+
+Every method verifies its answer against the original data:
+``residual = max_i |min(z_i, w_i)|`` and SOLVED requires
+``residual <= tol * (1 + max|q|)``.
+"""
+
+from __future__ import annotations
+
+from .. import _x64  # noqa: F401
+from ._enumeration import MAX_ENUMERATION_SIZE, enumeration
+from ._lemke import lemke
+from ._pgs import pgs
+from ._solution import STATUS, LCPSolution, natural_residual
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "LCPSolution",
+    "MAX_ENUMERATION_SIZE",
+    "METHODS",
+    "STATUS",
+    "enumeration",
+    "lemke",
+    "natural_residual",
+    "pgs",
+    "solve",
+]
+
+#: Names accepted by :func:`solve`'s ``method`` argument.
+METHODS = ("enumeration", "lemke", "pgs")
+
+#: Method used when ``method=None``: the most robust for general M.
+DEFAULT_METHOD = "lemke"
+
+_SOLVERS = {"enumeration": enumeration, "lemke": lemke, "pgs": pgs}
+
+
+def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int | None = None):
+    """Solve LCP(M, q) with the named method.
+
+    Args:
+        M: (m, m) array-like (NumPy or JAX), converted to float64.
+        q: (m,) array-like, converted to float64.
+        method: one of :data:`METHODS`, or None for :data:`DEFAULT_METHOD` ("lemke").
+        tol: relative tolerance (> 0); see the method's docstring.
+        max_iter: method-specific cap (pivots, sweeps or supports examined), or
+            None for the method's default.
+
+    Returns:
+        :class:`LCPSolution` with ``z`` (m,), ``w = M z + q`` (m,), ``status``,
+        ``residual`` and ``iterations``.
+
+    Raises:
+        ValueError: for an unknown method, bad shapes, ``tol <= 0``, a bad
+            ``max_iter``, or m > 12 with "enumeration". Raised while tracing, before
+            anything is compiled.
+    """
+    if method is None:
+        method = DEFAULT_METHOD
+    if not isinstance(method, str) or method not in _SOLVERS:
+        raise ValueError(f"method must be None or one of {METHODS}; got method={method!r}")
+    return _SOLVERS[method](M, q, tol=tol, max_iter=max_iter)

@@ -1,0 +1,110 @@
+"""Exact LCP solution by enumerating complementary bases (small problems only)."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .. import _x64  # noqa: F401
+from ._principal import principal_solve
+from ._solution import (
+    STATUS,
+    LCPSolution,
+    acceptance_threshold,
+    as_problem,
+    check_max_iter,
+    check_tol,
+    finish,
+    natural_residual,
+    sanitize,
+)
+
+#: Largest m accepted by :func:`enumeration` (2**12 = 4096 linear solves of size 12).
+MAX_ENUMERATION_SIZE = 12
+
+
+@functools.cache
+def _supports(m: int) -> np.ndarray:
+    """All 2**m subsets of range(m) as a (2**m, m) bool array, by size then index order.
+
+    Size order makes the empty set (z = 0) come first, so ``q >= 0`` yields
+    ``z = 0``, and sparser solutions win when the solution is not unique.
+    """
+    rows = []
+    for k in range(m + 1):
+        for subset in itertools.combinations(range(m), k):
+            row = np.zeros(m, dtype=bool)
+            row[list(subset)] = True
+            rows.append(row)
+    out = np.stack(rows)
+    out.setflags(write=False)
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("tol", "cap"))
+def _enumerate(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
+    n_subsets = 2 ** q.shape[0]
+    n_checked = min(cap, n_subsets)
+    supports = jnp.asarray(_supports(q.shape[0])[:n_checked])
+
+    M_safe, q_safe, finite = sanitize(M, q)
+    Z = jax.vmap(principal_solve, in_axes=(None, None, 0))(M_safe, q_safe, supports)
+    W = Z @ M_safe.T + q_safe
+    res = jax.vmap(natural_residual)(Z, W)
+    # NaN residuals (singular M[S, S]) compare False, so they are never feasible.
+    feasible = jnp.all(jnp.isfinite(Z), axis=1) & (res <= acceptance_threshold(q_safe, tol))
+    found = jnp.any(feasible)
+    first = jnp.argmax(feasible)
+    # Without a solution, report the least-infeasible candidate rather than
+    # nothing; the empty set (index 0) is always finite, so this is well defined.
+    closest = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf))
+    z = Z[jnp.where(found, first, closest)]
+
+    exhausted = STATUS.NO_SOLUTION if n_checked == n_subsets else STATUS.MAX_ITERATIONS
+    status = jnp.where(found, jnp.int32(STATUS.SOLVED), jnp.int32(exhausted))
+    iterations = jnp.where(found, first + 1, n_checked)
+    return finish(M, q, z, status, iterations, finite, tol)
+
+
+def enumeration(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSolution:
+    """Solve LCP(M, q) exactly by trying every complementary basis.
+
+    For each support S (all 2**m subsets, ordered by size), solve
+    ``M[S, S] z[S] = -q[S]`` with ``z = 0`` elsewhere and accept the first ``z``
+    whose natural residual is at most ``tol * (1 + max|q|)``. Candidates from
+    singular principal submatrices are rejected because their solve is non-finite
+    or fails that residual check. The cost is 2**m linear solves of size m (time
+    and memory), so m is limited to ``MAX_ENUMERATION_SIZE`` = 12. Works for any M
+    (no P-matrix assumption): if no support passes, status is NO_SOLUTION, which
+    for this method does prove that no solution exists (up to ``tol``).
+
+    Args:
+        M: (m, m) array-like, converted to float64.
+        q: (m,) array-like, converted to float64.
+        tol: relative acceptance tolerance (> 0).
+        max_iter: examine at most this many supports (default: all 2**m). If the
+            cap stops the search early without a solution, status is MAX_ITERATIONS.
+
+    Returns:
+        LCPSolution; ``iterations`` is the number of supports examined up to the
+        accepted one (all examined when none is accepted). Without a solution, ``z``
+        is the candidate with the smallest residual (at worst z = 0).
+
+    Raises:
+        ValueError: on bad shapes, ``m > 12``, ``tol <= 0`` or a bad ``max_iter``.
+    """
+    M, q = as_problem(M, q)
+    m = q.shape[0]
+    if m > MAX_ENUMERATION_SIZE:
+        raise ValueError(
+            f"method 'enumeration' costs 2**m linear solves and allows m <= "
+            f"{MAX_ENUMERATION_SIZE}; got m={m} (M.shape={tuple(M.shape)}); use 'lemke'"
+        )
+    tol = check_tol(tol)
+    cap = check_max_iter(max_iter, default=2**m)
+    return _enumerate(M, q, tol=tol, cap=cap)
