@@ -1,0 +1,102 @@
+"""Eager argument checks, run before anything is traced or compiled.
+
+Every check names the field, the value it got and what is allowed, so that a
+bad scenario fails in a line a user can act on instead of deep inside XLA.
+Checks are skipped for traced values (inside ``jit``/``vmap`` the value is not
+known; it was checked when the concrete object was first built).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """A parameter of a model, scenario, solver or controller is not allowed."""
+
+
+def is_concrete(x: Any) -> bool:
+    """True when ``x`` holds a known value (not a tracer)."""
+    leaves = jax.tree_util.tree_leaves(x)
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
+
+
+def _fmt(value: Any) -> str:
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        return repr(arr.item())
+    return np.array2string(arr, precision=6, separator=", ", threshold=20)
+
+
+def as_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """Convert to a float64 NumPy array and check its shape."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name} must be numeric; got {value!r}") from exc
+    if shape is not None and arr.shape != tuple(shape):
+        raise ConfigError(f"{name} must have shape {tuple(shape)}; got shape {arr.shape}")
+    return arr
+
+
+def check_finite(name: str, value: Any) -> None:
+    if not is_concrete(value):
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be finite; got {_fmt(arr)}")
+
+
+def check_positive(name: str, value: Any, *, strict: bool = True) -> None:
+    """All entries > 0 (``strict``) or >= 0."""
+    if not is_concrete(value):
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    check_finite(name, arr)
+    bad = arr <= 0 if strict else arr < 0
+    if np.any(bad):
+        allowed = "> 0" if strict else ">= 0"
+        raise ConfigError(f"{name} must be {allowed}; got {_fmt(arr)}")
+
+
+def check_interval(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False,
+                   hi_open: bool = False) -> None:
+    if not is_concrete(value):
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    check_finite(name, arr)
+    below = arr <= lo if lo_open else arr < lo
+    above = arr >= hi if hi_open else arr > hi
+    if np.any(below) or np.any(above):
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        raise ConfigError(f"{name} must lie in {left}{lo}, {hi}{right}; got {_fmt(arr)}")
+
+
+def check_spd(name: str, value: Any, *, rtol: float = 1e-9) -> None:
+    """Symmetric positive definite matrix."""
+    if not is_concrete(value):
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        raise ConfigError(f"{name} must be a square matrix; got shape {arr.shape}")
+    check_finite(name, arr)
+    scale = max(1.0, float(np.max(np.abs(arr))))
+    if np.max(np.abs(arr - arr.T)) > rtol * scale:
+        raise ConfigError(f"{name} must be symmetric; got {_fmt(arr)}")
+    eig = np.linalg.eigvalsh(0.5 * (arr + arr.T))
+    if eig[0] <= 0:
+        raise ConfigError(
+            f"{name} must be positive definite; got smallest eigenvalue {eig[0]:.6g} of {_fmt(arr)}"
+        )
+
+
+def check_int(name: str, value: Any, *, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{name} must be an integer >= {minimum}; got {value!r}")
+    if value < minimum:
+        raise ConfigError(f"{name} must be an integer >= {minimum}; got {value!r}")
+    return int(value)

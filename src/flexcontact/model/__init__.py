@@ -1,0 +1,31 @@
+"""Lagrangian models, flexible joints, unilateral constraints and planar arms."""
+
+from ._arm import PAPER_ARM, PlanarArm, PointMass, paper_arm, paper_flexible_arm
+from ._constraints import (
+    Constraint,
+    ContactSystem,
+    FunctionConstraint,
+    HalfPlane,
+    floor,
+    wall,
+)
+from ._flexible import FlexibleJointModel
+from ._lagrangian import LagrangianModel, MechanicalModel, RigidModel
+
+__all__ = [
+    "PAPER_ARM",
+    "Constraint",
+    "ContactSystem",
+    "FlexibleJointModel",
+    "FunctionConstraint",
+    "HalfPlane",
+    "LagrangianModel",
+    "MechanicalModel",
+    "PlanarArm",
+    "PointMass",
+    "RigidModel",
+    "floor",
+    "paper_arm",
+    "paper_flexible_arm",
+    "wall",
+]

@@ -1,0 +1,175 @@
+"""Planar serial arms with revolute joints, and the report's two-link preset.
+
+Joint angles are relative (q_i is the angle of link i with respect to link
+i-1), gravity acts along -y. The inertia matrix is assembled from the Jacobians
+of the centres of mass (by AD):
+
+    M(q) = sum_i m_i Jc_i(q)^T Jc_i(q) + I_i w_i w_i^T,   w_i = (1, ..., 1, 0, ..., 0),
+
+so the model needs only the kinematics.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import ConfigError, as_array, check_positive, is_concrete
+from ._flexible import FlexibleJointModel
+from ._lagrangian import RigidModel
+
+#: Numbers of the report's arm (Section 8 and the scenario notes).
+PAPER_ARM = {
+    "lengths": (0.5, 0.5),
+    "masses": (1.0, 1.0),
+    "com": (0.25, 0.25),
+    "inertias": (0.5, 0.5),
+    "gravity": 9.8,
+    "motor_inertia": (0.1, 0.1),
+    "stiffness": (2000.0, 2000.0),
+}
+
+
+class PlanarArm(RigidModel):
+    """Planar n-link arm.
+
+    Args:
+        lengths: link lengths l_i, m, shape ``(n,)``, > 0.
+        masses: link masses m_i, kg, shape ``(n,)``, > 0.
+        com: distance from joint i to the centre of mass of link i, m, shape ``(n,)``, >= 0.
+        inertias: link inertias about their centre of mass, kg m^2, shape ``(n,)``, >= 0.
+        gravity: gravitational acceleration along -y, m/s^2, >= 0.
+    """
+
+    lengths: jax.Array
+    masses: jax.Array
+    com: jax.Array
+    inertias: jax.Array
+    gravity: jax.Array
+
+    def __init__(self, lengths, masses, com=None, inertias=None, gravity=9.81):
+        if is_concrete((lengths, masses, com, inertias, gravity)):
+            lengths_np = np.atleast_1d(as_array("lengths", lengths))
+            n = lengths_np.shape[0]
+            if lengths_np.ndim != 1 or n < 1:
+                raise ConfigError(f"lengths must be a non-empty vector; got shape {lengths_np.shape}")
+            masses_np = as_array("masses", masses, (n,))
+            com_np = lengths_np / 2 if com is None else as_array("com", com, (n,))
+            inert_np = np.zeros(n) if inertias is None else as_array("inertias", inertias, (n,))
+            check_positive("lengths", lengths_np)
+            check_positive("masses", masses_np)
+            check_positive("com", com_np, strict=False)
+            check_positive("inertias", inert_np, strict=False)
+            check_positive("gravity", gravity, strict=False)
+            lengths, masses, com, inertias = lengths_np, masses_np, com_np, inert_np
+        self.lengths = jnp.asarray(lengths, dtype=jnp.float64)
+        self.masses = jnp.asarray(masses, dtype=jnp.float64)
+        self.com = jnp.asarray(com, dtype=jnp.float64)
+        self.inertias = jnp.asarray(inertias, dtype=jnp.float64)
+        self.gravity = jnp.asarray(gravity, dtype=jnp.float64)
+
+    @property
+    def ndof(self) -> int:
+        return self.lengths.shape[0]
+
+    def absolute_angles(self, q):
+        return jnp.cumsum(q)
+
+    def joint_positions(self, q):
+        """Positions of the joints and of the tip, shape ``(n + 1, 2)`` (base first)."""
+        a = self.absolute_angles(q)
+        steps = self.lengths[:, None] * jnp.stack([jnp.cos(a), jnp.sin(a)], axis=1)
+        return jnp.concatenate([jnp.zeros((1, 2)), jnp.cumsum(steps, axis=0)], axis=0)
+
+    def com_positions(self, q):
+        """Centres of mass of the links, shape ``(n, 2)``."""
+        a = self.absolute_angles(q)
+        joints = self.joint_positions(q)[:-1]
+        return joints + self.com[:, None] * jnp.stack([jnp.cos(a), jnp.sin(a)], axis=1)
+
+    def end_effector(self, q):
+        """Tip position (x, y), shape ``(2,)``."""
+        return self.joint_positions(q)[-1]
+
+    def end_effector_jacobian(self, q):
+        """d(x, y)/dq, shape ``(2, n)``."""
+        return jax.jacfwd(self.end_effector)(q)
+
+    def end_effector_velocity(self, q, v):
+        return jax.jvp(self.end_effector, (q,), (v,))[1]
+
+    def mass_matrix(self, q):
+        n = self.ndof
+        jc = jax.jacfwd(self.com_positions)(q)  # (n, 2, n)
+        w = jnp.tril(jnp.ones((n, n)))  # row i: link i turns with joints 0..i
+        trans = jnp.einsum("i,ikj,ikl->jl", self.masses, jc, jc)
+        rot = jnp.einsum("i,ij,il->jl", self.inertias, w, w)
+        return trans + rot
+
+    def potential_energy(self, q):
+        return self.gravity * jnp.sum(self.masses * self.com_positions(q)[:, 1])
+
+    def inverse_kinematics(self, point, elbow: float = -1.0):
+        """Joint angles of a 2-link arm reaching ``point`` (x, y).
+
+        ``elbow`` = -1 picks q2 < 0 (the branch of the report's initial states).
+        Only defined for n = 2; raises ``ConfigError`` when the point is out of reach.
+        """
+        if self.ndof != 2:
+            raise ConfigError(f"inverse_kinematics is defined for 2-link arms; this arm has {self.ndof}")
+        l1, l2 = self.lengths
+        x, y = point[0], point[1]
+        c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
+        q2 = elbow * jnp.arccos(jnp.clip(c2, -1.0, 1.0))
+        q1 = jnp.arctan2(y, x) - jnp.arctan2(l2 * jnp.sin(q2), l1 + l2 * jnp.cos(q2))
+        return jnp.stack([q1, q2])
+
+
+def paper_arm(gravity: float | None = None) -> PlanarArm:
+    """The report's rigid two-link arm (l = 0.5 m, m = 1 kg, I = 0.5 kg m^2, g = 9.8)."""
+    p = PAPER_ARM
+    return PlanarArm(p["lengths"], p["masses"], p["com"], p["inertias"],
+                     p["gravity"] if gravity is None else gravity)
+
+
+def paper_flexible_arm(stiffness=None, motor_inertia=None, gravity: float | None = None
+                       ) -> FlexibleJointModel:
+    """The report's flexible two-link arm: K = diag(2000, 2000), J = diag(0.1, 0.1)."""
+    p = PAPER_ARM
+    k = p["stiffness"] if stiffness is None else stiffness
+    j = p["motor_inertia"] if motor_inertia is None else motor_inertia
+    if np.ndim(k) == 0:
+        k = (float(k), float(k))
+    return FlexibleJointModel(paper_arm(gravity), k, j)
+
+
+class PointMass(RigidModel):
+    """A point mass in the plane (or in d dimensions) under gravity along -y.
+
+    Coordinates q = (x, y[, ...]); ``gravity`` acts along the second coordinate.
+    """
+
+    mass: jax.Array
+    gravity: jax.Array
+    dim: int = eqx.field(static=True)
+
+    def __init__(self, mass=1.0, gravity=9.81, dim: int = 2):
+        check_positive("mass", mass)
+        check_positive("gravity", gravity, strict=False)
+        if dim < 2:
+            raise ConfigError(f"dim must be >= 2; got {dim}")
+        self.mass = jnp.asarray(mass, dtype=jnp.float64)
+        self.gravity = jnp.asarray(gravity, dtype=jnp.float64)
+        self.dim = dim
+
+    @property
+    def ndof(self) -> int:
+        return self.dim
+
+    def mass_matrix(self, q):
+        return self.mass * jnp.eye(self.dim)
+
+    def potential_energy(self, q):
+        return self.mass * self.gravity * q[1]

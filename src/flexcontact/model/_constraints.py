@@ -1,0 +1,165 @@
+"""Frictionless unilateral constraints F(X) >= 0 and the complementarity system.
+
+A constraint is any differentiable function of the configuration coordinates X
+(the link angles of a flexible-joint model). Its gradient, the rows of the
+contact Jacobian, comes from JAX. ``ContactSystem`` ties a model, its
+constraints and the restitution coefficients together: it is system (1)/(6).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import ConfigError, as_array, check_interval, is_concrete
+from ._lagrangian import MechanicalModel
+
+
+class Constraint(eqx.Module):
+    """One or more scalar constraints F_i(X) >= 0."""
+
+    @property
+    @abc.abstractmethod
+    def size(self) -> int: ...
+
+    @abc.abstractmethod
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Gap values, shape ``(size,)``; >= 0 is admissible."""
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+class FunctionConstraint(Constraint):
+    """F(X) given by a user function ``fn(X, params) -> (m,)``."""
+
+    fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    params: Any = None
+    name: str = eqx.field(static=True, default="constraint")
+
+    @property
+    def size(self) -> int:
+        return self.m
+
+    def __call__(self, x):
+        return jnp.reshape(self.fn(x, self.params), (self.m,))
+
+    def describe(self) -> str:
+        return self.name
+
+
+class HalfPlane(Constraint):
+    """normal . p(X) - offset >= 0 for a point p(X).
+
+    ``point`` maps the configuration to the constrained point: a callable or a
+    model with an ``end_effector`` method; ``None`` means p(X) = X[:d].
+    """
+
+    normal: jax.Array
+    offset: jax.Array
+    point: Any = None
+    name: str = eqx.field(static=True, default="half-plane")
+
+    def __init__(self, normal, offset, point=None, name: str = "half-plane"):
+        if is_concrete((normal, offset)):
+            nrm = as_array("normal", normal)
+            if nrm.ndim != 1 or not np.all(np.isfinite(nrm)) or np.linalg.norm(nrm) == 0:
+                raise ConfigError(f"normal must be a finite non-zero vector; got {normal!r}")
+            as_array("offset", offset, ())
+        self.normal = jnp.asarray(normal, dtype=jnp.float64)
+        self.offset = jnp.asarray(offset, dtype=jnp.float64)
+        self.point = point
+        self.name = name
+
+    @property
+    def size(self) -> int:
+        return 1
+
+    def _point(self, x):
+        if self.point is None:
+            return x[: self.normal.shape[0]]
+        if hasattr(self.point, "end_effector"):
+            return self.point.end_effector(x)
+        return self.point(x)
+
+    def __call__(self, x):
+        return jnp.reshape(self.normal @ self._point(x) - self.offset, (1,))
+
+    def describe(self) -> str:
+        return self.name
+
+
+def floor(point=None, height: float = 0.0, name: str = "floor y >= 0") -> HalfPlane:
+    """y >= height for the point (the report's Sigma_1 for height 0)."""
+    return HalfPlane(jnp.array([0.0, 1.0]), height, point, name=name)
+
+
+def wall(point=None, x_max: float = 0.7, name: str = "wall x <= 0.7") -> HalfPlane:
+    """x <= x_max, written x_max - x >= 0 (the report's Sigma_2 for x_max = 0.7)."""
+    return HalfPlane(jnp.array([-1.0, 0.0]), -x_max, point, name=name)
+
+
+class ContactSystem(eqx.Module):
+    """A mechanical model with unilateral constraints and Newton restitution.
+
+    Args:
+        model: any ``MechanicalModel`` (rigid or flexible-joint).
+        constraints: sequence of ``Constraint`` acting on ``model.configuration(q)``.
+        restitution: e in [0, 1], scalar or one per scalar constraint.
+    """
+
+    model: MechanicalModel
+    constraints: tuple[Constraint, ...]
+    restitution: jax.Array
+
+    def __init__(self, model: MechanicalModel, constraints: Sequence[Constraint] = (),
+                 restitution=0.0):
+        self.model = model
+        self.constraints = tuple(constraints)
+        for i, c in enumerate(self.constraints):
+            if not isinstance(c, Constraint):
+                raise ConfigError(f"constraints[{i}] must be a flexcontact Constraint; got {c!r}")
+        m = sum(c.size for c in self.constraints)
+        e = jnp.asarray(restitution, dtype=jnp.float64)
+        if e.ndim == 0:
+            e = jnp.full((m,), e)
+        elif e.shape != (m,):
+            raise ConfigError(
+                f"restitution e must be a scalar or have shape ({m},); got shape {e.shape}")
+        check_interval("restitution e", e, 0.0, 1.0)
+        self.restitution = e
+
+    @property
+    def ndof(self) -> int:
+        return self.model.ndof
+
+    @property
+    def n_constraints(self) -> int:
+        return sum(c.size for c in self.constraints)
+
+    def constraint_names(self) -> list[str]:
+        names = []
+        for c in self.constraints:
+            names += [c.describe()] * c.size if c.size == 1 else [
+                f"{c.describe()}[{j}]" for j in range(c.size)]
+        return names
+
+    def gap(self, q: jax.Array) -> jax.Array:
+        """F(X(q)), shape ``(m,)``."""
+        if not self.constraints:
+            return jnp.zeros((0,))
+        x = self.model.configuration(q)
+        return jnp.concatenate([c(x) for c in self.constraints])
+
+    def gap_jacobian(self, q: jax.Array) -> jax.Array:
+        """dF/dq, shape ``(m, ndof)``: row i is grad F_i^T (zero on motor coordinates)."""
+        if not self.constraints:
+            return jnp.zeros((0, self.ndof))
+        return jax.jacfwd(self.gap)(q)

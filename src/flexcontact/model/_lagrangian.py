@@ -1,0 +1,134 @@
+"""Rigid Lagrangian models: an inertia matrix M(q) and a potential V(q).
+
+Everything else the dynamics needs (Coriolis/centripetal matrix C(q, q') from the
+Christoffel symbols, equation (9) of the report; the conservative force
+G(q) = dV/dq) is obtained by automatic differentiation.
+
+The mechanical interface shared by every model in this package, and used by the
+time-stepper, is
+
+    mass_matrix(q) v' = free_force(q, v) + input_matrix() u + W(q) lambda
+
+with ``free_force = -(C(q, v) v + G(q) + stiffness terms)``.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+
+class MechanicalModel(eqx.Module):
+    """Abstract mechanical model with ``ndof`` generalized coordinates.
+
+    ``n_inputs`` generalized forces enter through ``input_matrix()`` (shape
+    ``(ndof, n_inputs)``). ``configuration(q)`` returns the coordinates that
+    unilateral constraints are written in (the link angles of a flexible-joint
+    model, all coordinates of a rigid one).
+    """
+
+    @property
+    @abc.abstractmethod
+    def ndof(self) -> int: ...
+
+    @property
+    def n_inputs(self) -> int:
+        return self.ndof
+
+    @abc.abstractmethod
+    def mass_matrix(self, q: jax.Array) -> jax.Array:
+        """Generalized inertia matrix, shape ``(ndof, ndof)``."""
+
+    @abc.abstractmethod
+    def free_force(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """All non-input, non-contact generalized forces, shape ``(ndof,)``."""
+
+    @abc.abstractmethod
+    def potential_energy(self, q: jax.Array) -> jax.Array:
+        """Total potential energy (gravity and springs), scalar, J."""
+
+    def input_matrix(self) -> jax.Array:
+        return jnp.eye(self.ndof)
+
+    def configuration(self, q: jax.Array) -> jax.Array:
+        return q
+
+    @property
+    def n_configuration(self) -> int:
+        return self.ndof
+
+    def kinetic_energy(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        return 0.5 * v @ self.mass_matrix(q) @ v
+
+    def total_energy(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        return self.kinetic_energy(q, v) + self.potential_energy(q)
+
+
+class RigidModel(MechanicalModel):
+    """A rigid Lagrangian system given by M(q) and its potential energy.
+
+    Subclasses implement ``mass_matrix`` and ``potential_energy``; the Coriolis
+    matrix (Christoffel symbols of the first kind, (9)) and the gravity vector
+    follow by automatic differentiation.
+    """
+
+    def christoffel(self, q: jax.Array) -> jax.Array:
+        """Gamma[i, j, k] = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_kj/dq_i), equation (9)."""
+        dm = jax.jacfwd(self.mass_matrix)(q)  # dm[i, j, k] = dM_ij / dq_k
+        return 0.5 * (dm + jnp.swapaxes(dm, 1, 2) - jnp.transpose(dm, (2, 1, 0)))
+
+    def coriolis_matrix(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """C(q, v) with C_ij = sum_k Gamma_ijk v_k, shape ``(n, n)``."""
+        return self.christoffel(q) @ v
+
+    def coriolis_force(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """C(q, v) v without building the Christoffel tensor.
+
+        C(q, v) v = (dM/dt) v - 1/2 d(v^T M v)/dq, both terms by forward AD.
+        """
+        _, mdot = jax.jvp(self.mass_matrix, (q,), (v,))
+        dkin = jax.grad(lambda x: 0.5 * v @ self.mass_matrix(x) @ v)(q)
+        return mdot @ v - dkin
+
+    def gravity_force(self, q: jax.Array) -> jax.Array:
+        """G(q) = dV/dq, shape ``(n,)``."""
+        return jax.grad(self.potential_energy)(q)
+
+    def free_force(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        return -(self.coriolis_force(q, v) + self.gravity_force(q))
+
+
+class LagrangianModel(RigidModel):
+    """A rigid model from two user functions of ``(q, params)``.
+
+    Example::
+
+        def mass(q, p):
+            return jnp.diag(p["m"])
+        def potential(q, p):
+            return p["m"][1] * 9.81 * q[1]
+        model = LagrangianModel(mass, potential, n=2, params={"m": jnp.array([1.0, 1.0])})
+
+    ``params`` is a pytree of arrays (traced, so one compiled program serves
+    every value); the two functions are static.
+    """
+
+    mass_fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    potential_fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    n: int = eqx.field(static=True)
+    params: Any = None
+
+    @property
+    def ndof(self) -> int:
+        return self.n
+
+    def mass_matrix(self, q):
+        return self.mass_fn(q, self.params)
+
+    def potential_energy(self, q):
+        return self.potential_fn(q, self.params)
