@@ -11,9 +11,14 @@ Methods (all ``jit``- and ``vmap``-compatible, float64, failures reported as
     Projected Gauss–Seidel; cheap per sweep, converges for symmetric positive
     definite M.
 
-Every method verifies its answer against the original data:
-``residual = max_i |min(z_i, w_i)|`` and SOLVED requires
-``residual <= tol * (1 + max|q|)``.
+Every method verifies its answer against the original data. The reported
+``residual = max_i |min(z_i, w_i)|`` (natural-map residual, zero iff z solves the
+LCP; units of z and w) and SOLVED requires both
+
+* ``residual <= tol * (1 + max_i (|q_i| + (|M| |z|)_i))`` (backward error: round-off
+  in ``M z + q`` scales with ``|M| |z|``), and
+* ``residual <= sqrt(tol) * (1 + max|q|)`` (so that a huge z from a numerically
+  singular basis cannot pass the first bound by inflating it).
 """
 
 from __future__ import annotations

@@ -15,12 +15,12 @@ from ._principal import principal_solve
 from ._solution import (
     STATUS,
     LCPSolution,
-    acceptance_threshold,
     as_problem,
     check_max_iter,
     check_tol,
     finish,
     natural_residual,
+    residual_ok,
     sanitize,
 )
 
@@ -57,7 +57,8 @@ def _enumerate(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
     W = Z @ M_safe.T + q_safe
     res = jax.vmap(natural_residual)(Z, W)
     # NaN residuals (singular M[S, S]) compare False, so they are never feasible.
-    feasible = jnp.all(jnp.isfinite(Z), axis=1) & (res <= acceptance_threshold(q_safe, tol))
+    accepted = jax.vmap(residual_ok, in_axes=(None, None, 0, 0, None))(M_safe, q_safe, Z, res, tol)
+    feasible = jnp.all(jnp.isfinite(Z), axis=1) & accepted
     found = jnp.any(feasible)
     first = jnp.argmax(feasible)
     # Without a solution, report the least-infeasible candidate rather than
@@ -76,12 +77,15 @@ def enumeration(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCP
 
     For each support S (all 2**m subsets, ordered by size), solve
     ``M[S, S] z[S] = -q[S]`` with ``z = 0`` elsewhere and accept the first ``z``
-    whose natural residual is at most ``tol * (1 + max|q|)``. Candidates from
-    singular principal submatrices are rejected because their solve is non-finite
-    or fails that residual check. The cost is 2**m linear solves of size m (time
-    and memory), so m is limited to ``MAX_ENUMERATION_SIZE`` = 12. Works for any M
-    (no P-matrix assumption): if no support passes, status is NO_SOLUTION, which
-    for this method does prove that no solution exists (up to ``tol``).
+    whose natural residual passes the check described in the package docstring
+    (``flexcontact.lcp``). Candidates from singular principal submatrices are
+    rejected because their solve is non-finite or fails that residual check.
+    The cost is 2**m linear solves of size m (time and memory), so m is
+    limited to ``MAX_ENUMERATION_SIZE`` = 12. Works for any M (no P-matrix
+    assumption). If no support passes, status is NO_SOLUTION: no complementary
+    basis with a nonsingular principal submatrix yields a solution. For P-matrices
+    that proves infeasibility; in general a solution that lives only on singular
+    bases could be missed.
 
     Args:
         M: (m, m) array-like, converted to float64.

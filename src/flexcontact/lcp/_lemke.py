@@ -30,29 +30,36 @@ def default_max_iter(m: int) -> int:
     return 50 * (m + 1)
 
 
-def _lex_argmin(keys: Array, candidates: Array, tol: float, prefer: Array) -> Array:
-    """Row index of the lexicographically smallest row of ``keys`` among ``candidates``.
+def _lex_argmin(rows: Array, divisor: Array, candidates: Array, tol: float, prefer: Array) -> Array:
+    """Row index minimising ``rows[i] / divisor[i]`` lexicographically among ``candidates``.
 
-    Keys are compared column by column; values within ``tol`` (relative to the
-    largest candidate key in that column) count as ties, because degenerate
-    ties reached through different pivot sequences differ by round-off. If a
-    ``prefer`` row is among the ties of the first column it is chosen outright
-    (for Lemke: letting z0 leave ends the method, and that can never cycle).
+    Keys are compared column by column. Values within
+    ``tol * (|min| + max_i |rows[i, k]| / max_i |divisor_i|)`` of the column minimum
+    count as ties: exact ties of a degenerate problem come out of different
+    pivot sequences differing by round-off, and the floor is the size of that
+    round-off in key units. (Scaling by the largest candidate *ratio* instead
+    would let one tiny divisor inflate the tolerance and merge distinct ratios.)
+    If a ``prefer`` row is among the ties of the first column it is chosen
+    outright (for Lemke: letting z0 leave ends the method, which cannot cycle).
 
     Args:
-        keys: (m, K) float64.
+        rows: (m, K) float64, the lexicographic keys before division.
+        divisor: (m,) float64, positive on ``candidates``.
         candidates: (m,) bool, rows allowed; if none, the result is arbitrary.
         tol: relative tie tolerance.
         prefer: (m,) bool.
     """
+    safe = jnp.where(candidates, divisor, 1.0)
+    keys = rows / safe[:, None]
+    floors = jnp.max(jnp.abs(rows), axis=0) / jnp.max(jnp.abs(safe))
 
-    def narrow(cand: Array, key: Array) -> Array:
+    def narrow(cand: Array, k) -> Array:
+        key = keys[:, k]
         kmin = jnp.min(jnp.where(cand, key, jnp.inf))
-        scale = jnp.max(jnp.where(cand, jnp.abs(key), 0.0))
-        return cand & (key <= kmin + tol * scale)
+        return cand & (key <= kmin + tol * (jnp.abs(kmin) + floors[k]))
 
-    first = narrow(candidates, keys[:, 0])
-    last = lax.fori_loop(1, keys.shape[1], lambda k, c: narrow(c, keys[:, k]), first)
+    first = narrow(candidates, 0)
+    last = lax.fori_loop(1, keys.shape[1], lambda k, c: narrow(c, k), first)
     preferred = first & prefer
     return jnp.where(jnp.any(preferred), jnp.argmax(preferred), jnp.argmax(last))
 
@@ -75,9 +82,7 @@ def _lemke(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
     # Tableau of  w - M z - d z0 = q  with columns [w | z | z0 | rhs]. Its w block
     # always holds B^{-1} for the current basis B, which is what the
     # lexicographic rule compares after the right-hand side.
-    T = jnp.concatenate(
-        [jnp.eye(m, dtype=M.dtype), -M_safe, -d[:, None], q_safe[:, None]], axis=1
-    )
+    T = jnp.concatenate([jnp.eye(m, dtype=M.dtype), -M_safe, -d[:, None], q_safe[:, None]], axis=1)
     lex_cols = jnp.concatenate([jnp.array([rhs_col]), jnp.arange(m)])
     basis = jnp.arange(m)  # variable index per row: w_i = i, z_i = m + i, z0 = 2m
 
@@ -85,7 +90,7 @@ def _lemke(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
 
     # z0 enters at the level that makes every w nonnegative; among rows tied at
     # min q_i/d_i the lexicographic choice keeps all rows lexicographically positive.
-    r0 = _lex_argmin(T[:, lex_cols] / d[:, None], jnp.ones(m, bool), tol, jnp.zeros(m, bool))
+    r0 = _lex_argmin(T[:, lex_cols], d, jnp.ones(m, bool), tol, jnp.zeros(m, bool))
     T = _pivot(T, r0, z0_col)
     entering = basis[r0] + m  # complement of the w that left
     basis = basis.at[r0].set(z0_col)
@@ -99,8 +104,7 @@ def _lemke(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
         col = T[:, entering]
         positive = col > tol * jnp.max(jnp.abs(col))
         ray = ~jnp.any(positive)
-        keys = T[:, lex_cols] / jnp.where(positive, col, 1.0)[:, None]
-        r = _lex_argmin(keys, positive, tol, basis == z0_col)
+        r = _lex_argmin(T[:, lex_cols], col, positive, tol, basis == z0_col)
         leaving = basis[r]
         T_next = _pivot(T, r, entering)
         basis_next = basis.at[r].set(entering)
@@ -157,8 +161,8 @@ def lemke(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSoluti
 
     The final ``z`` is recomputed by solving the final complementary basis from
     the original data (kept only if its residual is no worse than the tableau's),
-    and then verified: SOLVED is reported only if the natural residual is at most
-    ``tol * (1 + max|q|)``, otherwise NO_SOLUTION.
+    and then verified: SOLVED is reported only if the natural residual passes the
+    check described in the package docstring, otherwise NO_SOLUTION.
 
     Args:
         M: (m, m) array-like, converted to float64.

@@ -12,12 +12,12 @@ from .. import _x64  # noqa: F401
 from ._solution import (
     STATUS,
     LCPSolution,
-    acceptance_threshold,
     as_problem,
     check_max_iter,
     check_tol,
     finish,
     natural_residual,
+    residual_ok,
     sanitize,
 )
 
@@ -33,7 +33,6 @@ def _pgs(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
     diag_ok = jnp.all(diag > 0)
     # Only used when diag_ok; the substitute keeps the traced division harmless.
     inv_diag = 1.0 / jnp.where(diag > 0, diag, 1.0)
-    threshold = acceptance_threshold(q_safe, tol)
 
     def residual(z):
         return natural_residual(z, M_safe @ z + q_safe)
@@ -42,10 +41,13 @@ def _pgs(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
         zi = jnp.maximum(0.0, z[i] - (q_safe[i] + M_safe[i] @ z) * inv_diag[i])
         return z.at[i].set(zi)
 
+    def converged(z, res):
+        return residual_ok(M_safe, q_safe, z, res, tol)
+
     def cond(state):
         z, sweeps, res = state
-        # A NaN residual compares False and stops the loop (reported as NONFINITE).
-        return diag_ok & (sweeps < cap) & (res > threshold)
+        # A NaN residual must stop the loop too (reported as NONFINITE).
+        return diag_ok & (sweeps < cap) & ~converged(z, res) & jnp.isfinite(res)
 
     def body(state):
         z, sweeps, _ = state
@@ -55,7 +57,7 @@ def _pgs(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
     z = jnp.zeros(m, dtype=M.dtype)
     z, sweeps, res = lax.while_loop(cond, body, (z, jnp.int32(0), residual(z)))
     status = jnp.where(
-        res <= threshold,
+        converged(z, res),
         jnp.int32(STATUS.SOLVED),
         jnp.where(diag_ok, jnp.int32(STATUS.MAX_ITERATIONS), jnp.int32(STATUS.NO_SOLUTION)),
     )
@@ -67,7 +69,7 @@ def pgs(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSolution
 
     Each sweep updates, for i = 0, ..., m-1 in turn,
     ``z_i <- max(0, z_i - (q_i + M_i z) / M_ii)``, and stops once the natural
-    residual is at most ``tol * (1 + max|q|)``. It converges for symmetric
+    residual passes the check described in the package docstring. It converges for symmetric
     positive definite M (it is coordinate descent on 0.5 z^T M z + q^T z over
     z >= 0), linearly at a rate that degrades with the condition number of M. For
     other matrices it may converge slowly, stall or diverge; prefer Lemke.

@@ -130,14 +130,22 @@ def natural_residual(z: Array, w: Array) -> Array:
     return jnp.max(jnp.abs(jnp.minimum(z, w)))
 
 
-def acceptance_threshold(q: Array, tol: float) -> Array:
-    """Residual level below which a candidate ``z`` is accepted: ``tol * (1 + max|q|)``.
+def residual_ok(M: Array, q: Array, z: Array, residual: Array, tol: float) -> Array:
+    """Whether a candidate ``z`` with natural residual ``residual`` counts as solved.
 
-    The scale depends on the data only, not on the candidate: a scale growing with
-    ``|z|`` would let the huge, meaningless ``z`` produced by a numerically singular
-    principal submatrix pass the check.
+    Two bounds must both hold (bool scalar result; NaN gives False):
+
+    * backward error: ``residual <= tol * (1 + max_i (|q_i| + (|M| |z|)_i))``.
+      Round-off in ``M z + q`` grows with ``|M| |z|``, so this is what a
+      backward-stable solve achieves; it means ``z`` solves a problem whose data
+      are perturbed relatively by about ``tol``.
+    * absolute: ``residual <= sqrt(tol) * (1 + max|q|)``. Without it, a huge ``z``
+      from a numerically singular basis could pass the first bound only because
+      it inflates ``|M| |z|``, while not satisfying the equations at all.
     """
-    return tol * (1.0 + jnp.max(jnp.abs(q)))
+    q_scale = 1.0 + jnp.max(jnp.abs(q))
+    backward_scale = q_scale + jnp.max(jnp.abs(M) @ jnp.abs(z))
+    return (residual <= tol * backward_scale) & (residual <= math.sqrt(tol) * q_scale)
 
 
 def sanitize(M: Array, q: Array) -> tuple[Array, Array, Array]:
@@ -166,20 +174,16 @@ def finish(
     """Build the :class:`LCPSolution` from a solver's ``z`` and provisional status.
 
     ``w`` and the residual are recomputed from the original ``M`` and ``q``, and
-    a provisional SOLVED that fails :func:`acceptance_threshold` is demoted to
+    a provisional SOLVED that fails :func:`residual_ok` is demoted to
     NO_SOLUTION, so SOLVED always means the returned ``z`` was verified.
     """
     w = M @ z + q
     residual = natural_residual(z, w)
-    ok = residual <= acceptance_threshold(q, tol)
+    ok = residual_ok(M, q, z, residual, tol)
     status = jnp.asarray(status, dtype=jnp.int32)
-    status = jnp.where(
-        (status == STATUS.SOLVED) & ~ok, jnp.int32(STATUS.NO_SOLUTION), status
-    )
+    status = jnp.where((status == STATUS.SOLVED) & ~ok, jnp.int32(STATUS.NO_SOLUTION), status)
     result_finite = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(w))
-    status = jnp.where(
-        finite_input & result_finite, status, jnp.int32(STATUS.NONFINITE)
-    )
+    status = jnp.where(finite_input & result_finite, status, jnp.int32(STATUS.NONFINITE))
     nan = jnp.full_like(z, jnp.nan)
     z = jnp.where(finite_input, z, nan)
     w = jnp.where(finite_input, w, nan)
