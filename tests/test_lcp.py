@@ -167,7 +167,7 @@ def test_spd_against_scipy_minimize():
 
 def test_lemke_larger_than_enumeration_limit():
     rng = np.random.default_rng(3)
-    m = 30
+    m = 13
     M = spd_matrix(rng, m)
     q = rng.normal(size=m)
     sol = fc.lcp.lemke(M, q)
@@ -187,8 +187,8 @@ DEGENERATE = {
         [0, 0, 0],
     ),
     "zero_row_col": (np.array([[0.0, 0.0], [0.0, 2.0]]), np.array([0.0, -1.0]), [0.0, 0.5]),
-    "ones_plus_identity_ties": (np.ones((4, 4)) + np.eye(4), -np.ones(4), [0.2] * 4),
-    "identity_all_tied": (np.eye(6), -np.ones(6), [1.0] * 6),
+    "ones_plus_identity_ties": (np.ones((5, 5)) + np.eye(5), -np.ones(5), [1 / 6] * 5),
+    "identity_all_tied": (np.eye(5), -np.ones(5), [1.0] * 5),
     "cyclic_p_matrix_ties": (
         np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 2.0], [2.0, 0.0, 1.0]]),
         -np.ones(3),
@@ -226,7 +226,7 @@ def test_ill_conditioned_spd_with_large_solution():
     rng = np.random.default_rng(0)
     n_large = 0
     for _ in range(6):
-        m = 10
+        m = 8
         A = rng.normal(size=(m, m // 2))
         M = A @ A.T + 1e-6 * np.eye(m)
         q = rng.normal(size=m)

@@ -62,6 +62,10 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
         max_iter: method-specific cap (pivots, sweeps or supports examined), or
             None for the method's default.
 
+    ``tol`` and ``max_iter`` must be concrete Python/NumPy numbers (they are
+    checked eagerly), but they enter the compiled solver as traced values, so
+    changing them does not trigger recompilation.
+
     Returns:
         :class:`LCPSolution` with ``z`` (m,), ``w = M z + q`` (m,), ``status``,
         ``residual`` and ``iterations``.

@@ -46,11 +46,12 @@ def _supports(m: int) -> np.ndarray:
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("tol", "cap"))
-def _enumerate(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
+# tol and cap are traced, not static: changing them must not recompile.
+@jax.jit
+def _enumerate(M: Array, q: Array, tol: Array, cap: Array) -> LCPSolution:
     n_subsets = 2 ** q.shape[0]
-    n_checked = min(cap, n_subsets)
-    supports = jnp.asarray(_supports(q.shape[0])[:n_checked])
+    n_checked = jnp.minimum(cap, n_subsets)
+    supports = jnp.asarray(_supports(q.shape[0]))
 
     M_safe, q_safe, finite = sanitize(M, q)
     Z = jax.vmap(principal_solve, in_axes=(None, None, 0))(M_safe, q_safe, supports)
@@ -58,16 +59,19 @@ def _enumerate(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
     res = jax.vmap(natural_residual)(Z, W)
     # NaN residuals (singular M[S, S]) compare False, so they are never feasible.
     accepted = jax.vmap(residual_ok, in_axes=(None, None, 0, 0, None))(M_safe, q_safe, Z, res, tol)
-    feasible = jnp.all(jnp.isfinite(Z), axis=1) & accepted
+    within_cap = jnp.arange(n_subsets) < n_checked
+    feasible = jnp.all(jnp.isfinite(Z), axis=1) & accepted & within_cap
     found = jnp.any(feasible)
     first = jnp.argmax(feasible)
     # Without a solution, report the least-infeasible candidate rather than
     # nothing; the empty set (index 0) is always finite, so this is well defined.
-    closest = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf))
+    closest = jnp.argmin(jnp.where(jnp.isfinite(res) & within_cap, res, jnp.inf))
     z = Z[jnp.where(found, first, closest)]
 
-    exhausted = STATUS.NO_SOLUTION if n_checked == n_subsets else STATUS.MAX_ITERATIONS
-    status = jnp.where(found, jnp.int32(STATUS.SOLVED), jnp.int32(exhausted))
+    exhausted = jnp.where(
+        n_checked == n_subsets, jnp.int32(STATUS.NO_SOLUTION), jnp.int32(STATUS.MAX_ITERATIONS)
+    )
+    status = jnp.where(found, jnp.int32(STATUS.SOLVED), exhausted)
     iterations = jnp.where(found, first + 1, n_checked)
     return finish(M, q, z, status, iterations, finite, tol)
 
@@ -111,4 +115,4 @@ def enumeration(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCP
         )
     tol = check_tol(tol)
     cap = check_max_iter(max_iter, default=2**m)
-    return _enumerate(M, q, tol=tol, cap=cap)
+    return _enumerate(M, q, jnp.float64(tol), jnp.int32(cap))

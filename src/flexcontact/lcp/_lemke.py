@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from jax import Array, lax
@@ -30,7 +28,7 @@ def default_max_iter(m: int) -> int:
     return 50 * (m + 1)
 
 
-def _lex_argmin(rows: Array, divisor: Array, candidates: Array, tol: float, prefer: Array) -> Array:
+def _lex_argmin(rows: Array, divisor: Array, candidates: Array, tol: Array, prefer: Array) -> Array:
     """Row index minimising ``rows[i] / divisor[i]`` lexicographically among ``candidates``.
 
     Keys are compared column by column. Values within
@@ -71,8 +69,9 @@ def _pivot(T: Array, row: Array, col: Array) -> Array:
     return T.at[row].set(prow)
 
 
-@functools.partial(jax.jit, static_argnames=("tol", "cap"))
-def _lemke(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
+# tol and cap are traced, not static: changing them must not recompile.
+@jax.jit
+def _lemke(M: Array, q: Array, tol: Array, cap: Array) -> LCPSolution:
     M_safe, q_safe, finite = sanitize(M, q)
     m = q.shape[0]
     z0_col = 2 * m
@@ -182,4 +181,4 @@ def lemke(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSoluti
     M, q = as_problem(M, q)
     tol = check_tol(tol)
     cap = check_max_iter(max_iter, default=default_max_iter(q.shape[0]))
-    return _lemke(M, q, tol=tol, cap=cap)
+    return _lemke(M, q, jnp.float64(tol), jnp.int32(cap))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from jax import Array, lax
@@ -25,8 +23,9 @@ from ._solution import (
 DEFAULT_MAX_SWEEPS = 10_000
 
 
-@functools.partial(jax.jit, static_argnames=("tol", "cap"))
-def _pgs(M: Array, q: Array, tol: float, cap: int) -> LCPSolution:
+# tol and cap are traced, not static: changing them must not recompile.
+@jax.jit
+def _pgs(M: Array, q: Array, tol: Array, cap: Array) -> LCPSolution:
     M_safe, q_safe, finite = sanitize(M, q)
     m = q.shape[0]
     diag = jnp.diagonal(M_safe)
@@ -94,4 +93,4 @@ def pgs(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSolution
     M, q = as_problem(M, q)
     tol = check_tol(tol)
     cap = check_max_iter(max_iter, default=DEFAULT_MAX_SWEEPS)
-    return _pgs(M, q, tol=tol, cap=cap)
+    return _pgs(M, q, jnp.float64(tol), jnp.int32(cap))

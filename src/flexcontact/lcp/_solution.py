@@ -130,7 +130,7 @@ def natural_residual(z: Array, w: Array) -> Array:
     return jnp.max(jnp.abs(jnp.minimum(z, w)))
 
 
-def residual_ok(M: Array, q: Array, z: Array, residual: Array, tol: float) -> Array:
+def residual_ok(M: Array, q: Array, z: Array, residual: Array, tol) -> Array:
     """Whether a candidate ``z`` with natural residual ``residual`` counts as solved.
 
     Two bounds must both hold (bool scalar result; NaN gives False):
@@ -145,7 +145,7 @@ def residual_ok(M: Array, q: Array, z: Array, residual: Array, tol: float) -> Ar
     """
     q_scale = 1.0 + jnp.max(jnp.abs(q))
     backward_scale = q_scale + jnp.max(jnp.abs(M) @ jnp.abs(z))
-    return (residual <= tol * backward_scale) & (residual <= math.sqrt(tol) * q_scale)
+    return (residual <= tol * backward_scale) & (residual <= jnp.sqrt(tol) * q_scale)
 
 
 def sanitize(M: Array, q: Array) -> tuple[Array, Array, Array]:
@@ -169,7 +169,7 @@ def finish(
     status: Array,
     iterations: Array,
     finite_input: Array,
-    tol: float,
+    tol,
 ) -> LCPSolution:
     """Build the :class:`LCPSolution` from a solver's ``z`` and provisional status.
 
