@@ -1,0 +1,284 @@
+"""simulate(): the whole run as jitted ``lax.scan`` chunks over Moreau–Jean steps."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import ConfigError, as_array, check_int, check_positive, check_spd
+from ._controller import ContactInfo, Controller, ZeroInput
+from ._stepper import MoreauJean, moreau_jean_step
+from ._trajectory import Trajectory
+
+#: Tolerance on the initial gaps: an initial state may touch a constraint, not cross it.
+INITIAL_GAP_TOLERANCE = 1e-9
+
+
+class _Carry(eqx.Module):
+    k: jax.Array
+    q: jax.Array
+    v: jax.Array
+    cstate: Any
+    contact: ContactInfo
+
+
+def _initial_carry(system, stepper, controller, t0, q0, v0):
+    m = system.n_constraints
+    contact = ContactInfo(jnp.zeros((m,)), jnp.zeros((m,)), jnp.zeros((m,), bool),
+                          system.gap(q0))
+    cstate = controller.init(t0, q0, v0, system)
+    return _Carry(jnp.asarray(0, jnp.int64), q0, v0, cstate, contact)
+
+
+def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
+    """``save_every`` steps; returns the new carry and one saved record."""
+    h = stepper.h
+
+    def one(c: _Carry, _):
+        t = t0 + c.k * h
+        u, cstate, rec = controller(t, c.q, c.v, c.cstate, c.contact)
+        res = moreau_jean_step(system, stepper, c.q, c.v, u)
+        contact = ContactInfo(res.impulse, res.impulse / h, res.active, system.gap(res.q))
+        new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
+        out = (u, rec, res.impulse, res.active, res.newton_iterations, res.status)
+        return new, out
+
+    carry_end, outs = jax.lax.scan(one, carry, None, length=save_every)
+    u, rec, imp, act, it, st = outs
+    first = lambda x: x[0]  # noqa: E731  (input and records at the window's start)
+    saved = dict(
+        u=u[0], rec=jax.tree_util.tree_map(first, rec), impulse=jnp.sum(imp, axis=0),
+        active=jnp.any(act, axis=0), iterations=jnp.max(it), status=jnp.max(st),
+        q=carry_end.q, v=carry_end.v, gap=carry_end.contact.gap,
+        ke=system.model.kinetic_energy(carry_end.q, carry_end.v),
+    )
+    return carry_end, saved
+
+
+def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every: int):
+    def body(c, _):
+        return _window(system, stepper, controller, t0, c, save_every)
+
+    return jax.lax.scan(body, carry, None, length=n_saved)
+
+
+def _final_record(system, stepper, controller, t0, carry: _Carry):
+    t = t0 + carry.k * stepper.h
+    u, _, rec = controller(t, carry.q, carry.v, carry.cstate, carry.contact)
+    return u, rec
+
+
+_run_chunk_jit = eqx.filter_jit(_run_chunk)
+_init_jit = eqx.filter_jit(_initial_carry)
+_final_jit = eqx.filter_jit(_final_record)
+
+
+def check_initial_state(system, q0, v0):
+    """Shapes, finiteness, an SPD inertia and admissible gaps at the initial state."""
+    n = system.ndof
+    q0 = as_array("q0 (initial positions)", q0, (n,))
+    v0 = as_array("v0 (initial velocities)", v0, (n,))
+    if not np.all(np.isfinite(q0)):
+        raise ConfigError(f"q0 (initial positions) must be finite; got {q0}")
+    if not np.all(np.isfinite(v0)):
+        raise ConfigError(f"v0 (initial velocities) must be finite; got {v0}")
+    check_spd("mass matrix M(q0) at the initial state", np.asarray(system.model.mass_matrix(q0)))
+    if system.n_constraints:
+        gaps = np.asarray(system.gap(jnp.asarray(q0)))
+        names = system.constraint_names()
+        for i, g in enumerate(gaps):
+            if not g >= -INITIAL_GAP_TOLERANCE:
+                raise ConfigError(
+                    f"initial state violates constraint {i + 1} ({names[i]}): F = {g:.6g}; "
+                    f"an initial state must satisfy F(X(0)) >= 0")
+    return jnp.asarray(q0), jnp.asarray(v0)
+
+
+def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: int = 1) -> int:
+    save_every = check_int("save_every", save_every)
+    if n_steps is None:
+        if t_final is None:
+            raise ConfigError("give t_final (s) or n_steps")
+        check_positive("t_final", t_final)
+        n_steps = int(round(float(t_final) / float(stepper.h)))
+        if n_steps < 1:
+            raise ConfigError(f"t_final = {t_final} is shorter than one step h = {float(stepper.h)}")
+    n_steps = check_int("n_steps", n_steps)
+    if n_steps % save_every:
+        raise ConfigError(f"n_steps = {n_steps} must be a multiple of save_every = {save_every}")
+    return n_steps
+
+
+def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_final=None,
+             n_steps=None, controller: Controller | None = None, t0: float = 0.0,
+             save_every: int = 1, progress: bool | None = None, chunk: int | None = None,
+             meta: dict | None = None) -> Trajectory:
+    """Simulate a ``ContactSystem`` (or a ``Scenario``) with the Moreau–Jean scheme.
+
+    Args:
+        target: a ``flexcontact.scenarios.Scenario`` or a ``ContactSystem``.
+        q0, v0: initial positions and velocities, ``(ndof,)`` (from the scenario if omitted).
+        stepper: ``MoreauJean`` parameters (default h = 1e-3, theta = 0.500001).
+        t_final / n_steps: length of the run (s / number of steps).
+        controller: the input hook (default: no input).
+        save_every: keep one point every ``save_every`` steps.
+        progress: show a progress bar (default: when more than 20,000 steps).
+        chunk: saved points per compiled chunk (progress granularity).
+
+    Returns:
+        a ``Trajectory``. A step that fails (LCP not solved, Newton not converged,
+        non-finite state) is recorded in ``status``; see ``Trajectory.failure_message``.
+    """
+    if hasattr(target, "system") and hasattr(target, "q0"):
+        sc = target
+        system = sc.system
+        q0 = sc.q0 if q0 is None else q0
+        v0 = sc.v0 if v0 is None else v0
+        stepper = sc.stepper if stepper is None else stepper
+        controller = sc.controller if controller is None else controller
+        if t_final is None and n_steps is None:
+            t_final = sc.t_final
+        meta = {**sc.meta(), **(meta or {})}
+    else:
+        system = target
+    stepper = MoreauJean() if stepper is None else stepper
+    controller = ZeroInput() if controller is None else controller
+    if q0 is None or v0 is None:
+        raise ConfigError("give the initial state q0 and v0")
+    q0, v0 = check_initial_state(system, q0, v0)
+    n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
+    n_saved = n_steps // save_every
+    if progress is None:
+        progress = n_steps > 20_000
+    if chunk is None:
+        chunk = n_saved if not progress else max(1, math.ceil(n_saved / 50))
+    chunk = check_int("chunk", chunk)
+    t0a = jnp.asarray(t0, dtype=jnp.float64)
+
+    carry = _init_jit(system, stepper, controller, t0a, q0, v0)
+    pieces = []
+    n_chunks = math.ceil(n_saved / chunk)
+    bar = _progress_bar(progress, n_steps)
+    try:
+        for _ in range(n_chunks):
+            carry, saved = _run_chunk_jit(system, stepper, controller, t0a, carry, chunk,
+                                          save_every)
+            pieces.append(jax.tree_util.tree_map(np.asarray, saved))
+            if bar is not None:
+                bar.advance(min(chunk * save_every, n_steps))
+        final_u, final_rec = _final_jit(system, stepper, controller, t0a, carry)
+    finally:
+        if bar is not None:
+            bar.close()
+    saved = {k: _concat([p[k] for p in pieces], n_saved) for k in pieces[0] if k != "rec"}
+    rec = jax.tree_util.tree_map(lambda *xs: _concat(xs, n_saved), *[p["rec"] for p in pieces])
+
+    q0n, v0n = np.asarray(q0), np.asarray(v0)
+    m = system.n_constraints
+    h = float(stepper.h)
+    t = float(t0) + h * save_every * np.arange(n_saved + 1)
+    final_rec = jax.tree_util.tree_map(np.asarray, final_rec)
+    records = {k: np.concatenate([rec[k], np.asarray(final_rec[k])[None]], axis=0)
+               for k in rec}
+    traj = Trajectory(
+        t=t,
+        q=np.concatenate([q0n[None], saved["q"]]),
+        v=np.concatenate([v0n[None], saved["v"]]),
+        impulses=np.concatenate([np.zeros((1, m)), saved["impulse"]]),
+        gaps=np.concatenate([np.asarray(system.gap(q0))[None], saved["gap"]]),
+        active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
+        kinetic_energy=np.concatenate(
+            [[float(system.model.kinetic_energy(q0, v0))], saved["ke"]]),
+        newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
+        status=np.concatenate([[0], saved["status"]]).astype(np.int32),
+        u=np.concatenate([saved["u"], np.asarray(final_u)[None]]),
+        records=records,
+        h=h,
+        save_every=save_every,
+        meta=dict(meta or {}),
+    )
+    return traj
+
+
+def _concat(xs, n):
+    return np.concatenate([np.asarray(x) for x in xs], axis=0)[:n]
+
+
+class _Bar:
+    def __init__(self, total):
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._p = Progress(TextColumn("simulating"), BarColumn(),
+                           TextColumn("{task.completed:,}/{task.total:,} steps"),
+                           TimeRemainingColumn(), transient=False)
+        self._p.start()
+        self._task = self._p.add_task("sim", total=total)
+        self._total = total
+
+    def advance(self, n):
+        self._p.advance(self._task, n)
+
+    def close(self):
+        self._p.update(self._task, completed=self._total)
+        self._p.stop()
+
+
+def _progress_bar(enabled: bool, total: int):
+    return _Bar(total) if enabled else None
+
+
+def stack_trees(trees):
+    """Stack a list of pytrees with identical structure along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def _batched_run(system, stepper, controller, t0, q0, v0, n_steps, save_every):
+    carry = _initial_carry(system, stepper, controller, t0, q0, v0)
+    carry, saved = _run_chunk(system, stepper, controller, t0, carry, n_steps // save_every,
+                              save_every)
+    return carry, saved
+
+
+_BATCHED = {
+    batched_controller: eqx.filter_jit(eqx.filter_vmap(
+        _batched_run,
+        in_axes=(0, None, 0 if batched_controller else None, None, 0, 0, None, None)))
+    for batched_controller in (False, True)
+}
+
+
+def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_steps: int,
+                   controllers: Controller | None = None, batched_controller: bool = False,
+                   t0: float = 0.0, save_every: int | None = None):
+    """Run a batch of simulations with ``vmap``: one compiled program for the whole batch.
+
+    Args:
+        systems: a ``ContactSystem`` whose array leaves carry a leading batch axis
+            (build it with ``stack_trees([system_1, ..., system_B])``).
+        q0, v0: initial states, ``(B, ndof)``.
+        stepper: shared by the whole batch.
+        controllers: one controller for all runs, or (``batched_controller=True``) one
+            whose array leaves carry the batch axis.
+        save_every: keep one point every ``save_every`` steps (default: only the end).
+
+    Returns:
+        (final carry, dict of saved arrays with leading axes ``(B, n_saved)``).
+    """
+    stepper = MoreauJean() if stepper is None else stepper
+    n_steps = check_int("n_steps", n_steps)
+    save_every = n_steps if save_every is None else save_every
+    n_steps = resolve_steps(stepper, None, n_steps, save_every)
+    q0 = jnp.asarray(q0, jnp.float64)
+    v0 = jnp.asarray(v0, jnp.float64)
+    if q0.ndim != 2 or q0.shape != v0.shape or q0.shape[1] != systems.ndof:
+        raise ConfigError(f"q0 and v0 must have shape (B, {systems.ndof}); "
+                          f"got {q0.shape} and {v0.shape}")
+    controllers = ZeroInput() if controllers is None else controllers
+    fn = _BATCHED[bool(batched_controller)]
+    return fn(systems, stepper, controllers, jnp.asarray(t0, jnp.float64), q0, v0, n_steps,
+              save_every)

@@ -1,0 +1,155 @@
+"""The Moreau–Jean event-capturing time-stepper (theta-method, Newton impact law).
+
+One step from (t_k, q_k, v_k) to (t_{k+1}, q_{k+1}, v_{k+1}), h = t_{k+1} - t_k:
+
+    q_{k+1} = q_k + h [(1 - theta) v_k + theta v_{k+1}]
+    M(q_theta) (v_{k+1} - v_k) = h [(1 - theta) f_k + theta f_{k+1}] + H(q_{k+1})^T P
+    0 <= U_{k+1} + e U_k  _|_  P >= 0   on the index set I_k,  P = 0 off it,
+
+with q_theta = (1 - theta) q_k + theta q_{k+1}, f = free force + E u, U = H v the
+normal velocities and the index set I_k = {i : F_i(q_k) + h/2 U_k,i <= 0}
+(the gaps predicted half a step ahead). Evaluating M at q_theta keeps the scheme
+second order for theta = 1/2 in free motion.
+
+The nonlinear equations in v_{k+1} are solved by Newton's method; its matrix
+W = dR/dv (the residual R includes q_{k+1}(v_{k+1})) comes from ``jax.jacfwd``.
+At every Newton iterate the contact problem is the LCP
+
+    w = (H W^-1 H^T) P + (H v_free + e U_k),  0 <= w _|_ P >= 0
+
+on the index set (inactive rows are decoupled and give P_i = 0).
+"""
+
+from __future__ import annotations
+
+import enum
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .. import lcp as _lcp
+from .._checks import ConfigError, check_int, check_interval, check_positive
+
+
+class STEP_STATUS(enum.IntEnum):
+    """Per-step outcome recorded in ``Trajectory.status``."""
+
+    OK = 0
+    LCP_FAILED = 1
+    NEWTON_NOT_CONVERGED = 2
+    NONFINITE = 3
+
+
+class MoreauJean(eqx.Module):
+    """Parameters of the Moreau–Jean theta-method.
+
+    Args:
+        h: time step, s, > 0.
+        theta: theta-method parameter in (0, 1] (0.5 + tiny is the report's 0.500001).
+        newton_tol: relative tolerance on the velocity update of Newton's method.
+        newton_max_iter: cap on Newton iterations per step.
+        gamma: index-set prediction, active when F + gamma h U <= 0 (in [0, 1]).
+        lcp_method: solver of ``flexcontact.lcp`` used at every Newton iterate.
+    """
+
+    h: jax.Array
+    theta: jax.Array
+    newton_tol: jax.Array
+    gamma: jax.Array
+    newton_max_iter: int = eqx.field(static=True)
+    lcp_method: str = eqx.field(static=True)
+
+    def __init__(self, h=1e-3, theta=0.500001, newton_tol=1e-8, newton_max_iter=20,
+                 gamma=0.5, lcp_method="enumeration"):
+        check_positive("h", h)
+        check_interval("theta", theta, 0.0, 1.0, lo_open=True)
+        check_positive("newton_tol", newton_tol)
+        check_interval("gamma", gamma, 0.0, 1.0)
+        check_int("newton_max_iter", newton_max_iter, minimum=1)
+        if lcp_method not in _lcp.METHODS:
+            raise ConfigError(f"lcp_method must be one of {_lcp.METHODS}; got {lcp_method!r}")
+        self.h = jnp.asarray(h, dtype=jnp.float64)
+        self.theta = jnp.asarray(theta, dtype=jnp.float64)
+        self.newton_tol = jnp.asarray(newton_tol, dtype=jnp.float64)
+        self.gamma = jnp.asarray(gamma, dtype=jnp.float64)
+        self.newton_max_iter = int(newton_max_iter)
+        self.lcp_method = lcp_method
+
+
+class StepResult(eqx.Module):
+    q: jax.Array
+    v: jax.Array
+    impulse: jax.Array
+    active: jax.Array
+    newton_iterations: jax.Array
+    status: jax.Array
+
+
+def moreau_jean_step(system, stepper: MoreauJean, q0, v0, u) -> StepResult:
+    """Advance one step; ``u`` is held constant over the step."""
+    model = system.model
+    h, th = stepper.h, stepper.theta
+    fu = model.input_matrix() @ u
+    f0 = model.free_force(q0, v0) + fu
+    m = system.n_constraints
+
+    if m:
+        g0 = system.gap(q0)
+        u_normal0 = system.gap_jacobian(q0) @ v0
+        active = g0 + stepper.gamma * h * u_normal0 <= 0.0
+        e = system.restitution
+    else:
+        active = jnp.zeros((0,), dtype=bool)
+
+    def positions(v1):
+        return q0 + h * ((1.0 - th) * v0 + th * v1)
+
+    def residual(v1):
+        q1 = positions(v1)
+        mass = model.mass_matrix(q0 + th * (q1 - q0))
+        f1 = model.free_force(q1, v1) + fu
+        return mass @ (v1 - v0) - h * (th * f1 + (1.0 - th) * f0)
+
+    def newton_update(v):
+        r, w = residual(v), jax.jacfwd(residual)(v)
+        lu = jax.scipy.linalg.lu_factor(w)
+        v_free = v - jax.scipy.linalg.lu_solve(lu, r)
+        if not m:
+            return v_free, jnp.zeros((0,)), jnp.asarray(0, jnp.int32)
+        jac = system.gap_jacobian(positions(v))
+        w_inv_ht = jax.scipy.linalg.lu_solve(lu, jac.T)
+        delassus = jac @ w_inv_ht
+        rhs = jac @ v_free + e * u_normal0
+        both = active[:, None] & active[None, :]
+        a = jnp.where(both, delassus, jnp.eye(m))
+        b = jnp.where(active, rhs, 1.0)
+        sol = _lcp.solve(a, b, method=stepper.lcp_method)
+        impulse = jnp.where(active, sol.z, 0.0)
+        return v_free + w_inv_ht @ impulse, impulse, sol.status
+
+    def cond(carry):
+        _, _, _, it, converged = carry
+        return (it < stepper.newton_max_iter) & ~converged
+
+    def body(carry):
+        v, _, _, it, _ = carry
+        v_new, impulse, lcp_status = newton_update(v)
+        dv = jnp.max(jnp.abs(v_new - v))
+        scale = 1.0 + jnp.max(jnp.abs(v_new))
+        converged = (dv <= stepper.newton_tol * scale) | ~jnp.isfinite(dv)
+        return v_new, impulse, lcp_status, it + 1, converged
+
+    init = (v0, jnp.zeros((m,)), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
+            jnp.asarray(False))
+    v1, impulse, lcp_status, iters, converged = jax.lax.while_loop(cond, body, init)
+    q1 = positions(v1)
+
+    finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(v1))
+    status = jnp.where(
+        ~finite,
+        STEP_STATUS.NONFINITE,
+        jnp.where(lcp_status != 0, STEP_STATUS.LCP_FAILED,
+                  jnp.where(converged, STEP_STATUS.OK, STEP_STATUS.NEWTON_NOT_CONVERGED)),
+    ).astype(jnp.int32)
+    return StepResult(q1, v1, impulse, active, iters, status)

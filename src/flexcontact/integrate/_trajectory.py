@@ -1,0 +1,90 @@
+"""The result of a simulation: every step's state, contacts and diagnostics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import numpy as np
+
+from ._stepper import STEP_STATUS
+
+
+class Trajectory(eqx.Module):
+    """Arrays over the saved time points k = 0..N (index 0 is the initial state).
+
+    Attributes:
+        t: times, s, ``(N+1,)``.
+        q, v: generalized positions and velocities, ``(N+1, ndof)``.
+        impulses: contact percussions P accumulated over the step(s) ending at t_k,
+            N s, ``(N+1, m)`` (zero at k = 0).
+        gaps: F(X(q_k)), ``(N+1, m)``.
+        active: constraint in the index set of the step ending at t_k, ``(N+1, m)``.
+        kinetic_energy: 1/2 v^T M(q) v, J, ``(N+1,)``.
+        newton_iterations: Newton iterations of the step ending at t_k (max over a
+            saving window), ``(N+1,)``.
+        status: ``STEP_STATUS`` of the step ending at t_k (worst over a window), ``(N+1,)``.
+        u: input computed at t_k and held over [t_k, t_k + h], ``(N+1, n_inputs)``.
+        records: controller outputs computed at t_k, name -> ``(N+1, ...)``.
+        h: the time step; ``save_every``: steps between saved points.
+        meta: free-form metadata (scenario name, parameters, constraint names).
+    """
+
+    t: Any
+    q: Any
+    v: Any
+    impulses: Any
+    gaps: Any
+    active: Any
+    kinetic_energy: Any
+    newton_iterations: Any
+    status: Any
+    u: Any
+    records: dict
+    h: float = eqx.field(static=True)
+    save_every: int = eqx.field(static=True, default=1)
+    meta: dict = eqx.field(static=True, default_factory=dict)
+
+    @property
+    def lam(self):
+        """Mean contact force over each step, impulse / h (N)."""
+        return self.impulses / (self.h * self.save_every)
+
+    @property
+    def n_steps(self) -> int:
+        return (np.shape(self.t)[0] - 1) * self.save_every
+
+    def to_numpy(self) -> Trajectory:
+        """The same trajectory with NumPy arrays."""
+        return _map_arrays(self, np.asarray)
+
+    def first_failure(self) -> tuple[int, int] | None:
+        """(saved index, status code) of the first step that did not end OK, or None."""
+        status = np.asarray(self.status)
+        bad = np.nonzero(status != STEP_STATUS.OK)[0]
+        if bad.size == 0:
+            return None
+        return int(bad[0]), int(status[bad[0]])
+
+    def failure_message(self) -> str | None:
+        fail = self.first_failure()
+        if fail is None:
+            return None
+        k, code = fail
+        return (f"step {k * self.save_every} (t = {float(np.asarray(self.t)[k]):.6g} s): "
+                f"{STEP_STATUS(code).name}")
+
+    def save(self, path, attrs: dict | None = None) -> None:
+        """Write to an HDF5 file (atomically: a temporary file renamed at the end)."""
+        from ..io import save_trajectory
+
+        save_trajectory(self, path, attrs=attrs)
+
+
+def _map_arrays(traj: Trajectory, fn) -> Trajectory:
+    fields = {}
+    for name in ("t", "q", "v", "impulses", "gaps", "active", "kinetic_energy",
+                 "newton_iterations", "status", "u"):
+        fields[name] = fn(getattr(traj, name))
+    fields["records"] = {k: fn(v) for k, v in traj.records.items()}
+    return Trajectory(**fields, h=traj.h, save_every=traj.save_every, meta=dict(traj.meta))

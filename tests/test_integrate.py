@@ -1,0 +1,271 @@
+"""Moreau–Jean time-stepper against closed forms, SciPy and conservation laws."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import flexcontact as fc
+from flexcontact.analysis import impact_events
+from flexcontact.model import ContactSystem, HalfPlane, LagrangianModel, PointMass, floor, wall
+
+H = 1e-3
+
+
+def ball_closed_form(height, g, e, n_impacts):
+    """Impact times and rebound apex heights of a ball dropped from rest."""
+    v = np.sqrt(2 * g * height)
+    times = [np.sqrt(2 * height / g)]
+    apex = []
+    for k in range(1, n_impacts):
+        vk = e**k * v
+        times.append(times[-1] + 2 * vk / g)
+        apex.append(vk**2 / (2 * g))
+    return np.array(times), np.array(apex)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.5, 0.9])
+def test_bouncing_ball_against_closed_form(e):
+    height, g = 1.0, 9.81
+    sc = fc.scenarios.load("bouncing-ball", e=e, height=height, g=g, t_final=3.0)
+    traj = fc.simulate(sc)
+    assert traj.first_failure() is None
+    y = traj.q[:, 1]
+    events = impact_events(traj)
+    n = 4 if e > 0 else 1
+    times, apex = ball_closed_form(height, g, e, n)
+    measured = np.array([ev["t"] for ev in events[:n]])
+    assert len(events) >= n
+    # An impact is caught at the end of the step whose predicted gap crosses 0: an error
+    # O(h) per impact, which adds up over successive bounces.
+    assert np.all(np.abs(measured - times) <= 2 * H * np.arange(1, n + 1))
+    if e > 0:
+        for k in range(1, n):
+            seg = (traj.t > measured[k - 1]) & (traj.t < measured[k])
+            assert abs(np.max(y[seg]) - apex[k - 1]) <= 2 * k * H * np.sqrt(2 * g * height)
+    else:
+        after = traj.t > measured[0] + 0.05
+        # A plastic impact: the ball stays on the floor (penetration O(h * v), no rebound).
+        assert np.max(np.abs(y[after])) < 2 * H * np.sqrt(2 * g * height)
+        assert np.max(np.abs(traj.v[after])) < 1e-9
+        # Resting contact: the mean contact force balances the weight.
+        np.testing.assert_allclose(traj.lam[after, 0], 9.81, rtol=1e-6)
+
+
+def test_bouncing_ball_convergence_order_one():
+    """Impact-time error shrinks linearly with h (event-capturing: order 1)."""
+    errs = []
+    hs = [4e-3, 2e-3, 1e-3]
+    for h in hs:
+        sc = fc.scenarios.load("bouncing-ball", e=0.5, h=h, t_final=1.2, height=1.05)
+        traj = fc.simulate(sc)
+        times, _ = ball_closed_form(1.05, 9.81, 0.5, 2)
+        ev = impact_events(traj)
+        errs.append(abs(ev[1]["t"] - times[1]) + abs(ev[0]["t"] - times[0]))
+    assert errs[-1] < errs[0]
+    assert max(errs) <= 4 * max(hs)
+
+
+def kinetic_loss_formula(m, e, v_minus, v_plus):
+    dv = v_plus - v_minus
+    return -(1 - e) / (2 * (1 + e)) * dv @ m @ dv
+
+
+@pytest.mark.parametrize("e", [0.0, 0.3, 0.8])
+@pytest.mark.parametrize("corner", [False, True])
+def test_kinetic_energy_loss_equals_formula_3(e, corner):
+    """With constant, non-diagonal M and no forces, the step's energy change is (3)."""
+    mass = jnp.array([[2.0, 0.6], [0.6, 1.0]])
+    model = LagrangianModel(lambda q, p: p, lambda q, p: 0.0 * q[0], n=2, params=mass)
+    cons = [floor(name="floor")]
+    if corner:
+        cons.append(wall(x_max=1.0, name="wall"))
+    system = ContactSystem(model, cons, restitution=e)
+    q0 = jnp.array([0.5, 0.5])
+    v0 = jnp.array([1.0, -1.0]) if corner else jnp.array([0.3, -1.0])
+    traj = fc.simulate(system, q0, v0, stepper=fc.MoreauJean(h=H), n_steps=700)
+    assert traj.first_failure() is None
+    k = int(np.nonzero(np.any(traj.impulses > 0, axis=1))[0][0])
+    if corner:
+        assert np.all(traj.impulses[k] > 0), "both constraints must be struck in one step"
+    t_before, t_after = traj.kinetic_energy[k - 1], traj.kinetic_energy[k]
+    expected = kinetic_loss_formula(np.asarray(mass), e, traj.v[k - 1], traj.v[k])
+    np.testing.assert_allclose(t_after - t_before, expected, rtol=1e-9)
+    # Newton's law on every struck constraint: U+ = -e U-.
+    jac = np.array([[0.0, 1.0], [-1.0, 0.0]])[: len(cons)]
+    np.testing.assert_allclose(jac @ traj.v[k], -e * (jac @ traj.v[k - 1]), atol=1e-12)
+
+
+def test_ball_thrown_into_corner():
+    """Unit mass, zero gravity, thrown at the corner: both constraints hit at once."""
+    system = ContactSystem(PointMass(1.0, 0.0), [floor(), wall(x_max=1.0)], restitution=0.5)
+    traj = fc.simulate(system, jnp.array([0.5, 0.5]), jnp.array([1.0, -1.0]),
+                       stepper=fc.MoreauJean(h=H), n_steps=1000)
+    events = impact_events(traj)
+    assert {ev["constraint"] for ev in events[:2]} == {0, 1}
+    assert events[0]["step"] == events[1]["step"]
+    assert abs(events[0]["t"] - 0.5) <= 2 * H
+    np.testing.assert_allclose(traj.v[-1], [-0.5, 0.5], atol=1e-12)
+    # After the bounce it flies off along the diagonal, away from the corner.
+    np.testing.assert_allclose(traj.q[-1], [1.0 - 0.5 * (1.0 - events[0]["t"]),
+                                            0.5 * (1.0 - events[0]["t"])], atol=2 * H)
+
+
+def flexible_free_arm():
+    model = fc.model.paper_flexible_arm()
+    return ContactSystem(model, [])
+
+
+def test_flexible_arm_free_motion_against_solve_ivp():
+    """Free motion of the 2-link flexible arm: error vs a tight SciPy solution, order ~2."""
+    system = flexible_free_arm()
+    model = system.model
+    q0 = np.array([1.5, -0.9, 1.52, -0.88])
+    v0 = np.array([0.2, -0.1, 0.0, 0.3])
+    t_end = 0.2
+
+    def rhs(_t, y):
+        q, v = y[:4], y[4:]
+        a = np.linalg.solve(np.asarray(model.mass_matrix(jnp.asarray(q))),
+                            np.asarray(model.free_force(jnp.asarray(q), jnp.asarray(v))))
+        return np.concatenate([v, a])
+
+    ref = solve_ivp(rhs, (0, t_end), np.concatenate([q0, v0]), method="DOP853", rtol=1e-12,
+                    atol=1e-12).y[:, -1]
+    hs = np.array([1e-3, 5e-4, 2.5e-4])
+    errs = []
+    for h in hs:
+        traj = fc.simulate(system, q0, v0, stepper=fc.MoreauJean(h=h, theta=0.5,
+                                                                 newton_tol=1e-12),
+                           n_steps=int(round(t_end / h)))
+        errs.append(np.max(np.abs(np.concatenate([traj.q[-1], traj.v[-1]]) - ref)))
+    order = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert 1.8 < order < 2.2, (order, errs)
+    # The motor springs ring at sqrt(K/J) = 141 rad/s: h = 2.5e-4 resolves them to ~1e-3.
+    assert errs[-1] < 1e-2
+
+
+def arm_drop(e, t_final=1.5):
+    sc = fc.scenarios.load("flexible-arm-floor", e=e, t_final=t_final)
+    return sc, fc.simulate(sc)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.5])
+def test_flexible_arm_dropped_on_floor(e):
+    sc, traj = arm_drop(e)
+    assert traj.first_failure() is None
+    events = impact_events(traj)
+    assert events, "the arm must reach the floor"
+    arm = sc.system.model.rigid
+    k0 = events[0]["step"]
+    x_prev = jnp.asarray(traj.q[k0 - 1, :2])
+    impact_speed = abs(float(arm.end_effector_velocity(x_prev, jnp.asarray(traj.v[k0 - 1, :2]))[1]))
+    assert impact_speed > 0.5
+    penetration = max(0.0, -float(np.min(traj.gaps)))
+    assert penetration <= 2 * H * impact_speed
+    # Total mechanical energy (links, motors, springs, gravity) never grows across an impact.
+    model = sc.system.model
+    energy = np.array([float(model.total_energy(jnp.asarray(q), jnp.asarray(v)))
+                       for q, v in zip(traj.q, traj.v, strict=True)])
+    for ev in events:
+        k = ev["step"]
+        assert energy[k] <= energy[k - 1] + 1e-9 * abs(energy[k - 1])
+    assert energy[-1] < energy[0]
+
+
+def test_flexible_arm_corner_both_constraints():
+    sc = fc.scenarios.load("flexible-arm-corner", t_final=2.0)
+    traj = fc.simulate(sc)
+    assert traj.first_failure() is None
+    hit = {ev["constraint"] for ev in impact_events(traj)}
+    assert hit == {0, 1}
+    # At rest in the corner: tip near (0.7, 0), both contact forces positive.
+    tip = np.asarray(sc.system.model.rigid.end_effector(jnp.asarray(traj.q[-1, :2])))
+    np.testing.assert_allclose(tip, [0.7, 0.0], atol=5e-3)
+
+
+def test_runs_are_bit_identical():
+    sc = fc.scenarios.load("flexible-arm-corner", t_final=0.8)
+    a, b = fc.simulate(sc), fc.simulate(sc)
+    for name in ("q", "v", "impulses", "gaps", "status", "newton_iterations"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_chunked_run_equals_single_run():
+    sc = fc.scenarios.load("bouncing-ball", e=0.7, t_final=1.0)
+    a = fc.simulate(sc, chunk=1000)
+    b = fc.simulate(sc, chunk=137)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.impulses, b.impulses)
+
+
+def test_hdf5_round_trip(tmp_path):
+    sc = fc.scenarios.load("bouncing-ball", t_final=0.6)
+    traj = fc.simulate(sc)
+    path = tmp_path / "traj.h5"
+    traj.save(path)
+    back = fc.io.load_trajectory(path)
+    for name in ("t", "q", "v", "impulses", "gaps", "active", "status", "u"):
+        assert np.array_equal(np.asarray(getattr(traj, name)), getattr(back, name)), name
+    assert back.meta["scenario"] == "bouncing-ball"
+    assert back.h == traj.h
+    assert not list(tmp_path.glob(".*tmp")), "no temporary file left behind"
+
+
+def test_lcp_failure_is_recorded_with_its_step():
+    """A constraint whose gradient vanishes gives a zero Delassus row: recorded, not hidden."""
+    # F(X) = -(y^2) + c is tangent-degenerate at y = 0: grad F = 0 there. With c slightly
+    # negative the index set activates the row while W^-1 H^T = 0 and b < 0: no solution.
+    cons = fc.model.FunctionConstraint(lambda x, p: jnp.array([x[1] ** 3]), m=1, name="y^3 >= 0")
+    system = ContactSystem(PointMass(1.0, 9.81), [cons], restitution=0.0)
+    traj = fc.simulate(system, jnp.array([0.0, 0.2]), jnp.array([0.0, -1.0]),
+                       stepper=fc.MoreauJean(h=H), n_steps=600)
+    fail = traj.first_failure()
+    assert fail is not None
+    assert "step" in traj.failure_message()
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(h=0.0), "h"),
+        (dict(h=-1e-3), "h"),
+        (dict(theta=0.0), "theta"),
+        (dict(theta=1.5), "theta"),
+        (dict(newton_tol=-1.0), "newton_tol"),
+        (dict(lcp_method="simplex"), "lcp_method"),
+    ],
+)
+def test_bad_stepper_input(kwargs, field):
+    with pytest.raises(fc.ConfigError, match=field):
+        fc.MoreauJean(**kwargs)
+
+
+def test_initial_state_violating_a_constraint_is_rejected():
+    system = ContactSystem(PointMass(), [floor()], restitution=0.0)
+    with pytest.raises(fc.ConfigError, match="violates constraint 1"):
+        fc.simulate(system, jnp.array([0.0, -0.1]), jnp.zeros(2), n_steps=10)
+
+
+def test_wrong_initial_shape_is_rejected():
+    system = ContactSystem(PointMass(), [floor()], restitution=0.0)
+    with pytest.raises(fc.ConfigError, match="q0"):
+        fc.simulate(system, jnp.zeros(3), jnp.zeros(2), n_steps=10)
+
+
+def test_non_spd_user_inertia_is_rejected():
+    model = LagrangianModel(lambda q, p: jnp.array([[1.0, 0.0], [0.0, -1.0]]),
+                            lambda q, p: 0.0, n=2)
+    with pytest.raises(fc.ConfigError, match="positive definite"):
+        fc.simulate(ContactSystem(model, []), jnp.zeros(2), jnp.zeros(2), n_steps=10)
+
+
+def test_unknown_scenario_key_is_rejected():
+    with pytest.raises(fc.ConfigError, match="no parameter 'heigth'"):
+        fc.scenarios.load("bouncing-ball", heigth=2.0)
+    with pytest.raises(fc.ConfigError, match="e"):
+        fc.scenarios.load("bouncing-ball", e=1.5)
+
+
+def test_half_plane_rejects_zero_normal():
+    with pytest.raises(fc.ConfigError, match="normal"):
+        HalfPlane([0.0, 0.0], 0.0)
