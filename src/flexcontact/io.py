@@ -19,7 +19,7 @@ import numpy as np
 FORMAT = "flexcontact-trajectory"
 FORMAT_VERSION = 1
 
-_ARRAYS = ("t", "q", "v", "impulses", "gaps", "active", "kinetic_energy",
+_ARRAYS = ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active", "kinetic_energy",
            "newton_iterations", "status", "u")
 
 

@@ -7,22 +7,30 @@ import numpy as np
 from ..integrate import STEP_STATUS
 
 
-def impact_events(traj, threshold: float = 0.0) -> list[dict]:
-    """Steps where a constraint receives an impulse after a step without one.
+#: Approach speed (m/s or rad/s, in gap units per second) above which a contact is an impact.
+IMPACT_SPEED = 1e-6
 
-    Returns a list of ``{"step", "t", "constraint" (0-based), "impulse",
-    "normal_velocity_before"}``; an impact is the first step of a run of
-    positive impulses on a constraint (persistent contact counts once).
+
+def impact_events(traj, speed: float = IMPACT_SPEED) -> list[dict]:
+    """The impacts of a run: steps where a constraint receives a positive impulse while
+    its gap velocity before the step was approaching (U_{k-1} < -speed).
+
+    Persistent contact (U = 0 to round-off) and the contact force that builds up
+    while a penetrated point moves out are not impacts. Returns a list of
+    ``{"step", "t", "constraint" (0-based), "impulse", "approach_velocity"}``
+    sorted by step.
     """
     imp = np.asarray(traj.impulses)
-    events = []
     if imp.size == 0:
-        return events
-    pos = imp > threshold
-    start = pos & ~np.vstack([np.zeros((1, imp.shape[1]), bool), pos[:-1]])
-    for k, i in zip(*np.nonzero(start), strict=True):
+        return []
+    u = np.asarray(traj.normal_velocity)
+    hit = np.zeros_like(imp, dtype=bool)
+    hit[1:] = (imp[1:] > 0) & (u[:-1] < -speed)
+    events = []
+    for k, i in zip(*np.nonzero(hit), strict=True):
         events.append({"step": int(k) * traj.save_every, "t": float(traj.t[k]),
-                       "constraint": int(i), "impulse": float(imp[k, i])})
+                       "constraint": int(i), "impulse": float(imp[k, i]),
+                       "approach_velocity": float(u[k - 1, i])})
     events.sort(key=lambda e: (e["step"], e["constraint"]))
     return events
 

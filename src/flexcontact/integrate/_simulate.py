@@ -55,6 +55,7 @@ def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
         u=u[0], rec=jax.tree_util.tree_map(first, rec), impulse=jnp.sum(imp, axis=0),
         active=jnp.any(act, axis=0), iterations=jnp.max(it), status=jnp.max(st),
         q=carry_end.q, v=carry_end.v, gap=carry_end.contact.gap,
+        normal_velocity=system.gap_jacobian(carry_end.q) @ carry_end.v,
         ke=system.model.kinetic_energy(carry_end.q, carry_end.v),
     )
     return carry_end, saved
@@ -191,6 +192,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         v=np.concatenate([v0n[None], saved["v"]]),
         impulses=np.concatenate([np.zeros((1, m)), saved["impulse"]]),
         gaps=np.concatenate([np.asarray(system.gap(q0))[None], saved["gap"]]),
+        normal_velocity=np.concatenate(
+            [np.asarray(system.gap_jacobian(q0) @ v0)[None], saved["normal_velocity"]]),
         active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
         kinetic_energy=np.concatenate(
             [[float(system.model.kinetic_energy(q0, v0))], saved["ke"]]),

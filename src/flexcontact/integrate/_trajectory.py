@@ -19,6 +19,7 @@ class Trajectory(eqx.Module):
         impulses: contact percussions P accumulated over the step(s) ending at t_k,
             N s, ``(N+1, m)`` (zero at k = 0).
         gaps: F(X(q_k)), ``(N+1, m)``.
+        normal_velocity: U_k = dF/dq(q_k) v_k, the gap velocities, ``(N+1, m)``.
         active: constraint in the index set of the step ending at t_k, ``(N+1, m)``.
         kinetic_energy: 1/2 v^T M(q) v, J, ``(N+1,)``.
         newton_iterations: Newton iterations of the step ending at t_k (max over a
@@ -35,6 +36,7 @@ class Trajectory(eqx.Module):
     v: Any
     impulses: Any
     gaps: Any
+    normal_velocity: Any
     active: Any
     kinetic_energy: Any
     newton_iterations: Any
@@ -83,7 +85,7 @@ class Trajectory(eqx.Module):
 
 def _map_arrays(traj: Trajectory, fn) -> Trajectory:
     fields = {}
-    for name in ("t", "q", "v", "impulses", "gaps", "active", "kinetic_energy",
+    for name in ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active", "kinetic_energy",
                  "newton_iterations", "status", "u"):
         fields[name] = fn(getattr(traj, name))
     fields["records"] = {k: fn(v) for k, v in traj.records.items()}
