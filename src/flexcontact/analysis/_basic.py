@@ -6,7 +6,6 @@ import numpy as np
 
 from ..integrate import STEP_STATUS
 
-
 #: Approach speed (m/s or rad/s, in gap units per second) above which a contact is an impact.
 IMPACT_SPEED = 1e-6
 

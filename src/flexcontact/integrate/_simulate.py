@@ -108,7 +108,8 @@ def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: i
         check_positive("t_final", t_final)
         n_steps = int(round(float(t_final) / float(stepper.h)))
         if n_steps < 1:
-            raise ConfigError(f"t_final = {t_final} is shorter than one step h = {float(stepper.h)}")
+            raise ConfigError(
+                f"t_final = {t_final} is shorter than one step h = {float(stepper.h)}")
     n_steps = check_int("n_steps", n_steps)
     if n_steps % save_every:
         raise ConfigError(f"n_steps = {n_steps} must be a multiple of save_every = {save_every}")

@@ -54,7 +54,8 @@ class PlanarArm(RigidModel):
             lengths_np = np.atleast_1d(as_array("lengths", lengths))
             n = lengths_np.shape[0]
             if lengths_np.ndim != 1 or n < 1:
-                raise ConfigError(f"lengths must be a non-empty vector; got shape {lengths_np.shape}")
+                raise ConfigError(
+                    f"lengths must be a non-empty vector; got shape {lengths_np.shape}")
             masses_np = as_array("masses", masses, (n,))
             com_np = lengths_np / 2 if com is None else as_array("com", com, (n,))
             inert_np = np.zeros(n) if inertias is None else as_array("inertias", inertias, (n,))
@@ -118,7 +119,8 @@ class PlanarArm(RigidModel):
         Only defined for n = 2; raises ``ConfigError`` when the point is out of reach.
         """
         if self.ndof != 2:
-            raise ConfigError(f"inverse_kinematics is defined for 2-link arms; this arm has {self.ndof}")
+            raise ConfigError(
+                f"inverse_kinematics is defined for 2-link arms; this arm has {self.ndof}")
         l1, l2 = self.lengths
         x, y = point[0], point[1]
         c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)

@@ -11,7 +11,6 @@ The off-diagonal link/motor inertia coupling is neglected, as in (1).
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
