@@ -241,6 +241,11 @@ def stack_trees(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
+def _batch_member(systems):
+    """The first member of a batch built by ``stack_trees`` (array leaves indexed [0])."""
+    return jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, systems)
+
+
 def _batched_run(system, stepper, controller, t0, q0, v0, n_steps, save_every):
     carry = _initial_carry(system, stepper, controller, t0, q0, v0)
     carry, saved = _run_chunk(system, stepper, controller, t0, carry, n_steps // save_every,
@@ -279,8 +284,11 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     n_steps = resolve_steps(stepper, None, n_steps, save_every)
     q0 = jnp.asarray(q0, jnp.float64)
     v0 = jnp.asarray(v0, jnp.float64)
-    if q0.ndim != 2 or q0.shape != v0.shape or q0.shape[1] != systems.ndof:
-        raise ConfigError(f"q0 and v0 must have shape (B, {systems.ndof}); "
+    # ``systems.ndof`` may read the shape of a batched leaf (e.g. the link lengths of
+    # a stacked arm), so ask one member of the batch.
+    ndof = _batch_member(systems).ndof
+    if q0.ndim != 2 or q0.shape != v0.shape or q0.shape[1] != ndof:
+        raise ConfigError(f"q0 and v0 must have shape (B, {ndof}); "
                           f"got {q0.shape} and {v0.shape}")
     controllers = ZeroInput() if controllers is None else controllers
     fn = _BATCHED[bool(batched_controller)]
