@@ -124,7 +124,8 @@ class PlanarArm(RigidModel):
         l1, l2 = self.lengths
         x, y = point[0], point[1]
         c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
-        q2 = elbow * jnp.arccos(jnp.clip(c2, -1.0, 1.0))
+        # arccos written with atan2 (same value; Taylor-mode AD knows atan2 and sqrt).
+        q2 = elbow * jnp.arctan2(jnp.sqrt(jnp.maximum(1.0 - c2**2, 0.0)), c2)
         q1 = jnp.arctan2(y, x) - jnp.arctan2(l2 * jnp.sin(q2), l1 + l2 * jnp.cos(q2))
         return jnp.stack([q1, q2])
 

@@ -95,6 +95,17 @@ class RigidModel(MechanicalModel):
         dkin = jax.grad(lambda x: 0.5 * v @ self.mass_matrix(x) @ v)(q)
         return mdot @ v - dkin
 
+    def coriolis_product(self, q: jax.Array, v: jax.Array, w: jax.Array) -> jax.Array:
+        """C(q, v) w = 1/2 [(dM/dq . v) w + (dM/dq . w) v - d(w^T M v)/dq], without Gamma.
+
+        Equal to ``coriolis_matrix(q, v) @ w`` ((9) contracted with w), at the cost of two
+        forward and one reverse derivative of M instead of a full Jacobian.
+        """
+        _, mv = jax.jvp(self.mass_matrix, (q,), (v,))
+        _, mw = jax.jvp(self.mass_matrix, (q,), (w,))
+        dq = jax.grad(lambda x: w @ self.mass_matrix(x) @ v)(q)
+        return 0.5 * (mv @ w + mw @ v - dq)
+
     def gravity_force(self, q: jax.Array) -> jax.Array:
         """G(q) = dV/dq, shape ``(n,)``."""
         return jax.grad(self.potential_energy)(q)

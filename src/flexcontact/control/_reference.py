@@ -1,0 +1,131 @@
+"""Desired signals: the unconstrained path q_nc and the polynomials of Sections 4.3 and 6."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax.experimental import jet
+
+from .._checks import check_positive
+
+
+class Circle(eqx.Module):
+    """p(t) = centre + radius (cos(2 pi t / period + phase), sin(2 pi t / period + phase)).
+
+    The report's 8.1 path: centre (0.7, 0), radius 0.5, phase pi/2, period 10 s.
+    """
+
+    centre: jax.Array
+    radius: jax.Array
+    period: jax.Array
+    phase: jax.Array
+
+    def __init__(self, centre=(0.7, 0.0), radius=0.5, period=10.0, phase=jnp.pi / 2):
+        check_positive("radius", radius)
+        check_positive("period", period)
+        self.centre = jnp.asarray(centre, dtype=jnp.float64)
+        self.radius = jnp.asarray(radius, dtype=jnp.float64)
+        self.period = jnp.asarray(period, dtype=jnp.float64)
+        self.phase = jnp.asarray(phase, dtype=jnp.float64)
+
+    def __call__(self, t):
+        a = 2 * jnp.pi * t / self.period + self.phase
+        return self.centre + self.radius * jnp.stack([jnp.cos(a), jnp.sin(a)])
+
+
+def time_derivatives(fn, t, order: int = 2):
+    """(f(t), f'(t), ..., f^(order)(t)) by Taylor-mode AD (``jax.experimental.jet``).
+
+    One Taylor pass propagates all orders at once; nested ``jvp`` would re-trace the
+    function for every order and double its size at every level.
+    """
+    t = jnp.asarray(t, dtype=jnp.float64)
+    if order == 0:
+        return (fn(t),)
+    series = [jnp.ones_like(t)] + [jnp.zeros_like(t)] * (order - 1)
+    y0, ys = jet.jet(fn, (t,), (series,))
+    return (y0, *ys)
+
+
+def curve_derivatives(fn, primals, first, second):
+    """(f, df/dt, d2f/dt2) of f(p(t)) for a curve with p, p', p'' given, by one Taylor pass."""
+    series = [[a, b] for a, b in zip(first, second, strict=True)]
+    y0, (y1, y2) = jet.jet(fn, tuple(primals), series)
+    return y0, y1, y2
+
+
+def impacting_cubic(t, tau0, tau1, start, target):
+    """Equation (22)-(23): from ``start`` (zero slope) at tau0 to ``target`` at tau1, then flat.
+
+    ``target`` is -nu V^(1/3)(tau0); a3 = 2 (start - target), a2 = -3 (start - target).
+    """
+    s = jnp.clip((t - tau0) / (tau1 - tau0), 0.0, 1.0)
+    amp = start - target
+    return 2 * amp * s**3 - 3 * amp * s**2 + start
+
+
+def smoothstep5(s):
+    """0 -> 1 with zero first and second derivatives at both ends."""
+    s = jnp.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
+    """The quintic matching position, velocity and acceleration at t0 and t1."""
+    dt = t1 - t0
+    s = jnp.clip((t - t0) / dt, 0.0, 1.0)
+    v0s, a0s, v1s, a1s = v0 * dt, a0 * dt**2, v1 * dt, a1 * dt**2
+    c0, c1, c2 = p0, v0s, a0s / 2
+    d = p1 - (c0 + c1 + c2)
+    e = v1s - (c1 + 2 * c2)
+    f = a1s - 2 * c2
+    c3 = 10 * d - 4 * e + f / 2
+    c4 = -15 * d + 7 * e - f
+    c5 = 6 * d - 3 * e + f / 2
+    return c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+
+
+# ----- segments: q_i(t) = P_i(s) + W_i(s) q_nc,i(t), s = clip((t - t0) / T, 0, 1) --------------
+# Every desired signal of the switching scheme (free path, cubic (22), frozen components,
+# blends into the projected path, detachment and take-off polynomials) has this form, with
+# quintic polynomials P, W in s. A phase change only rewrites the coefficients, so the
+# function that AD differentiates (up to the 4th time derivative) has no branches.
+
+SMOOTHSTEP = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
+
+
+def poly_eval(coeffs, s):
+    """Evaluate polynomials with coefficients ``coeffs[..., 0:6]`` (ascending powers) at s."""
+    out = coeffs[..., 5]
+    for k in range(4, -1, -1):
+        out = out * s + coeffs[..., k]
+    return out
+
+
+def constant_coeffs(p):
+    p = jnp.asarray(p)
+    return jnp.concatenate([p[..., None], jnp.zeros(p.shape + (5,))], axis=-1)
+
+
+def cubic22_coeffs(start, target):
+    """Coefficients of (22)-(23) in s = t': a0 + a2 s^2 + a3 s^3."""
+    amp = start - target
+    z = jnp.zeros_like(start)
+    return jnp.stack([start, z, -3.0 * amp, 2.0 * amp, z, z], axis=-1)
+
+
+def quintic_coeffs(dt, p0, v0, a0, p1, v1, a1):
+    """Coefficients in s = (t - t0)/dt of the quintic matching (p, v, a) at both ends."""
+    v0s, a0s, v1s, a1s = v0 * dt, a0 * dt**2, v1 * dt, a1 * dt**2
+    c0, c1, c2 = p0, v0s, a0s / 2
+    d = p1 - (c0 + c1 + c2)
+    e = v1s - (c1 + 2 * c2)
+    f = a1s - 2 * c2
+    return jnp.stack([c0, c1, c2, 10 * d - 4 * e + f / 2, -15 * d + 7 * e - f,
+                      6 * d - 3 * e + f / 2], axis=-1)
+
+
+def segment_value(t, t0, duration, p_coeffs, w_coeffs, path_value):
+    s = jnp.clip((t - t0) / duration, 0.0, 1.0)
+    return poly_eval(p_coeffs, s) + poly_eval(w_coeffs, s) * path_value
