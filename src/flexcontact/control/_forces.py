@@ -84,3 +84,18 @@ def detachment_contact_force(mass, w, fdot, force_term, kf, detach, keep, c1, c2
     lam_h = masked_solve(schur, rhs_h, detach) - jnp.where(detach, c1 * (t - t_d), 0.0)
     lam_keep = c2 + jnp.linalg.solve(a3, jnp.where(keep, b - a @ lam_h, 0.0))
     return jnp.where(detach, lam_h, jnp.where(keep, lam_keep, 0.0))
+
+
+def state_contact_force(mass, w, fdot, force, mask):
+    """Contact force that keeps the touching constraints ``mask`` from accelerating inwards:
+    0 <= W^T M^-1 (force + W lambda) + fdot  _|_  lambda >= 0 on ``mask`` (an LCP)."""
+    from ..lcp import solve
+
+    minv_w = jnp.linalg.solve(mass, w)
+    delassus = w.T @ minv_w
+    vec = w.T @ jnp.linalg.solve(mass, force) + fdot
+    m = delassus.shape[0]
+    both = mask[:, None] & mask[None, :]
+    sol = solve(jnp.where(both, delassus, jnp.eye(m)), jnp.where(mask, vec, 1.0),
+                method="enumeration")
+    return jnp.where(mask, jnp.nan_to_num(sol.z), 0.0)

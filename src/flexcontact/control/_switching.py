@@ -30,14 +30,19 @@ import jax.numpy as jnp
 from .._checks import ConfigError, check_int, check_positive
 from ..integrate import Controller
 from ._coordinates import TaskCoordinates
-from ._forces import closed_loop_force_term, constraint_terms, desired_contact_force
+from ._forces import (
+    closed_loop_force_term,
+    constraint_terms,
+    desired_contact_force,
+    state_contact_force,
+)
 from ._reference import (
     SMOOTHSTEP,
     Circle,
     constant_coeffs,
     cubic22_coeffs,
-    quintic_coeffs,
     curve_derivatives,
+    quintic_coeffs,
     segment_value,
     time_derivatives,
 )
@@ -95,7 +100,7 @@ class Gains(eqx.Module):
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, takeoff_time=0.5, detach_acceleration=0.2,
-                 takeoff_acceleration=0.2, max_depth=0.25, persist_steps=3):
+                 takeoff_acceleration=0.2, max_depth=0.1, persist_steps=3):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
                           ("blend_time", blend_time), ("takeoff_time", takeoff_time),
@@ -278,22 +283,28 @@ class SwitchingController(Controller):
         s1 = e1 + g.gamma2 * e
         mass = rigid.mass_matrix(x)
 
-        # Desired contact force (27)/(30) on the constrained set of the phase.
+        # Desired contact force (27)/(30) on the constrained set of the phase. On the wall
+        # phase (t > t_d) the first surface is released: only the second one is in the set.
+        touching = contact.active | (contact.gap <= 0.0)
         none = jnp.zeros_like(self._system_mask(0))
-        second = self._system_mask(1) if self.second is not None else self._system_mask(0)
-        force_mask = jnp.where(phase == PHASE.WALL, second,
-                               jnp.where(constrained, self._system_mask(0), none))
-        nu_level = jnp.where(
-            phase == PHASE.WALL,
-            g.contact_force * jnp.clip((cs.t_end - t) / (cs.t_end - cs.t_d), 0.0, 1.0),
-            g.contact_force)
+        first_set = self._system_mask(0)
+        wall_set = self._system_mask(1) if self.second is not None else first_set
+        # Force control acts on constraints that touch: a unilateral contact that has opened
+        # is brought back by the position loop (its desired coordinate is on the surface).
+        force_mask = jnp.where(phase == PHASE.WALL, wall_set,
+                               jnp.where(constrained, first_set, none)) & touching
+        wall_nu = 1.0
+        ramp = jnp.clip((cs.t_end - t) / (cs.t_end - cs.t_d), 0.0, 1.0)
+        nu_level = g.contact_force * jnp.where(phase == PHASE.WALL, ramp * wall_nu, 1.0)
         # The algebraic loop of (27) (theta~ depends on lambda_d through theta_d) is broken
         # by evaluating F with theta~ = 0: the force the contact would carry with the motors
         # on their desired angles (docs/theory.md).
         f_term = closed_loop_force_term(mass, xd2 - g.gamma2 * e1, rigid.coriolis_matrix(x, xdot),
                                         s1, jnp.zeros(n), e, kmat, g.gamma1)
-        lam_d = desired_contact_force(mass, w, fdot, f_term, nu_level, g.kf, force_mask)
-        lam_fb = jnp.where(force_mask, force_meas, 0.0)
+        # A unilateral contact can only push: lambda_d >= 0.
+        lam_d = jnp.maximum(
+            desired_contact_force(mass, w, fdot, f_term, nu_level, g.kf, force_mask), 0.0)
+        lam_fb = jnp.where(force_mask & (nu_level > 0), force_meas, 0.0)
         u_force = jnp.where(constrained, -w @ lam_d + g.kf * (w @ (lam_fb - lam_d)), 0.0)
 
         primals = (x, xdot, ref[0], ref[1], ref[2], star[0], star[1])
@@ -303,8 +314,11 @@ class SwitchingController(Controller):
             rec = dict(theta_d=jnp.full(n, jnp.nan), lambda_d=lam_d)
             return ur, v_val, rec
 
-        in_contact = contact.active | (contact.gap <= 0.0)
-        lam_acc = jnp.where(in_contact, force_meas, 0.0)
+        # The link acceleration from the state: the contact force of the touching
+        # constraints is the solution of the acceleration-level LCP at this state (the
+        # measured impulse / h is an impact spike, not an acceleration).
+        free_acc_force = kmat @ (th - x) + rigid.free_force(x, xdot)
+        lam_acc = state_contact_force(mass, w, fdot, free_acc_force, touching)
 
         def link_acc(xx, xxd, tth):
             return jnp.linalg.solve(

@@ -12,12 +12,21 @@ normal velocities and the index set I_k = {i : F_i(q_k) + h/2 U_k,i <= 0}
 second order for theta = 1/2 in free motion.
 
 The nonlinear equations in v_{k+1} are solved by Newton's method; its matrix
-W = dR/dv (the residual R includes q_{k+1}(v_{k+1})) comes from ``jax.jacfwd``.
+W = dR/dv (the residual R includes q_{k+1}(v_{k+1})) comes from forward-mode AD.
 At every Newton iterate the contact problem is the LCP
 
     w = (H W^-1 H^T) P + (H v_free + e U_k),  0 <= w _|_ P >= 0
 
 on the index set (inactive rows are decoupled and give P_i = 0).
+
+Cost (see docs/performance.md): for a few degrees of freedom the step is a few
+hundred tiny array operations, so what matters is that XLA can compile the whole
+time loop into one function. For n <= ``UNROLL_MAX_ORDER`` the stepper therefore
+(i) takes W column by column from one ``jax.linearize`` (which also returns R),
+instead of a vmapped ``jacfwd`` and a separate evaluation of R, and (ii) solves
+with W by unrolled Gaussian elimination with partial pivoting instead of LAPACK
+calls; the LCP solvers do the same for small m. Results agree with the plain
+formulation up to round-off.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ import jax.numpy as jnp
 
 from .. import lcp as _lcp
 from .._checks import ConfigError, check_int, check_interval, check_positive
+from ..lcp._principal import UNROLL_MAX_ORDER, unrolled_solve
 
 
 class STEP_STATUS(enum.IntEnum):
@@ -111,14 +121,35 @@ def moreau_jean_step(system, stepper: MoreauJean, q0, v0, u) -> StepResult:
         f1 = model.free_force(q1, v1) + fu
         return mass @ (v1 - v0) - h * (th * f1 + (1.0 - th) * f0)
 
-    def newton_update(v):
-        r, w = residual(v), jax.jacfwd(residual)(v)
+    n = v0.shape[0]
+    small = n <= UNROLL_MAX_ORDER
+
+    def newton_matrix(v):
+        """(R(v), W = dR/dv(v))."""
+        if not small:
+            return residual(v), jax.jacfwd(residual)(v)
+        # One linearization shares the primal work; separate tangent evaluations
+        # (rather than vmapped ones) compile to fusable code without batched dots.
+        r, tangent = jax.linearize(residual, v)
+        eye = jnp.eye(n, dtype=v.dtype)
+        return r, jnp.stack([tangent(eye[j]) for j in range(n)], axis=1)
+
+    def solve_w(w, r, jac_t):
+        """(W^-1 r, W^-1 jac_t) with one factorization."""
+        if small:
+            sol = unrolled_solve(w, jnp.concatenate([r[:, None], jac_t], axis=1))
+            return sol[:, 0], sol[:, 1:]
         lu = jax.scipy.linalg.lu_factor(w)
-        v_free = v - jax.scipy.linalg.lu_solve(lu, r)
+        return (jax.scipy.linalg.lu_solve(lu, r),
+                jax.scipy.linalg.lu_solve(lu, jac_t) if jac_t.shape[1] else jac_t)
+
+    def newton_update(v):
+        r, w = newton_matrix(v)
+        jac = system.gap_jacobian(positions(v)) if m else jnp.zeros((0, n))
+        w_inv_r, w_inv_ht = solve_w(w, r, jac.T)
+        v_free = v - w_inv_r
         if not m:
             return v_free, jnp.zeros((0,)), jnp.asarray(0, jnp.int32)
-        jac = system.gap_jacobian(positions(v))
-        w_inv_ht = jax.scipy.linalg.lu_solve(lu, jac.T)
         delassus = jac @ w_inv_ht
         rhs = jac @ v_free + e * u_normal0
         both = active[:, None] & active[None, :]

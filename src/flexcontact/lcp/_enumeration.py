@@ -11,7 +11,7 @@ import numpy as np
 from jax import Array
 
 from .. import _x64  # noqa: F401
-from ._principal import principal_solve
+from ._principal import principal_solve, principal_solves_unrolled
 from ._solution import (
     STATUS,
     LCPSolution,
@@ -26,6 +26,10 @@ from ._solution import (
 
 #: Largest m accepted by :func:`enumeration` (2**12 = 4096 linear solves of size 12).
 MAX_ENUMERATION_SIZE = 12
+
+#: Up to this m the 2**m principal solves are unrolled into scalar code (no LAPACK
+#: calls; about 30 times cheaper for m = 2), above it they are a vmapped ``solve``.
+UNROLL_MAX_SIZE = 4
 
 
 @functools.cache
@@ -54,7 +58,10 @@ def _enumerate(M: Array, q: Array, tol: Array, cap: Array) -> LCPSolution:
     supports = jnp.asarray(_supports(q.shape[0]))
 
     M_safe, q_safe, finite = sanitize(M, q)
-    Z = jax.vmap(principal_solve, in_axes=(None, None, 0))(M_safe, q_safe, supports)
+    if q.shape[0] <= UNROLL_MAX_SIZE:
+        Z = principal_solves_unrolled(M_safe, q_safe, _supports(q.shape[0]))
+    else:
+        Z = jax.vmap(principal_solve, in_axes=(None, None, 0))(M_safe, q_safe, supports)
     W = Z @ M_safe.T + q_safe
     res = jax.vmap(natural_residual)(Z, W)
     # NaN residuals (singular M[S, S]) compare False, so they are never feasible.
