@@ -16,6 +16,11 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+@app.callback()
+def _main() -> None:
+    """flexcontact: simulation and passivity-based switching control with impacts."""
+
+
 def _fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {message}")
     raise typer.Exit(code=2)

@@ -1,5 +1,7 @@
 """Metrics computed from a Trajectory."""
 
-from ._basic import basic_summary, impact_events
+from ._basic import IMPACT_SPEED, basic_summary, impact_events
+from ._transitions import closed_loop_summary, end_effector_path, rounds, transitions
 
-__all__ = ["basic_summary", "impact_events"]
+__all__ = ["IMPACT_SPEED", "basic_summary", "closed_loop_summary", "end_effector_path",
+           "impact_events", "rounds", "transitions"]

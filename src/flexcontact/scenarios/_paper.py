@@ -48,3 +48,35 @@ def check_reachable(ctrl: SwitchingController, period: float, samples: int = 400
 @register("paper-8.1")
 def paper_8_1(p: dict) -> Scenario:
     return build_paper_two_constraint("paper-8.1", p)
+
+
+def run_closed_loop(sc: Scenario, out, progress: bool = True) -> dict:
+    """Simulate a closed-loop scenario, write trajectory.h5, summary.json and the figures."""
+    import time
+    from pathlib import Path
+
+    from .. import io
+    from ..analysis import closed_loop_summary, end_effector_path
+    from ..integrate import simulate
+    from ..report import figure_2, figure_3, figure_4, save_figure
+
+    out = Path(out)
+    t_start = time.perf_counter()
+    traj = simulate(sc, progress=progress)
+    wall = time.perf_counter() - t_start
+    ctrl = sc.controller
+    period = sc.extras["period"]
+    arm = sc.system.model.rigid
+    summary = closed_loop_summary(traj, arm, ctrl.first, ctrl.second, period)
+    summary["wall_time_s"] = wall
+    out.mkdir(parents=True, exist_ok=True)
+    traj.save(out / "trajectory.h5")
+    io.write_json(out / "summary.json", summary)
+    tip = end_effector_path(traj, arm)
+    save_figure(figure_2(traj, tip, period, sc.params.get("wall_x", 0.7)), out / "figure2.png")
+    save_figure(figure_3(traj, summary["transitions"]), out / "figure3.png")
+    save_figure(figure_4(traj, period), out / "figure4.png")
+    return summary
+
+
+paper_8_1.runner = run_closed_loop

@@ -1,0 +1,98 @@
+"""Metrics of a closed-loop run: transitions I_k, V(tau_0^k), jumps of V, rounds."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._basic import basic_summary, impact_events
+
+# Phase codes of flexcontact.control.PHASE (kept numeric here so that a saved
+# trajectory can be analysed without building a controller).
+_PRE = {1: "T1", 4: "T2"}
+_POST = {2: "T1", 5: "T2"}
+
+
+def end_effector_path(traj, arm) -> np.ndarray:
+    """Tip positions (x, y) of the arm along the run, ``(N+1, 2)``."""
+    import jax
+    import jax.numpy as jnp
+
+    n = arm.ndof
+    fk = jax.jit(jax.vmap(arm.end_effector))
+    return np.asarray(fk(jnp.asarray(np.asarray(traj.q)[:, :n])))
+
+
+def transitions(traj, first: int = 0, second: int | None = 1, period: float = 10.0) -> list[dict]:
+    """One entry per transition phase I_k = [tau_0, t_f], in order (see ``closed_loop_summary``)."""
+    rec = traj.records
+    phase = np.asarray(rec["phase"])
+    t = np.asarray(traj.t)
+    v = np.asarray(rec["V"])
+    events = impact_events(traj)
+    out = []
+    starts = np.nonzero(np.isin(phase, list(_PRE)) & ~np.isin(np.r_[-1, phase[:-1]],
+                                                               list(_PRE)))[0]
+    for k0 in starts:
+        kind = _PRE[int(phase[k0])]
+        post_code = 2 if kind == "T1" else 5
+        after = np.nonzero(phase[k0:] == post_code)[0]
+        k_imp = k0 + int(after[0]) if after.size else None
+        k_end = None
+        if k_imp is not None:
+            left = np.nonzero(phase[k_imp:] != post_code)[0]
+            k_end = k_imp + int(left[0]) if left.size else None
+        t_end_idx = k_end if k_end is not None else len(t) - 1
+        seg = slice(k0, t_end_idx + 1)
+        jumps = np.diff(v[seg])
+        pos = jumps[jumps > 0]
+        first_jump = None
+        if k_imp is not None:
+            first_jump = float(max(0.0, v[k_imp] - v[k_imp - 1]))
+        constraint = first if kind == "T1" else second
+        t0 = float(t[k0])
+        n_imp = sum(1 for ev in events if t0 <= ev["t"] <= float(t[t_end_idx]))
+        out.append({
+            "round": int(np.floor(t0 / period)) + 1,
+            "index": int(rec["transitions"][k0]),
+            "constraints": [int(constraint) + 1],
+            "tau0": t0,
+            "V_tau0": float(rec["v_tau0"][k0]),
+            "first_impact": None if k_imp is None else float(t[k_imp]),
+            "end": None if k_end is None else float(t[k_end]),
+            "duration": None if k_end is None else float(t[k_end] - t0),
+            "stabilization": None if (k_end is None or k_imp is None)
+            else float(t[k_end] - t[k_imp]),
+            "impacts": int(n_imp),
+            "H": float(pos.max()) if pos.size else 0.0,
+            "first_jump": first_jump,
+            "completed": k_end is not None,
+        })
+    return out
+
+
+def rounds(traj, tip: np.ndarray, period: float) -> list[dict]:
+    """Per round: max |u| per motor and the rms end-effector tracking error (vs p_d)."""
+    t = np.asarray(traj.t)
+    u = np.asarray(traj.u)
+    p_d = np.asarray(traj.records["p_d"])
+    n_rounds = int(np.ceil((t[-1] - 1e-9) / period))
+    out = []
+    for r in range(n_rounds):
+        sel = (t >= r * period) & (t < (r + 1) * period)
+        err = np.linalg.norm(tip[sel] - p_d[sel], axis=1)
+        out.append({"round": r + 1, "max_abs_u": np.max(np.abs(u[sel]), axis=0).tolist(),
+                    "rms_tracking_error": float(np.sqrt(np.mean(err**2))),
+                    "max_tracking_error": float(np.max(err))})
+    return out
+
+
+def closed_loop_summary(traj, arm, first=0, second=1, period=10.0) -> dict:
+    """``summary.json`` of a closed-loop run: basic metrics, transitions and rounds."""
+    summary = basic_summary(traj)
+    tip = end_effector_path(traj, arm)
+    summary["transitions"] = transitions(traj, first, second, period)
+    summary["rounds"] = rounds(traj, tip, period)
+    summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if
+                         tr["constraints"] == [first + 1]]
+    summary.pop("impacts")
+    return summary
