@@ -311,7 +311,9 @@ class SwitchingController(Controller):
         ur = phi(*primals) + u_force
         if not self.flexible:
             v_val = 0.5 * s1 @ mass @ s1 + g.gamma1 * g.gamma2 * e @ e
-            rec = dict(theta_d=jnp.full(n, jnp.nan), lambda_d=lam_d)
+            nan = jnp.full(n, jnp.nan)
+            rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
+                       x_tilde=e, x_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
             return ur, v_val, rec
 
         # The link acceleration from the state: the contact force of the touching
@@ -342,7 +344,8 @@ class SwitchingController(Controller):
         d = e - tt_
         v_val = (0.5 * s1 @ mass @ s1 + 0.5 * s2 @ jmat @ s2
                  + g.gamma1 * g.gamma2 * (e @ e + tt_ @ tt_) + 0.5 * d @ kmat @ d)
-        rec = dict(theta_d=th_d, lambda_d=lam_d)
+        rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d,
+                   x_tilde=e, x_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
         return u, v_val, rec
 
     def lyapunov_value(self, t, q, v, cs, contact):
@@ -468,5 +471,5 @@ class SwitchingController(Controller):
         record = dict(phase=cs.phase, V=v_val, q_d=q_d, q_star=q_star,
                       p_d=self.coords.to_point(q_d), p_star=self.coords.to_point(q_star),
                       transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
-                      lambda_d=rec["lambda_d"], theta_d=rec["theta_d"])
+                      **rec)
         return u, cs, record
