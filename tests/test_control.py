@@ -69,8 +69,8 @@ def test_free_motion_lyapunov_decays_at_least_at_theorem_rate(free_run):
     lam_max = max(np.linalg.eigvalsh(np.asarray(rigid.mass_matrix(jnp.asarray(q[:2]))))[-1]
                   for q in traj.q[::50])
     lam_max = max(lam_max, float(np.max(np.asarray(sc.system.model.motor_inertia))))
-    gamma_inv = max(lam_max * (1 + 2 * g2) / (2 * g1), (lam_max * (g2 + 2) + 2 * g1) / (2 * g1 * g2),
-                    1 / (2 * g2))
+    gamma_inv = max(lam_max * (1 + 2 * g2) / (2 * g1),
+                    (lam_max * (g2 + 2) + 2 * g1) / (2 * g1 * g2), 1 / (2 * g2))
     v = traj.records["V"]
     bound = v[0] * np.exp(-traj.t / gamma_inv)
     assert np.all(v <= bound * (1 + 1e-3) + 1e-12)
