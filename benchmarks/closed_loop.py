@@ -10,7 +10,6 @@ difference is the controller's share, and counts the operations of one controlle
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics

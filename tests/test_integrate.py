@@ -1,5 +1,6 @@
 """Moreau–Jean time-stepper against closed forms, SciPy and conservation laws."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -124,11 +125,12 @@ def test_flexible_arm_free_motion_against_solve_ivp():
     v0 = np.array([0.2, -0.1, 0.0, 0.3])
     t_end = 0.2
 
+    @jax.jit
+    def accel(q, v):
+        return jnp.linalg.solve(model.mass_matrix(q), model.free_force(q, v))
+
     def rhs(_t, y):
-        q, v = y[:4], y[4:]
-        a = np.linalg.solve(np.asarray(model.mass_matrix(jnp.asarray(q))),
-                            np.asarray(model.free_force(jnp.asarray(q), jnp.asarray(v))))
-        return np.concatenate([v, a])
+        return np.concatenate([y[4:], np.asarray(accel(y[:4], y[4:]))])
 
     ref = solve_ivp(rhs, (0, t_end), np.concatenate([q0, v0]), method="DOP853", rtol=1e-12,
                     atol=1e-12).y[:, -1]
