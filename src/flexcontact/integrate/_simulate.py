@@ -12,7 +12,7 @@ import numpy as np
 
 from .._checks import ConfigError, as_array, check_int, check_positive, check_spd
 from ._controller import ContactInfo, Controller, ZeroInput
-from ._stepper import MoreauJean, moreau_jean_step
+from ._stepper import MoreauJean, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
 
 #: Tolerance on the initial gaps: an initial state may touch a constraint, not cross it.
@@ -43,7 +43,8 @@ def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
         t = t0 + c.k * h
         u, cstate, rec = controller(t, c.q, c.v, c.cstate, c.contact)
         res = moreau_jean_step(system, stepper, c.q, c.v, u)
-        contact = ContactInfo(res.impulse, res.impulse / h, res.active, system.gap(res.q))
+        contact = ContactInfo(res.impulse, res.impulse / h, res.active,
+                              scalarized_call(system.gap, res.q))
         new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
         out = (u, rec, res.impulse, res.active, res.newton_iterations, res.status)
         return new, out
@@ -55,17 +56,27 @@ def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
         u=u[0], rec=jax.tree_util.tree_map(first, rec), impulse=jnp.sum(imp, axis=0),
         active=jnp.any(act, axis=0), iterations=jnp.max(it), status=jnp.max(st),
         q=carry_end.q, v=carry_end.v, gap=carry_end.contact.gap,
-        normal_velocity=system.gap_jacobian(carry_end.q) @ carry_end.v,
-        ke=system.model.kinetic_energy(carry_end.q, carry_end.v),
     )
     return carry_end, saved
+
+
+def _state_records(system, q, v):
+    """Normal velocities and kinetic energy at saved states (vmapped over points)."""
+    def one(qk, vk):
+        return system.gap_jacobian(qk) @ vk, system.model.kinetic_energy(qk, vk)
+
+    return jax.vmap(lambda qk, vk: scalarized_call(one, qk, vk))(q, v)
 
 
 def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every: int):
     def body(c, _):
         return _window(system, stepper, controller, t0, c, save_every)
 
-    return jax.lax.scan(body, carry, None, length=n_saved)
+    carry, saved = jax.lax.scan(body, carry, None, length=n_saved)
+    # Computed after the loop, for all saved points at once: inside the loop they
+    # cost about as much as the step itself.
+    saved["normal_velocity"], saved["ke"] = _state_records(system, saved["q"], saved["v"])
+    return carry, saved
 
 
 def _final_record(system, stepper, controller, t0, carry: _Carry):
@@ -79,8 +90,24 @@ _init_jit = eqx.filter_jit(_initial_carry)
 _final_jit = eqx.filter_jit(_final_record)
 
 
+def _initial_quantities(system, q0, v0):
+    return dict(mass=system.model.mass_matrix(q0), gap=system.gap(q0),
+                normal_velocity=system.gap_jacobian(q0) @ v0,
+                ke=system.model.kinetic_energy(q0, v0))
+
+
+# One compiled call instead of a few hundred dispatched operations per simulate().
+_initial_quantities_jit = eqx.filter_jit(_initial_quantities)
+
+
 def check_initial_state(system, q0, v0):
     """Shapes, finiteness, an SPD inertia and admissible gaps at the initial state."""
+    q0, v0, _ = _check_initial_state(system, q0, v0)
+    return q0, v0
+
+
+def _check_initial_state(system, q0, v0):
+    """``check_initial_state`` that also returns the quantities at (q0, v0) it computed."""
     n = system.ndof
     q0 = as_array("q0 (initial positions)", q0, (n,))
     v0 = as_array("v0 (initial velocities)", v0, (n,))
@@ -88,16 +115,18 @@ def check_initial_state(system, q0, v0):
         raise ConfigError(f"q0 (initial positions) must be finite; got {q0}")
     if not np.all(np.isfinite(v0)):
         raise ConfigError(f"v0 (initial velocities) must be finite; got {v0}")
-    check_spd("mass matrix M(q0) at the initial state", np.asarray(system.model.mass_matrix(q0)))
+    init = jax.tree_util.tree_map(
+        np.asarray, _initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0)))
+    check_spd("mass matrix M(q0) at the initial state", init["mass"])
     if system.n_constraints:
-        gaps = np.asarray(system.gap(jnp.asarray(q0)))
+        gaps = init["gap"]
         names = system.constraint_names()
         for i, g in enumerate(gaps):
             if not g >= -INITIAL_GAP_TOLERANCE:
                 raise ConfigError(
                     f"initial state violates constraint {i + 1} ({names[i]}): F = {g:.6g}; "
                     f"an initial state must satisfy F(X(0)) >= 0")
-    return jnp.asarray(q0), jnp.asarray(v0)
+    return jnp.asarray(q0), jnp.asarray(v0), init
 
 
 def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: int = 1) -> int:
@@ -152,7 +181,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     controller = ZeroInput() if controller is None else controller
     if q0 is None or v0 is None:
         raise ConfigError("give the initial state q0 and v0")
-    q0, v0 = check_initial_state(system, q0, v0)
+    q0, v0, init = _check_initial_state(system, q0, v0)
     n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
     n_saved = n_steps // save_every
     if progress is None:
@@ -192,12 +221,11 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         q=np.concatenate([q0n[None], saved["q"]]),
         v=np.concatenate([v0n[None], saved["v"]]),
         impulses=np.concatenate([np.zeros((1, m)), saved["impulse"]]),
-        gaps=np.concatenate([np.asarray(system.gap(q0))[None], saved["gap"]]),
-        normal_velocity=np.concatenate(
-            [np.asarray(system.gap_jacobian(q0) @ v0)[None], saved["normal_velocity"]]),
+        gaps=np.concatenate([init["gap"][None], saved["gap"]]),
+        normal_velocity=np.concatenate([init["normal_velocity"][None],
+                                        saved["normal_velocity"]]),
         active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
-        kinetic_energy=np.concatenate(
-            [[float(system.model.kinetic_energy(q0, v0))], saved["ke"]]),
+        kinetic_energy=np.concatenate([[float(init["ke"])], saved["ke"]]),
         newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
         status=np.concatenate([[0], saved["status"]]).astype(np.int32),
         u=np.concatenate([saved["u"], np.asarray(final_u)[None]]),

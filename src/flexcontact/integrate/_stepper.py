@@ -273,6 +273,13 @@ def _n_elements(jaxpr) -> int:
     return total + sum(_n_elements(j) for j in _sub_jaxprs(jaxpr))
 
 
+def scalarized_call(fn, *args):
+    """``fn(*args)`` (arrays in, a pytree of arrays out), as a scalar program while
+    tracing (plain call otherwise, or where the program is too large)."""
+    out = _scalarized(fn, *args) if _tracing(args) else None
+    return fn(*args) if out is None else out
+
+
 def _scalarized(fn, *args):
     """``fn(*args)`` evaluated as a scalar program, or None where that does not apply."""
     closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
