@@ -174,6 +174,14 @@ def test_paper_phases_in_order_every_round(two_rounds):
         sel = (t >= 10 * r + (0.5 if r else 0.0)) & (t < 10 * r + 10.5)  # after the take-off
         seq = [int(p) for i, p in enumerate(phase[sel]) if i == 0 or p != phase[sel][i - 1]]
         assert seq[: len(expected)] == [int(p) for p in expected], seq
+    b = traj.records["B"]
+    assert np.all(b[phase == PHASE.FLOOR] == [True, False])
+    assert np.all(b[phase == PHASE.T2_POST] == [True, True])
+    assert np.all(b[phase == PHASE.WALL] == [False, True])
+    assert not np.any(b[phase == PHASE.FREE])
+    # Switching instants are recorded: t_f follows the first impact of each transition.
+    assert np.all(traj.records["t_f"][phase == PHASE.FLOOR] >= traj.records["t_impact"][
+        phase == PHASE.FLOOR])
 
 
 def test_paper_penetration_and_numbers(two_rounds):

@@ -348,6 +348,19 @@ class SwitchingController(Controller):
                    x_tilde=e, x_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
         return u, v_val, rec
 
+    def task_set(self, phase):
+        """B_k of the phase as a mask over the system's constraints (the set the
+        controller treats as active: empty in free motion and before a first impact)."""
+        none = jnp.zeros_like(self._system_mask(0))
+        first = self._system_mask(0)
+        if self.second is None:
+            both = second = first
+        else:
+            second = self._system_mask(1)
+            both = first | second
+        table = jnp.stack([none, none, first, first, first, both, second, none])
+        return table[phase]
+
     def lyapunov_value(self, t, q, v, cs, contact):
         """V of (21) (link coordinates) at the current instant and phase."""
         return self._terms(t, q, v, cs, contact)[1]
@@ -468,7 +481,8 @@ class SwitchingController(Controller):
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
         q_d, q_star = self.desired(t, cs)
-        record = dict(phase=cs.phase, V=v_val, q_d=q_d, q_star=q_star,
+        record = dict(phase=cs.phase, B=self.task_set(cs.phase), V=v_val, q_d=q_d, q_star=q_star,
+                      t_impact=cs.t_impact, t_f=cs.t_f, t_d=cs.t_d,
                       p_d=self.coords.to_point(q_d), p_star=self.coords.to_point(q_star),
                       transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
                       **rec)
