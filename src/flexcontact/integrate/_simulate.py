@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import equinox as eqx
@@ -319,6 +322,73 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         raise ConfigError(f"q0 and v0 must have shape (B, {ndof}); "
                           f"got {q0.shape} and {v0.shape}")
     controllers = ZeroInput() if controllers is None else controllers
-    fn = _BATCHED[bool(batched_controller)]
-    return fn(systems, stepper, controllers, jnp.asarray(t0, jnp.float64), q0, v0, n_steps,
-              save_every)
+    batched_controller = bool(batched_controller)
+    fn = _BATCHED[batched_controller]
+    t0 = jnp.asarray(t0, jnp.float64)
+    n_batch = q0.shape[0]
+    n_parts = _n_parts(n_batch)
+    if n_parts == 1:
+        return fn(systems, stepper, controllers, t0, q0, v0, n_steps, save_every)
+
+    # The members are independent, so the batch is cut into equal parts (the last one
+    # padded with copies of the last member) that run concurrently, one per core: a
+    # vmapped step runs on one thread, and a part of a few hundred members also stays in
+    # cache. Every part has the same shape, so one compiled program serves them all.
+    size = -(-n_batch // n_parts)
+
+    def part(i):
+        index = np.minimum(np.arange(i * size, (i + 1) * size), n_batch - 1)
+        take = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+            lambda x: x[index] if eqx.is_array(x) else x, tree)
+        ctrl = take(controllers) if batched_controller else controllers
+        return take(systems), stepper, ctrl, t0, q0[index], v0[index], n_steps, save_every
+
+    def run(args):
+        return jax.block_until_ready(fn(*args))
+
+    parts = [part(i) for i in range(n_parts)]
+    key = _signature(batched_controller, parts[0])
+    with _COMPILED_LOCK:
+        first = [run(parts[0])] if key is None or key not in _COMPILED else []
+        if key is not None:
+            _COMPILED.add(key)
+    with ThreadPoolExecutor(max_workers=_n_workers()) as pool:
+        outs = first + list(pool.map(run, parts[len(first):]))
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n_batch], *outs)
+
+
+#: Smallest number of members per part worth a thread of its own.
+_MIN_PART = 64
+#: Largest part (beyond a few hundred members the working set leaves the cache).
+_MAX_PART = 256
+# Signatures already compiled: the first call of a new one runs its first part alone,
+# so that concurrent parts do not compile the same program twice.
+_COMPILED: set = set()
+_COMPILED_LOCK = threading.Lock()
+
+
+def _n_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _n_parts(n_batch: int) -> int:
+    workers = min(_n_workers(), n_batch // _MIN_PART)
+    if workers <= 1:
+        return 1
+    per_worker = max(1, -(-n_batch // (workers * _MAX_PART)))
+    return workers * per_worker
+
+
+def _signature(batched_controller, args):
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    shapes = tuple((np.shape(x), str(getattr(x, "dtype", type(x).__name__)))
+                   if eqx.is_array(x) else x for x in leaves)
+    try:
+        key = (batched_controller, treedef, shapes)
+        hash(key)
+    except TypeError:
+        return None
+    return key
