@@ -94,6 +94,92 @@ def _list_scenarios() -> None:
     console.print(table)
 
 
+def _fail_text(message: str) -> None:
+    """``_fail`` for messages that may contain brackets (no rich markup, no wrapping)."""
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
+    raise typer.Exit(code=2)
+
+
+@app.command()
+def sweep(
+    spec: Path = typer.Argument(None, help="sweep spec (TOML); see docs/sweeps.md"),
+    out: Path = typer.Option(None, "--out", help="results folder"),
+    example: str = typer.Option(None, "--example", help="a shipped spec instead of SPEC "
+                                                        "(table2, table3, ...)"),
+    scheduler: str = typer.Option(None, "--scheduler",
+                                  help="address of a running dask scheduler (default: a local "
+                                       "cluster)"),
+    workers: int = typer.Option(2, "--workers",
+                                help="local cluster worker processes (0: in this process)"),
+    resume: bool = typer.Option(False, "--resume", help="skip the runs already in --out"),
+    yes: bool = typer.Option(False, "--yes", help="allow more than 10,000 runs"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="validate and show the plan only"),
+    jax_cache: str = typer.Option(None, "--jax-cache",
+                                  help="JAX compilation cache of the workers (default "
+                                       "~/.cache/flexcontact/jax; 'none' disables it)"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+    list_examples: bool = typer.Option(False, "--list-examples", help="list the shipped specs"),
+):
+    """Run the parameter sweep SPEC: every run batched with vmap, chunks spread over Dask."""
+    from . import sweep as sw
+    from ._checks import ConfigError
+
+    if list_examples:
+        for name in sw.examples():
+            console.print(f"{name}: {sw.load_spec(f'example:{name}').description}")
+        return
+    if (spec is None) == (example is None):
+        _fail_text("give a spec file or --example NAME (one of them)")
+    try:
+        source = f"example:{example}" if example is not None else spec
+        parsed = sw.load_spec(source)
+        if dry_run:
+            runs = sw.expand(parsed, max_runs=None if yes else sw.MAX_RUNS)
+            sw.validate_builds(parsed, runs)
+            chunks = sw.make_chunks(parsed, runs, max(1, workers))
+            console.print(f"{parsed.name}: {len(runs)} runs in {len(chunks)} chunk(s) "
+                          f"(batch sizes {sorted({c.batch_size for c in chunks})}); "
+                          f"varied: {', '.join(parsed.varied_names) or 'nothing'}")
+            return
+        if out is None:
+            _fail_text("give an output folder with --out DIR")
+        summary = sw.run_sweep(parsed, out, scheduler=scheduler, workers=workers, resume=resume,
+                               yes=yes, progress=progress, cache_dir=jax_cache,
+                               console=err_console)
+    except ConfigError as exc:
+        _fail_text(str(exc))
+    console.print(f"[green]wrote[/] {out} ({summary['n_runs']} runs, {summary['n_run']} run now, "
+                  f"{summary['n_missing']} missing, {summary['wall_s']:.1f} s)")
+    if summary["n_missing"]:
+        err_console.print(f"[yellow]{summary['n_missing']} run(s) missing[/]; "
+                          f"rerun with --resume to complete the sweep")
+        raise typer.Exit(code=1)
+
+
+@app.command("plot-sweep")
+def plot_sweep(
+    out: Path = typer.Argument(..., help="results folder of a sweep"),
+    x: str = typer.Option(..., "--x", help="parameter (or metric) on the x axis"),
+    y: str = typer.Option(..., "--y", help="metric on the y axis; name[i] picks element i of a "
+                                           "list column, e.g. tr_H[2]"),
+    by: str = typer.Option(None, "--by", help="one line per value of this column"),
+    png: Path = typer.Option(None, "--png", help="output file (default OUT/plot-Y-vs-X.png)"),
+    logx: bool = typer.Option(False, "--logx"),
+    logy: bool = typer.Option(False, "--logy"),
+):
+    """Plot a metric of a sweep against a parameter (PNG, written atomically)."""
+    from ._checks import ConfigError
+    from .sweep._plot import plot_sweep as plot
+
+    try:
+        path = plot(out, x, y, by=by, path=png, logx=logx, logy=logy)
+    except ConfigError as exc:
+        _fail_text(str(exc))
+    console.print(f"[green]wrote[/] {path}")
+
+
 def main() -> None:  # pragma: no cover - entry point
     app()
 

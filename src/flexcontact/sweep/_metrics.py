@@ -1,0 +1,134 @@
+"""Per-run metrics from the arrays of one batched call.
+
+Each batch member is assembled into a ``flexcontact.integrate.Trajectory`` (the
+initial point prepended as ``simulate`` does) and measured with the library's own
+analysis functions (``basic_summary``, ``transitions``, ``rounds``), i.e. the
+quantities of ``closed_loop_summary``, flattened into one table row.
+
+``simulate_batch`` records the controller outputs at the start of each saved
+window and returns no record at the final time, so the last record is repeated
+for the final point (no phase change, no jump of V there).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _initial(system, q0, v0):
+    return (system.gap(q0), system.gap_jacobian(q0) @ v0, system.model.kinetic_energy(q0, v0))
+
+
+def _tip(system, q):
+    arm = system.model.rigid
+    return jax.vmap(arm.end_effector)(q[:, :arm.ndof])
+
+
+_initial_batch = eqx.filter_jit(eqx.filter_vmap(_initial))
+_tip_batch = eqx.filter_jit(eqx.filter_vmap(_tip))
+
+
+def is_closed_loop(sc) -> bool:
+    ctrl = sc.controller
+    return ctrl is not None and all(hasattr(ctrl, a) for a in ("first", "second", "coords"))
+
+
+def _float(x) -> float:
+    return float("nan") if x is None else float(x)
+
+
+def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> list[dict]:
+    """One metrics dict per member of the batch (``scs[b]`` built the member ``b``)."""
+    from ..analysis import basic_summary, rounds, transitions
+    from ..integrate import Trajectory
+
+    saved = jax.tree_util.tree_map(np.asarray, saved)
+    g0, u0, ke0 = (np.asarray(x) for x in _initial_batch(systems, jnp.asarray(q0),
+                                                          jnp.asarray(v0)))
+    q_full = np.concatenate([np.asarray(q0)[:, None], saved["q"]], axis=1)
+    closed = is_closed_loop(scs[0])
+    tips = np.asarray(_tip_batch(systems, jnp.asarray(q_full))) if closed else None
+    h = float(scs[0].stepper.h)
+    n_saved = n_steps // save_every
+    t = h * save_every * np.arange(n_saved + 1)
+    rows = []
+    for b, sc in enumerate(scs):
+        m = saved["impulse"].shape[-1]
+
+        def first_pad(x, fill, b=b):
+            x = x[b]
+            return np.concatenate([np.full((1, *x.shape[1:]), fill, dtype=x.dtype), x])
+
+        def last_pad(x, b=b):
+            x = x[b]
+            return np.concatenate([x, x[-1:]])
+
+        traj = Trajectory(
+            t=t, q=q_full[b], v=np.concatenate([np.asarray(v0)[b][None], saved["v"][b]]),
+            impulses=first_pad(saved["impulse"], 0.0),
+            gaps=np.concatenate([g0[b][None], saved["gap"][b]]),
+            normal_velocity=np.concatenate([u0[b][None], saved["normal_velocity"][b]]),
+            active=first_pad(saved["active"], False) if m else np.zeros((n_saved + 1, 0), bool),
+            kinetic_energy=np.concatenate([[ke0[b]], saved["ke"][b]]),
+            newton_iterations=first_pad(saved["iterations"], 0).astype(np.int32),
+            status=first_pad(saved["status"], 0).astype(np.int32),
+            u=last_pad(saved["u"]),
+            records={k: last_pad(v) for k, v in saved.get("rec", {}).items()},
+            h=h, save_every=save_every, meta={"scenario": sc.name, "params": sc.params,
+                                              "constraints": sc.system.constraint_names()})
+        rows.append(_row(traj, sc, tips[b] if closed else None, rounds, transitions,
+                         basic_summary))
+    return rows
+
+
+def _row(traj, sc, tip, rounds_fn, transitions_fn, basic_fn) -> dict:
+    basic = basic_fn(traj)
+    status = "ok" if basic["status"] == "ok" else "failed"
+    row = {
+        "status": status,
+        "message": "" if status == "ok" else basic["status"],
+        "steps": int(basic["steps"]),
+        "t_end": float(basic["t_final"]),
+        "max_penetration": float(basic["max_penetration"]),
+        "n_impacts": int(basic["n_impacts"]),
+        "kinetic_energy_final": _float(basic["kinetic_energy_final"]),
+        "newton_iterations_max": int(basic["newton_iterations"]["max"]),
+    }
+    if tip is None:
+        return row
+    ctrl = sc.controller
+    period = float(sc.extras.get("period", sc.params.get("period", 10.0)))
+    trs = transitions_fn(traj, ctrl.first, ctrl.second, period)
+    rds = rounds_fn(traj, tip, period)
+    u = np.asarray(traj.u)
+    err = np.linalg.norm(tip - np.asarray(traj.records["p_d"]), axis=1)
+    h_all = [tr["H"] for tr in trs]
+    row.update({
+        "n_transitions": len(trs),
+        # as closed_loop_summary: V(tau_0) of the transitions onto the first constraint set
+        "V_tau0": [tr["V_tau0"] for tr in trs if tr["constraints"] == [ctrl.first + 1]],
+        "H": float(max(h_all)) if h_all else 0.0,
+        "transition_duration_max": float(max((_float(tr["duration"]) for tr in trs),
+                                             default=math.nan)),
+        "rms_tracking_error": float(np.sqrt(np.mean(err**2))),
+        "max_torque": float(np.max(np.abs(u))) if u.size else 0.0,
+        "tr_round": [tr["round"] for tr in trs],
+        "tr_constraint": [tr["constraints"][0] for tr in trs],
+        "tr_tau0": [tr["tau0"] for tr in trs],
+        "tr_V_tau0": [tr["V_tau0"] for tr in trs],
+        "tr_first_impact": [_float(tr["first_impact"]) for tr in trs],
+        "tr_duration": [_float(tr["duration"]) for tr in trs],
+        "tr_stabilization": [_float(tr["stabilization"]) for tr in trs],
+        "tr_impacts": [tr["impacts"] for tr in trs],
+        "tr_H": [tr["H"] for tr in trs],
+        "tr_first_jump": [_float(tr["first_jump"]) for tr in trs],
+        "tr_completed": [bool(tr["completed"]) for tr in trs],
+        "round_rms_tracking_error": [r["rms_tracking_error"] for r in rds],
+        "round_max_torque": [float(max(r["max_abs_u"])) for r in rds],
+    })
+    return row
