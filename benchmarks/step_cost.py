@@ -18,6 +18,7 @@ Usage::
     python benchmarks/step_cost.py                 # 60,000 steps; batches 256 and 1024
     python benchmarks/step_cost.py --quick         # 6,000 steps; batches 64 and 256
     python benchmarks/step_cost.py --out results.json --repeats 5
+    python benchmarks/step_cost.py --pieces        # the pieces of a Newton iteration
 
 Writes JSON (default ``benchmarks/results/step_cost.json``) atomically.
 """
@@ -145,8 +146,118 @@ def _batch(batch: int, steps: int, repeats: int) -> dict:
     }
 
 
+def _pieces(repeats: int) -> dict:
+    """Cost of the pieces of one Newton iteration, array code vs the alternatives.
+
+    Each piece runs 20,000 times in a jitted ``fori_loop`` whose carry depends on its
+    output (so nothing is hoisted); per-evaluation microseconds, min and median.
+    """
+    import time
+
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import flexcontact as fc
+    from flexcontact.integrate._stepper import _scalarized, _step, moreau_jean_step
+    from flexcontact.lcp._enumeration import _supports
+    from flexcontact.lcp._principal import (
+        principal_solve,
+        principal_solves_unrolled,
+        unrolled_solve,
+    )
+
+    sc = fc.scenarios.load(SCENARIO)
+    system, stepper = sc.system, sc.stepper
+    model = system.model
+    q0 = sc.q0
+    v0 = sc.v0 + jnp.array([0.3, -0.2, 0.1, 0.05])
+    h, th = stepper.h, stepper.theta
+    n = q0.shape[0]
+
+    def residual(v1):
+        q1 = q0 + h * ((1 - th) * v0 + th * v1)
+        mass = model.mass_matrix(q0 + th * (q1 - q0))
+        return mass @ (v1 - v0) - h * th * model.free_force(q1, v1)
+
+    def jac_linearize(v):
+        r, tangent = jax.linearize(residual, v)
+        return r, jnp.stack([tangent(e) for e in jnp.eye(n)], axis=1)
+
+    w = jax.jacfwd(residual)(v0)
+    rhs = jnp.stack([jnp.ones(n), jnp.arange(n) * 0.1, jnp.cos(jnp.arange(n))], axis=1)
+    a2 = jnp.array([[2.0, 0.5], [0.5, 1.0]])
+    sup = _supports(2)
+
+    def lapack(v):
+        lu = jax.scipy.linalg.lu_factor(w + v[0] * 1e-9)
+        return jax.scipy.linalg.lu_solve(lu, rhs[:, 0]), jax.scipy.linalg.lu_solve(lu, rhs[:, 1:])
+
+    pieces = {
+        "residual R (array code)": residual,
+        "R + jacfwd W (array code; original)": lambda v: (residual(v), jax.jacfwd(residual)(v)),
+        "R + W, one linearize, 4 tangents (array code)": jac_linearize,
+        "R + jacfwd W, scalarized": lambda v: _scalarized(
+            lambda x: (residual(x), jax.jacfwd(residual)(x)), v),
+        "R + W, linearize, scalarized": lambda v: _scalarized(jac_linearize, v),
+        "W solve, LAPACK lu_factor + 2 lu_solve (original)": lapack,
+        "W solve, unrolled elimination": lambda v: unrolled_solve(w + v[0] * 1e-9, rhs),
+        "LCP m=2: 4 principal solves, vmapped LAPACK (original)": lambda v: jax.vmap(
+            principal_solve, in_axes=(None, None, 0))(a2, v[:2] - 1.0, jnp.asarray(sup)),
+        "LCP m=2: 4 principal solves, unrolled": lambda v: principal_solves_unrolled(
+            a2, v[:2] - 1.0, sup),
+        "LCP m=2: fc.lcp.solve enumeration (now)": lambda v: fc.lcp.solve(
+            a2, v[:2] - 1.0, method="enumeration").z,
+    }
+    n_eval = 20_000
+    out = {}
+    for name, fn in pieces.items():
+        @jax.jit
+        def loop(v, fn=fn):
+            def body(i, v):
+                y = jax.tree_util.tree_leaves(fn(v))
+                return v + 1e-30 * sum(jnp.sum(x) for x in y)
+            return jax.lax.fori_loop(0, n_eval, body, v)
+
+        jax.block_until_ready(loop(v0))
+        ts = []
+        for _ in range(max(repeats, 3)):
+            t = time.perf_counter()
+            jax.block_until_ready(loop(v0))
+            ts.append((time.perf_counter() - t) / n_eval * 1e6)
+        out[name] = {"min_us": float(np.min(ts)), "median_us": float(np.median(ts))}
+
+    # Whole steps in a scan (no simulate() bookkeeping): array code vs scalarized.
+    n_steps = 3000
+    steps = {
+        "step, array code (unrolled solves, linearize)": lambda s, st, q, v: _step(
+            s, st, q, v, jnp.zeros(2), staged=False),
+        "step, scalarized (default)": lambda s, st, q, v: moreau_jean_step(
+            s, st, q, v, jnp.zeros(2)),
+    }
+    for name, step in steps.items():
+        @eqx.filter_jit
+        def run(s, st, q, v, step=step):
+            def one(c, _):
+                r = step(s, st, *c)
+                return (r.q, r.v), None
+            return jax.lax.scan(one, (q, v), None, length=n_steps)[0]
+
+        jax.block_until_ready(run(system, stepper, q0, sc.v0))
+        ts = []
+        for _ in range(max(repeats, 3)):
+            t = time.perf_counter()
+            jax.block_until_ready(run(system, stepper, q0, sc.v0))
+            ts.append((time.perf_counter() - t) / n_steps * 1e6)
+        out[name] = {"min_us": float(np.min(ts)), "median_us": float(np.median(ts))}
+    return {"pieces": out, "maxrss_mib": maxrss_mib()}
+
+
 def _worker(spec: dict) -> None:
-    if spec["case"] == "single":
+    if spec["case"] == "pieces":
+        result = _pieces(spec["repeats"])
+    elif spec["case"] == "single":
         result = _single(spec["steps"], spec["repeats"])
     else:
         result = _batch(spec["batch"], spec["steps"], spec["repeats"])
@@ -195,12 +306,30 @@ def main(argv=None) -> int:
                     help="comma-separated batch sizes (default 256,1024; 64,256 with --quick)")
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per case (median)")
     ap.add_argument("--no-single", action="store_true", help="skip the single-trajectory case")
+    ap.add_argument("--pieces", action="store_true",
+                    help="only time the pieces of a Newton iteration (array vs scalarized)")
     ap.add_argument("--out", default=DEFAULT_OUT, help="JSON output path")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args.worker is not None:
         _worker(json.loads(args.worker))
+        return 0
+
+    if args.pieces:
+        print("running pieces ...", file=sys.stderr, flush=True)
+        result = _run_case({"case": "pieces", "repeats": args.repeats})
+        width = max(map(len, result["pieces"]))
+        print(f"{'piece':<{width}}  {'min us':>8}  {'median us':>9}")
+        for name, r in result["pieces"].items():
+            print(f"{name:<{width}}  {r['min_us']:>8.3f}  {r['median_us']:>9.3f}")
+        out = args.out if args.out != DEFAULT_OUT else os.path.join(HERE, "results",
+                                                                     "step_pieces.json")
+        write_json_atomic(out, {"benchmark": "step_pieces", "scenario": SCENARIO,
+                                "command": " ".join(["python", "benchmarks/step_cost.py",
+                                                     *(argv or sys.argv[1:])]),
+                                "environment": environment(), **result})
+        print(f"wrote {out}", file=sys.stderr)
         return 0
 
     steps = args.steps or (6_000 if args.quick else 60_000)

@@ -245,6 +245,16 @@ _EXPENSIVE = frozenset({
     "sqrt", "tan", "tanh",
 })
 _CALLS = frozenset({"jit", "pjit", "closed_call", "core_call"})
+# Constant folding done by NumPy (IEEE arithmetic and comparisons, as in XLA); other
+# primitives on constants are evaluated by JAX.
+_NUMPY = {
+    "add": np.add, "add_any": np.add, "sub": np.subtract, "mul": np.multiply,
+    "div": np.divide, "neg": np.negative, "max": np.maximum, "min": np.minimum,
+    "abs": np.abs, "eq": np.equal, "ne": np.not_equal, "lt": np.less, "le": np.less_equal,
+    "gt": np.greater, "ge": np.greater_equal, "and": np.bitwise_and, "or": np.bitwise_or,
+    "xor": np.bitwise_xor, "not": np.invert, "is_finite": np.isfinite, "sign": np.sign,
+    "copy": np.copy, "copy_p": np.copy,
+}
 
 
 def _tracing(tree) -> bool:
@@ -329,9 +339,17 @@ class _Scalarizer:
     def op(self, prim, args, params, dtypes, out_dtype):
         name = prim.name
         if all(_is_const(a) for a in args):
-            with jax.ensure_compile_time_eval():
-                val = prim.bind(*[np.asarray(a, d) for a, d in zip(args, dtypes, strict=True)],
-                                **params)
+            args = [np.asarray(a, d)[()] for a, d in zip(args, dtypes, strict=True)]
+            fold = _NUMPY.get(name)
+            if fold is not None and (name != "div" or np.dtype(out_dtype).kind == "f"):
+                val = fold(*args)
+            elif name == "convert_element_type":
+                val = np.asarray(args[0]).astype(params["new_dtype"])
+            elif name == "select_n":
+                val = args[1 + int(args[0])]
+            else:  # rare: evaluated by XLA itself, op by op
+                with jax.ensure_compile_time_eval():
+                    val = prim.bind(*args, **params)
             return np.asarray(val, dtype=out_dtype)[()]
         folded = self._fold(name, args, out_dtype)
         if folded is not None:
@@ -499,9 +517,10 @@ class _Scalarizer:
                     x = np.concatenate([block, x] if before else [x, block], axis=d)
         return [x]
 
-    def rule_iota(self, eqn, ins, aval, **params):
-        with jax.ensure_compile_time_eval():
-            return [self.split(np.asarray(eqn.primitive.bind(**params)))]
+    def rule_iota(self, eqn, ins, aval, dtype, shape, dimension, **_):
+        ramp = np.arange(shape[dimension], dtype=dtype)
+        ramp = ramp.reshape([-1 if d == dimension else 1 for d in range(len(shape))])
+        return [self.split(np.broadcast_to(ramp, shape))]
 
     def rule_optimization_barrier(self, eqn, ins, aval, **_):
         flat = [np.asarray(x, dtype=object).reshape(-1).copy() for x in ins]
