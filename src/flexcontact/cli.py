@@ -80,6 +80,39 @@ def _run_plain(sc, out: Path, progress: bool) -> dict:
     return summary
 
 
+@app.command()
+def reproduce(
+    out: Path = typer.Option(None, "--out", help="output folder"),
+    only: list[str] = typer.Option([], "--only", help="study id (8.1 ... 8.5); repeatable"),
+    quick: bool = typer.Option(False, "--quick", help="shortened runs (marked as quick)"),
+    redraw: Path = typer.Option(None, "--redraw",
+                                help="redraw figures, tables, claims and HTML from DIR/data"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show progress bars"),
+):
+    """Run the studies of Section 8; write figures, tables, claims.json, data and report.html."""
+    from . import reproduce as rp
+    from ._checks import ConfigError
+
+    if redraw is None and out is None:
+        _fail("give an output folder with --out DIR (or --redraw DIR)")
+    try:
+        ids = rp.check_ids(only)
+        if redraw is not None:
+            if out is not None and Path(out) != Path(redraw):
+                _fail("--redraw DIR writes into DIR; drop --out or give the same folder")
+            manifest = rp.redraw(redraw, only or None)
+            target = Path(redraw)
+        else:
+            manifest = rp.reproduce(out, ids, quick=quick, progress=progress)
+            target = Path(out)
+    except ConfigError as exc:
+        _fail(str(exc))
+    v = manifest["verdicts"]
+    console.print(f"[green]wrote[/] {target / 'report.html'}: {v['reproduced']} reproduced, "
+                  f"{v['differs']} differ, {v['not-run']} not run"
+                  + (" (quick)" if manifest.get("quick") else ""))
+
+
 def _list_scenarios() -> None:
     from . import scenarios
 

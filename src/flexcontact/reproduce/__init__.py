@@ -1,0 +1,15 @@
+"""Reproduction of the report's Section 8: studies, claims, tables and one HTML page.
+
+``reproduce(out, only=None, quick=False)`` simulates the studies and writes
+``out/figures/figNN.png``, ``out/tables/table{1,2,3}.csv``, ``out/claims.json``,
+``out/data/<run>.h5`` and ``out/report.html``; ``redraw(out)`` rebuilds everything
+but the data from ``out/data``.
+"""
+
+from ._claims import CLAIMS, NotRun, evaluate
+from ._main import STUDIES, check_ids, redraw, reproduce
+from ._perturbation import TorquePulse
+from ._runs import RUNS, Run, RunSpec, load_runs, simulate_run, tip_path
+
+__all__ = ["CLAIMS", "RUNS", "STUDIES", "NotRun", "Run", "RunSpec", "TorquePulse", "check_ids",
+           "evaluate", "load_runs", "redraw", "reproduce", "simulate_run", "tip_path"]

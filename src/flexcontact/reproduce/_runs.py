@@ -1,0 +1,215 @@
+"""The simulations behind the studies of Section 8: specs, running, saving, loading."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: Saved points per compiled chunk: every run uses the same chunk so that runs with the
+#: same controller structure share one compiled program (parameters are traced).
+CHUNK = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One simulation: a scenario with overrides, its length (full / quick), a perturbation."""
+
+    id: str
+    label: str
+    scenario: str
+    params: dict
+    t_full: float
+    t_quick: float
+    perturb_round: int | None = None  # full run; the quick run uses ``perturb_round_quick``
+    perturb_round_quick: int | None = None
+    perturb_offset: float = 1.0  # s after the start of the round (in free motion)
+    perturb_duration: float = 0.05
+    perturb_torque: tuple = (1.0, 1.0)
+
+    def t_final(self, quick: bool) -> float:
+        return self.t_quick if quick else self.t_full
+
+    def perturbation(self, quick: bool) -> dict | None:
+        rnd = self.perturb_round_quick if quick else self.perturb_round
+        if rnd is None:
+            return None
+        period = float(self.params.get("period", 10.0))
+        return {"round": rnd, "t_on": (rnd - 1) * period + self.perturb_offset,
+                "duration": self.perturb_duration, "torque": list(self.perturb_torque),
+                "kind": "motor-torque pulse during free motion (velocity perturbation)"}
+
+
+def _r(id_, label, scenario="paper-8.1", t_full=60.0, t_quick=20.0, **params):
+    return RunSpec(id_, label, scenario, params, t_full, t_quick)
+
+
+RUNS: dict[str, RunSpec] = {r.id: r for r in [
+    _r("base", "this controller, K = 2000, e = 0", t_full=60.0, t_quick=20.0),
+    RunSpec("perturbed", "this controller, K = 2000, perturbed in round 5", "paper-8.1", {},
+            60.0, 35.0, perturb_round=5, perturb_round_quick=3),
+    _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),
+    _r("flex-K1000", "this controller, K = 1000", t_full=20.0, t_quick=15.0, K=1000.0),
+    _r("e0.5", "this controller, e = 0.5", t_full=30.0, t_quick=7.0, e=0.5),
+    _r("e0.7", "this controller, e = 0.7", t_full=30.0, t_quick=7.0, e=0.7),
+    _r("e0.9", "this controller, e = 0.9", t_full=30.0, t_quick=7.0, e=0.9),
+    _r("e0.9-P20", "this controller, e = 0.9, period 20 s", t_full=40.0, t_quick=12.0, e=0.9,
+       period=20.0),
+    _r("e0.9-g2", "this controller, e = 0.9, gamma2 = 2", t_full=20.0, t_quick=7.0, e=0.9,
+       gamma2=2.0),
+    _r("e0.9-g3", "this controller, e = 0.9, gamma2 = 3", t_full=20.0, t_quick=7.0, e=0.9,
+       gamma2=3.0),
+    _r("e0.9-g4", "this controller, e = 0.9, gamma2 = 4", t_full=20.0, t_quick=7.0, e=0.9,
+       gamma2=4.0),
+    _r("tangential", "single constraint, nu = 0 (tangential approach)", scenario="paper-8.3",
+       t_full=30.0, t_quick=10.0),
+    _r("rigid-K5000", "rigid controller, K = 5000", t_full=30.0, t_quick=3.0, K=5000.0,
+       rigid=True),
+    _r("rigid-K200", "rigid controller, K = 200", t_full=20.0, t_quick=3.0, K=200.0, rigid=True),
+]}
+
+
+@dataclasses.dataclass
+class Run:
+    """A finished (or loaded) simulation with what the studies need from it."""
+
+    spec: RunSpec
+    traj: object
+    config: dict
+    quick: bool
+
+    @property
+    def period(self) -> float:
+        return float(self.config["params"].get("period", 10.0))
+
+    @property
+    def second(self):
+        return 1 if self.config["scenario"] == "paper-8.1" else None
+
+    @property
+    def status(self) -> str:
+        return self.config.get("status", "ok")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def t_fail(self) -> float | None:
+        fail = self.traj.first_failure()
+        return None if fail is None else float(np.asarray(self.traj.t)[fail[0]])
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.asarray(self.traj.t)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Saved points before the first failed step (all points for a run that is ok)."""
+        fail = self.traj.first_failure()
+        mask = np.ones(len(self.t), bool)
+        if fail is not None:
+            mask[fail[0]:] = False
+        return mask
+
+    @property
+    def tip(self) -> np.ndarray:
+        if not hasattr(self, "_tip"):
+            self._tip = tip_path(np.asarray(self.traj.q))
+        return self._tip
+
+    @property
+    def transitions(self) -> list[dict]:
+        if not hasattr(self, "_transitions"):
+            from ..analysis import transitions
+
+            self._transitions = transitions(self.traj, 0, self.second, self.period)
+        return self._transitions
+
+    def floor_transitions(self) -> list[dict]:
+        return [tr for tr in self.transitions if tr["constraints"] == [1]]
+
+    @property
+    def rounds(self) -> list[dict]:
+        if not hasattr(self, "_rounds"):
+            from ..analysis import rounds
+
+            self._rounds = rounds(self.traj, self.tip, self.period)
+        return self._rounds
+
+    @property
+    def impacts(self) -> list[dict]:
+        if not hasattr(self, "_impacts"):
+            from ..analysis import impact_events
+
+            self._impacts = impact_events(self.traj)
+        return self._impacts
+
+
+def tip_path(q: np.ndarray, l1: float = 0.5, l2: float = 0.5) -> np.ndarray:
+    """End-effector (x, y) of the report's arm from the link angles (NumPy, no compilation)."""
+    x1, x2 = q[:, 0], q[:, 1]
+    return np.stack([l1 * np.cos(x1) + l2 * np.cos(x1 + x2),
+                     l1 * np.sin(x1) + l2 * np.sin(x1 + x2)], axis=1)
+
+
+def build(spec: RunSpec, quick: bool):
+    """The scenario (with the perturbation wrapper) and the run's configuration."""
+    from .. import scenarios
+    from ._perturbation import TorquePulse
+
+    t_final = spec.t_final(quick)
+    params = dict(spec.params)
+    if spec.scenario == "paper-8.1":
+        period = float(params.get("period", 10.0))
+        params["rounds"] = max(1, math.ceil(t_final / period - 1e-9))
+    else:
+        params["t_final"] = t_final
+    sc = scenarios.load(spec.scenario, **params)
+    pert = spec.perturbation(quick)
+    ctrl = TorquePulse(sc.controller) if pert is None else TorquePulse(
+        sc.controller, pert["t_on"], pert["duration"], pert["torque"])
+    config = {"run": spec.id, "label": spec.label, "scenario": spec.scenario,
+              "params": dict(sc.params), "overrides": dict(spec.params), "t_final": t_final,
+              "quick": quick, "perturbation": pert, "chunk": CHUNK}
+    return sc, ctrl, config
+
+
+def simulate_run(spec: RunSpec, quick: bool) -> Run:
+    from .. import __version__
+    from ..integrate import simulate
+
+    sc, ctrl, config = build(spec, quick)
+    t0 = time.perf_counter()
+    traj = simulate(sc, controller=ctrl, t_final=config["t_final"], chunk=CHUNK, progress=False,
+                    meta={"run": spec.id, "quick": quick})
+    config["wall_time_s"] = time.perf_counter() - t0
+    config["status"] = "ok" if traj.first_failure() is None else (
+        f"failed: {traj.failure_message()}")
+    config["flexcontact_version"] = __version__
+    return Run(spec, traj.to_numpy(), config, quick)
+
+
+def save_run(run: Run, folder: Path) -> Path:
+    path = Path(folder) / f"{run.spec.id}.h5"
+    run.traj.save(path, attrs={"config": run.config, "package_version": run.config.get(
+        "flexcontact_version")})
+    return path
+
+
+def load_runs(folder: Path) -> dict[str, Run]:
+    """Every ``*.h5`` of a reproduction's ``data/`` folder, keyed by run id."""
+    from .. import io
+
+    out = {}
+    for path in sorted(Path(folder).glob("*.h5")):
+        attrs = io.read_attrs(path)
+        config = attrs.get("config")
+        if not isinstance(config, dict) or config.get("run") not in RUNS:
+            continue
+        traj = io.load_trajectory(path)
+        out[config["run"]] = Run(RUNS[config["run"]], traj, config, bool(config.get("quick")))
+    return out
