@@ -43,7 +43,8 @@ def _float(x) -> float:
 
 
 def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> list[dict]:
-    """One metrics dict per member of the batch (``scs[b]`` built the member ``b``)."""
+    """One metrics dict for each of the first ``len(scs)`` batch members (``scs[b]`` built
+    member ``b``; members beyond are padding)."""
     from ..analysis import basic_summary, rounds, transitions
     from ..integrate import Trajectory
 

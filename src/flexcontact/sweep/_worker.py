@@ -122,8 +122,9 @@ def run_chunk(task: dict) -> dict:
                                   save_every=task["save_every"], **kwargs)
         saved = jax.block_until_ready(saved)
         t_sim += time.perf_counter() - t0
-        out = batch_rows(batch, systems, q0, v0, saved, n_steps, task["save_every"])
-        for (rid, _), row in zip(members, out[:len(members)], strict=True):
+        # metrics of the real members only (the padding copies are dropped)
+        out = batch_rows(scs, systems, q0, v0, saved, n_steps, task["save_every"])
+        for (rid, _), row in zip(members, out, strict=True):
             rows[rid] = {"run_id": rid, **row}
     t_end = time.perf_counter()
     ordered = [rows[r["run_id"]] for r in task["runs"]]

@@ -1,0 +1,187 @@
+"""Sweep throughput on closed-loop paper-8.1: runs/s and us per simulation step vs batch size,
+compile time, and a Dask LocalCluster of 2 workers against a single process.
+
+    python benchmarks/sweep_throughput.py                  # B = 1, 64, 256; 3 repeats
+    python benchmarks/sweep_throughput.py --batches 1 64 256 1024 --repeats 3
+
+What is timed (medians of ``--repeats`` after one untimed first call):
+
+* ``batch``: one ``simulate_batch`` call of B closed-loop runs of paper-8.1,
+  ``rounds=1`` (10 s, 10,000 steps), ``save_every=10``; compile = first call minus
+  the median. The B members are built from ``--distinct`` scenarios (K spread over
+  500..3000 N m/rad) repeated, because building one paper-8.1 scenario costs about a
+  second (``scenario_build_s``, reported apart: in a real sweep every run is built).
+* ``dask`` vs ``single``: the same work, ``2 x --dask-batch`` runs, as two chunks on a
+  LocalCluster of 2 worker processes (1 thread each, warmed up first) and as two
+  calls in this process one after the other.
+
+Writes ``--out`` (JSON) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from _common import environment, median, write_json_atomic  # noqa: E402
+
+ROUNDS = 1
+SAVE_EVERY = 10
+
+
+def _members(distinct: int):
+    import numpy as np
+
+    import flexcontact as fc
+
+    t0 = time.perf_counter()
+    scs = [fc.scenarios.load("paper-8.1", rounds=ROUNDS, K=float(k))
+           for k in np.linspace(500.0, 3000.0, distinct)]
+    return scs, (time.perf_counter() - t0) / distinct
+
+
+def _batch_call(scs, batch: int):
+    """A function running one batched call of ``batch`` members (tiled from ``scs``)."""
+    import jax
+    import numpy as np
+
+    import flexcontact as fc
+
+    members = [scs[i % len(scs)] for i in range(batch)]
+    systems = fc.integrate.stack_trees([s.system for s in members])
+    ctrls = fc.integrate.stack_trees([s.controller for s in members])
+    q0 = np.stack([np.asarray(s.q0) for s in members])
+    v0 = np.stack([np.asarray(s.v0) for s in members])
+    n_steps = int(round(members[0].t_final / float(members[0].stepper.h)))
+
+    def call():
+        _, saved = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
+                                               n_steps=n_steps, controllers=ctrls,
+                                               batched_controller=True, save_every=SAVE_EVERY)
+        jax.block_until_ready(saved)
+        bad = int(np.max(np.asarray(saved["status"])))
+        return bad
+
+    return call, n_steps
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def bench_batch(scs, batch: int, repeats: int) -> dict:
+    call, n_steps = _batch_call(scs, batch)
+    first, bad = _timed(call)
+    times = [_timed(call)[0] for _ in range(repeats)]
+    med = median(times)
+    return {"batch": batch, "steps": n_steps, "first_call_s": first,
+            "compile_s": first - med, "median_s": med, "times_s": times,
+            "runs_per_s": batch / med, "us_per_step": 1e6 * med / (batch * n_steps),
+            "worst_step_status": bad}
+
+
+def _worker_chunk(batch: int, distinct: int, cache_dir: str | None) -> dict:
+    """Run in a Dask worker: build, one batched call (timed), return the timings."""
+    if cache_dir:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", cache_dir)
+    scs, _ = _members(distinct)
+    call, _ = _batch_call(scs, batch)
+    t, bad = _timed(call)
+    return {"s": t, "pid": os.getpid(), "bad": bad}
+
+
+def bench_dask(batch: int, distinct: int, repeats: int, cache_dir: str | None) -> dict:
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as lc, Client(lc) as client:
+        workers = list(client.scheduler_info()["workers"])
+        # warm-up: one chunk per worker (compiles the program in each process)
+        t0 = time.perf_counter()
+        warm = client.gather([client.submit(_worker_chunk, batch, distinct, cache_dir,
+                                            pure=False, workers=[w]) for w in workers])
+        warm_s = time.perf_counter() - t0
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            client.gather([client.submit(_worker_chunk, batch, distinct, cache_dir, pure=False,
+                                         workers=[w]) for w in workers])
+            walls.append(time.perf_counter() - t0)
+    return {"workers": 2, "runs": 2 * batch, "warmup_s": warm_s,
+            "warmup_pids": [w["pid"] for w in warm], "wall_s": walls,
+            "median_wall_s": median(walls), "runs_per_s": 2 * batch / median(walls),
+            "note": "wall time includes building the distinct scenarios in each worker"}
+
+
+def bench_single(scs, batch: int, distinct: int, repeats: int) -> dict:
+    call, _ = _batch_call(scs, batch)
+    call()  # compiled already by bench_batch for this batch size, or here
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _chunk in range(2):
+            _members(distinct)  # the same builds as a Dask chunk does
+            call()
+        walls.append(time.perf_counter() - t0)
+    return {"workers": 0, "runs": 2 * batch, "wall_s": walls, "median_wall_s": median(walls),
+            "runs_per_s": 2 * batch / median(walls)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--distinct", type=int, default=4,
+                    help="distinct scenarios built per batch (tiled to the batch size)")
+    ap.add_argument("--dask-batch", type=int, default=64, help="runs per Dask chunk")
+    ap.add_argument("--no-dask", action="store_true")
+    ap.add_argument("--jax-cache", default=None,
+                    help="persistent compilation cache for the Dask workers (default: none)")
+    ap.add_argument("--out", default="benchmarks/results/sweep_throughput.json")
+    args = ap.parse_args()
+
+    import flexcontact  # noqa: F401  (float64)
+
+    scs, build_s = _members(args.distinct)
+    res = {"machine": environment(), "scenario": "paper-8.1", "rounds": ROUNDS,
+           "save_every": SAVE_EVERY, "distinct_members": args.distinct,
+           "scenario_build_s": build_s, "repeats": args.repeats, "batch": []}
+    for b in args.batches:
+        r = bench_batch(scs, b, args.repeats)
+        res["batch"].append(r)
+        print(f"B={b:5d}: {r['runs_per_s']:8.2f} runs/s  {r['us_per_step']:8.3f} us/step  "
+              f"compile {r['compile_s']:6.1f} s  (median {r['median_s']:.3f} s)", flush=True)
+    if not args.no_dask:
+        res["single"] = bench_single(scs, args.dask_batch, args.distinct, args.repeats)
+        res["dask"] = bench_dask(args.dask_batch, args.distinct, args.repeats, args.jax_cache)
+        res["dask_speedup"] = res["single"]["median_wall_s"] / res["dask"]["median_wall_s"]
+    write_json_atomic(args.out, res)
+
+    print(f"\npaper-8.1 closed loop, rounds={ROUNDS} ({res['batch'][0]['steps']} steps), "
+          f"save_every={SAVE_EVERY}, {res['machine']['nproc']} CPUs, "
+          f"medians of {args.repeats}")
+    print(f"scenario build: {build_s:.2f} s per run (not in the batch numbers)")
+    print(f"{'batch':>6} {'runs/s':>9} {'us/step':>9} {'compile s':>10} {'call s':>8}")
+    for r in res["batch"]:
+        print(f"{r['batch']:>6} {r['runs_per_s']:>9.2f} {r['us_per_step']:>9.3f} "
+              f"{r['compile_s']:>10.1f} {r['median_s']:>8.3f}")
+    if not args.no_dask:
+        s, d = res["single"], res["dask"]
+        print(f"\n{s['runs']} runs as 2 chunks of {args.dask_batch} (builds included):")
+        print(f"  single process : {s['median_wall_s']:7.2f} s  {s['runs_per_s']:6.2f} runs/s")
+        print(f"  Dask, 2 workers: {d['median_wall_s']:7.2f} s  {d['runs_per_s']:6.2f} runs/s "
+              f"(speed-up {res['dask_speedup']:.2f}; warm-up {d['warmup_s']:.1f} s)")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
