@@ -349,11 +349,12 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     parts = [part(i) for i in range(n_parts)]
     key = _signature(batched_controller, parts[0])
     with _COMPILED_LOCK:
-        first = [run(parts[0])] if key is None or key not in _COMPILED else []
+        if key is None or key not in _COMPILED:
+            fn.lower(*parts[0]).compile()  # fills the cache the calls below use
         if key is not None:
             _COMPILED.add(key)
     with ThreadPoolExecutor(max_workers=_n_workers()) as pool:
-        outs = first + list(pool.map(run, parts[len(first):]))
+        outs = list(pool.map(run, parts))
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n_batch], *outs)
 
 
@@ -361,8 +362,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
 _MIN_PART = 64
 #: Largest part (beyond a few hundred members the working set leaves the cache).
 _MAX_PART = 256
-# Signatures already compiled: the first call of a new one runs its first part alone,
-# so that concurrent parts do not compile the same program twice.
+# Signatures already compiled: a new one is compiled once before the parts run, so that
+# concurrent parts do not compile the same program twice.
 _COMPILED: set = set()
 _COMPILED_LOCK = threading.Lock()
 
