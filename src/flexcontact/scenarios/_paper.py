@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -36,10 +37,10 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
 def check_reachable(ctrl: SwitchingController, period: float, samples: int = 400) -> None:
     """The desired path, projected on the admissible domain, must stay reachable."""
     t = np.linspace(0.0, period, samples)
-    pts = np.stack([np.asarray(ctrl.path(jnp.asarray(tt))) for tt in t])
-    q = np.stack([np.asarray(ctrl.coords.from_point(jnp.asarray(p))) for p in pts])
+    pts = jax.vmap(ctrl.path)(jnp.asarray(t))
+    q = np.array(jax.vmap(ctrl.coords.from_point)(pts))
     q[:, : ctrl.coords.m] = np.maximum(q[:, : ctrl.coords.m], 0.0)
-    proj = np.stack([np.asarray(ctrl.coords.to_point(jnp.asarray(qq))) for qq in q])
+    proj = np.asarray(jax.vmap(ctrl.coords.to_point)(jnp.asarray(q)))
     ctrl.coords.check_path(proj, t, "the desired path (projected on the constraints)")
     if not np.all(np.isfinite(proj)):
         raise ConfigError("the desired path is not finite")
