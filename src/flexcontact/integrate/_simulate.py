@@ -15,7 +15,7 @@ import numpy as np
 
 from .._checks import ConfigError, as_array, check_int, check_positive, check_spd
 from ._controller import ContactInfo, Controller, ZeroInput
-from ._stepper import MoreauJean, moreau_jean_step, scalarized_call
+from ._stepper import MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
 
 #: Tolerance on the initial gaps: an initial state may touch a constraint, not cross it.
@@ -326,7 +326,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     fn = _BATCHED[batched_controller]
     t0 = jnp.asarray(t0, jnp.float64)
     n_batch = q0.shape[0]
-    n_parts = _n_parts(n_batch)
+    # Threads only for concrete inputs (a call traced inside the caller's jit stays one).
+    n_parts = 1 if _tracing((systems, controllers, q0, v0)) else _n_parts(n_batch)
     if n_parts == 1:
         return fn(systems, stepper, controllers, t0, q0, v0, n_steps, save_every)
 
