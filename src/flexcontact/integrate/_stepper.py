@@ -25,8 +25,11 @@ time loop into one function. For n <= ``UNROLL_MAX_ORDER`` the stepper therefore
 (i) takes W column by column from one ``jax.linearize`` (which also returns R),
 instead of a vmapped ``jacfwd`` and a separate evaluation of R, and (ii) solves
 with W by unrolled Gaussian elimination with partial pivoting instead of LAPACK
-calls; the LCP solvers do the same for small m. Results agree with the plain
-formulation up to round-off.
+calls; the LCP solvers do the same for small m. Inside a trace (jit, vmap), a
+step with n <= ``UNROLL_MAX_ORDER`` and m <= ``UNROLL_MAX_SIZE`` is moreover
+evaluated as a scalarized program (see "Scalarized evaluation" below), which
+removes nearly all of the remaining per-operation cost. Results agree with the
+plain formulation up to round-off.
 """
 
 from __future__ import annotations
