@@ -12,13 +12,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..lcp._principal import small_solve
+
 
 def masked_solve(a, b, mask):
     """Solve the rows/columns selected by ``mask``; zeros elsewhere."""
     both = mask[:, None] & mask[None, :]
     am = jnp.where(both, a, jnp.eye(a.shape[0]))
     bm = jnp.where(mask, b, 0.0)
-    return jnp.where(mask, jnp.linalg.solve(am, bm), 0.0)
+    return jnp.where(mask, small_solve(am, bm), 0.0)
 
 
 def constraint_terms(system, x, xdot):
@@ -47,17 +49,17 @@ def desired_contact_force(mass, w, fdot, force_term, nu, kf, mask):
         0 <= W^T M^-1 [-F + (1 + Kf) W (lambda - lambda_d)] + fdot  _|_  lambda >= 0,
     has the unique solution lambda = nu on ``mask`` (equation (31)).
     """
-    minv_w = jnp.linalg.solve(mass, w)
+    minv_w = small_solve(mass, w)
     delassus = w.T @ minv_w
-    rhs = w.T @ jnp.linalg.solve(mass, force_term) - fdot
+    rhs = w.T @ small_solve(mass, force_term) - fdot
     return jnp.where(mask, nu - masked_solve(delassus, rhs, mask) / (1.0 + kf), 0.0)
 
 
 def lcp_29(mass, w, fdot, force_term, lambda_d, kf):
     """The matrix and vector of the LCP (29) in lambda (all m constraints)."""
-    minv_w = jnp.linalg.solve(mass, w)
+    minv_w = small_solve(mass, w)
     mat = (1.0 + kf) * (w.T @ minv_w)
-    vec = w.T @ jnp.linalg.solve(mass, -force_term - (1.0 + kf) * (w @ lambda_d)) + fdot
+    vec = w.T @ small_solve(mass, -force_term - (1.0 + kf) * (w @ lambda_d)) + fdot
     return mat, vec
 
 
@@ -69,20 +71,20 @@ def detachment_contact_force(mass, w, fdot, force_term, kf, detach, keep, c1, c2
     Both masks select rows of the m constraints; A = (1 + Kf) W^T M^-1 W as in (32),
     b = -W^T M^-1 F + fdot.
     """
-    minv_w = jnp.linalg.solve(mass, w)
+    minv_w = small_solve(mass, w)
     a = (1.0 + kf) * (w.T @ minv_w)
-    b = -(w.T @ jnp.linalg.solve(mass, force_term)) + fdot
+    b = -(w.T @ small_solve(mass, force_term)) + fdot
     m = a.shape[0]
     eye = jnp.eye(m)
     keep2 = keep[:, None] & keep[None, :]
     a3 = jnp.where(keep2, a, eye)  # A3, padded with identity
-    a3_inv_b = jnp.where(keep, jnp.linalg.solve(a3, jnp.where(keep, b, 0.0)), 0.0)
+    a3_inv_b = jnp.where(keep, small_solve(a3, jnp.where(keep, b, 0.0)), 0.0)
     a3_inv_a2t = jnp.where(keep[:, None] & detach[None, :],
-                           jnp.linalg.solve(a3, jnp.where(keep[:, None], a, 0.0)), 0.0)
+                           small_solve(a3, jnp.where(keep[:, None], a, 0.0)), 0.0)
     schur = a - a @ a3_inv_a2t  # rows/cols of ``detach``: A1 - A2 A3^-1 A2^T
     rhs_h = b - a @ a3_inv_b  # rows of ``detach``: b_h - A2 A3^-1 b_{p-h}
     lam_h = masked_solve(schur, rhs_h, detach) - jnp.where(detach, c1 * (t - t_d), 0.0)
-    lam_keep = c2 + jnp.linalg.solve(a3, jnp.where(keep, b - a @ lam_h, 0.0))
+    lam_keep = c2 + small_solve(a3, jnp.where(keep, b - a @ lam_h, 0.0))
     return jnp.where(detach, lam_h, jnp.where(keep, lam_keep, 0.0))
 
 
@@ -91,9 +93,9 @@ def state_contact_force(mass, w, fdot, force, mask):
     0 <= W^T M^-1 (force + W lambda) + fdot  _|_  lambda >= 0 on ``mask`` (an LCP)."""
     from ..lcp import solve
 
-    minv_w = jnp.linalg.solve(mass, w)
+    minv_w = small_solve(mass, w)
     delassus = w.T @ minv_w
-    vec = w.T @ jnp.linalg.solve(mass, force) + fdot
+    vec = w.T @ small_solve(mass, force) + fdot
     m = delassus.shape[0]
     both = mask[:, None] & mask[None, :]
     sol = solve(jnp.where(both, delassus, jnp.eye(m)), jnp.where(mask, vec, 1.0),

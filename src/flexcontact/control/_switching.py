@@ -29,6 +29,7 @@ import jax.numpy as jnp
 
 from .._checks import ConfigError, check_int, check_positive
 from ..integrate import Controller
+from ..lcp._principal import small_solve
 from ._coordinates import TaskCoordinates
 from ._forces import (
     closed_loop_force_term,
@@ -323,7 +324,7 @@ class SwitchingController(Controller):
         lam_acc = state_contact_force(mass, w, fdot, free_acc_force, touching)
 
         def link_acc(xx, xxd, tth):
-            return jnp.linalg.solve(
+            return small_solve(
                 rigid.mass_matrix(xx),
                 kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam_acc)
 
@@ -334,9 +335,9 @@ class SwitchingController(Controller):
         ur_smooth, ur1, ur2 = curve_derivatives(phi, primals, d1, d2)
         del ur_smooth
 
-        th_d = xd + jnp.linalg.solve(kmat, ur)
-        th_d1 = xd1 + jnp.linalg.solve(kmat, ur1)
-        th_d2 = xd2 + jnp.linalg.solve(kmat, ur2)
+        th_d = xd + small_solve(kmat, ur)
+        th_d1 = xd1 + small_solve(kmat, ur1)
+        th_d2 = xd2 + small_solve(kmat, ur2)
         tt_, tt1 = th - th_d, thdot - th_d1
         s2 = tt1 + g.gamma2 * tt_
         th_r2 = th_d2 - g.gamma2 * tt1

@@ -38,13 +38,21 @@ def _initial_carry(system, stepper, controller, t0, q0, v0):
     return _Carry(jnp.asarray(0, jnp.int64), q0, v0, cstate, contact)
 
 
+def _control(controller, t, c: _Carry):
+    """The controller's call, re-emitted as a scalar program (see ``scalarized_call``):
+    its many tiny array operations (Taylor-mode derivatives, 2 x 2 solves) would each
+    cost an XLA dispatch otherwise."""
+    return scalarized_call(lambda t_, q, v, cs, ci: controller(t_, q, v, cs, ci),
+                           t, c.q, c.v, c.cstate, c.contact)
+
+
 def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
     """``save_every`` steps; returns the new carry and one saved record."""
     h = stepper.h
 
     def one(c: _Carry, _):
         t = t0 + c.k * h
-        u, cstate, rec = controller(t, c.q, c.v, c.cstate, c.contact)
+        u, cstate, rec = _control(controller, t, c)
         res = moreau_jean_step(system, stepper, c.q, c.v, u)
         contact = ContactInfo(res.impulse, res.impulse / h, res.active,
                               scalarized_call(system.gap, res.q))
@@ -84,7 +92,7 @@ def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every:
 
 def _final_record(system, stepper, controller, t0, carry: _Carry):
     t = t0 + carry.k * stepper.h
-    u, _, rec = controller(t, carry.q, carry.v, carry.cstate, carry.contact)
+    u, _, rec = _control(controller, t, carry)
     return u, rec
 
 

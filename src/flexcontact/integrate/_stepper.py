@@ -493,7 +493,8 @@ class _Scalarizer:
         return [np.stack(ins, axis=axis)]
 
     def rule_unstack(self, eqn, ins, aval, axis, **_):
-        return [np.take(ins[0], i, axis=axis).copy() for i in range(ins[0].shape[axis])]
+        parts = np.split(ins[0], ins[0].shape[axis], axis=axis)  # keeps 0-d object arrays
+        return [np.squeeze(p, axis=axis).copy() for p in parts]
 
     def rule_split(self, eqn, ins, aval, sizes, axis, **_):
         return [p.copy() for p in np.split(ins[0], np.cumsum(sizes)[:-1], axis=axis)]

@@ -105,6 +105,15 @@ def unrolled_solve(a: Array, b: Array) -> Array:
     return out[:, 0] if vector else out
 
 
+def small_solve(a: Array, b: Array) -> Array:
+    """``jnp.linalg.solve(a, b)`` for the small systems of models and controllers:
+    unrolled elimination up to order ``UNROLL_MAX_ORDER`` (no LAPACK call, which costs
+    microseconds on a 2 x 2 system), LAPACK above."""
+    if a.shape[0] <= UNROLL_MAX_ORDER:
+        return unrolled_solve(a, b)
+    return jnp.linalg.solve(a, b)
+
+
 def principal_solves_unrolled(M: Array, q: Array, supports) -> Array:
     """``principal_solve`` for every row of a *static* (K, m) bool array of supports.
 
