@@ -1,0 +1,273 @@
+"""Experiments behind the `differs` verdicts of Section 8 (docs/reproduction.md).
+
+    python experiments/section8_differences.py tangential   # 8.3: why our tip touches the floor
+    python experiments/section8_differences.py rigid        # 8.4: the rigid controller at K = 5000
+    python experiments/section8_differences.py table3       # Table 3: impacts in I_2 and H
+    python experiments/section8_differences.py all
+
+Each experiment states a hypothesis, runs the simulations that test it, prints a table
+and writes ``experiments/results/<name>.json`` (atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import flexcontact as fc
+from flexcontact.analysis import end_effector_path, impact_events, transitions
+from flexcontact.integrate import Controller
+from flexcontact.io import write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _run(name, controller=None, **params):
+    sc = fc.scenarios.load(name, **params)
+    t0 = time.perf_counter()
+    traj = fc.simulate(sc, controller=controller, progress=False).to_numpy()
+    wall = time.perf_counter() - t0
+    tip = end_effector_path(traj, sc.system.model.rigid)
+    fail = traj.first_failure()
+    return sc, traj, tip, {"wall_s": round(wall, 2),
+                           "status": "ok" if fail is None else traj.failure_message(),
+                           "t_fail": None if fail is None else float(traj.t[fail[0]])}
+
+
+# ---------------------------------------------------------------------------------------
+def tangential() -> dict:
+    """8.3. Hypothesis: with nu = 0 the cubic (22) brings y_d to 0 with zero slope, and
+    whether the tip then touches the floor is decided by the sign of the tracking error
+    when y_d reaches 0: a tip below y_d (e_y < 0) reaches y = 0 with a small velocity. The
+    report's outcome (no impact in 30 s, V -> 0, stuck in the transition) is the case
+    e_y > 0: the tip converges to the floor from above. Test: measure e_y at tau_1 and
+    at the first contact; change the sign of e_y at tau_1 (gravity-side lag) by a slower
+    cubic and by larger gamma2, and see whether the impact disappears."""
+    variants = [
+        ("report values", {}),
+        ("cubic 1.5 s", {"cubic_time": 1.5}),
+        ("cubic 3 s", {"cubic_time": 3.0}),
+        ("gamma2 = 3", {"gamma2": 3.0}),
+        ("gamma1 = 30", {"gamma1": 30.0}),
+        ("K = 20000", {"K": 20000.0}),
+        ("period 20 s", {"period": 20.0, "t_final": 60.0}),
+        ("period 40 s", {"period": 40.0, "t_final": 120.0}),
+        ("period 80 s", {"period": 80.0, "t_final": 240.0}),
+    ]
+    rows = []
+    for label, params in variants:
+        sc, traj, tip, info = _run("paper-8.3", **params)
+        rec = traj.records
+        t = np.asarray(traj.t)
+        phase = np.asarray(rec["phase"])
+        p_d = np.asarray(rec["p_d"])
+        pre = np.nonzero(phase == 1)[0]
+        tau0 = float(t[pre[0]]) if pre.size else None
+        tau1 = tau0 + float(sc.params["cubic_time"]) if tau0 is not None else None
+        k1 = int(np.searchsorted(t, tau1)) if tau1 is not None else None
+        ev = [e for e in impact_events(traj) if e["constraint"] == 0]
+        touch = np.nonzero(np.asarray(traj.impulses)[:, 0] > 0)[0]
+        k_touch = int(touch[0]) if touch.size else None
+        ey = tip[:, 1] - p_d[:, 1]
+        win = slice(pre[0], (k_touch or len(t) - 1) + 1) if pre.size else slice(0, 0)
+        rows.append({
+            "variant": label, "params": params, **info, "tau0": tau0,
+            "V_tau0": float(rec["v_tau0"][pre[0]]) if pre.size else None,
+            "e_y_at_tau1_mm": None if k1 is None else 1e3 * float(ey[min(k1, len(t) - 1)]),
+            "min_e_y_before_touch_mm": 1e3 * float(ey[win].min()) if pre.size else None,
+            "first_contact_t": None if k_touch is None else float(t[k_touch]),
+            "first_contact_after_tau0_s": None if (k_touch is None or tau0 is None)
+            else float(t[k_touch]) - tau0,
+            "approach_velocity_mm_s": None if k_touch is None else
+            1e3 * float(np.asarray(traj.normal_velocity)[k_touch - 1, 0]),
+            "impacts_30s": len(ev),
+            "left_transition": bool(np.any(phase >= 2)),
+            "V_end": float(np.asarray(rec["V"])[-1]),
+            "min_tip_y_mm": 1e3 * float(tip[:, 1].min()),
+        })
+        r = rows[-1]
+        print(f"{label:>14}: tau0 {r['tau0']:.2f} s  e_y(tau1) {r['e_y_at_tau1_mm']:+.3f} mm  "
+              f"first contact {r['first_contact_after_tau0_s']} s after tau0  "
+              f"impacts {r['impacts_30s']}  left transition {r['left_transition']}  "
+              f"V_end {r['V_end']:.2e}  [{r['status']}]", flush=True)
+    return {"hypothesis": tangential.__doc__, "rows": rows}
+
+
+# ---------------------------------------------------------------------------------------
+class MotorSideRigid(Controller):
+    """The rigid controller evaluated on the motor angles: U_r(theta, theta') in place of
+    U_r(X, X') (a collocated measurement; the rigid model does not tell links from motors).
+    """
+
+    inner: Controller
+
+    def init(self, t0, q0, v0, system):
+        return self.inner.init(t0, q0, v0, system)
+
+    def n_inputs(self, system) -> int:
+        return self.inner.n_inputs(system)
+
+    def __call__(self, t, q, v, state, contact):
+        import jax.numpy as jnp
+
+        n = q.shape[0] // 2
+        qm = jnp.concatenate([q[n:], q[n:]])
+        vm = jnp.concatenate([v[n:], v[n:]])
+        return self.inner(t, qm, vm, state, contact)
+
+
+def _on_path_x0():
+    """Link angles (elbow as in X(0) = (1.5, -0.9)) that put the tip on q_nc(0) = (0.7, 0.5)."""
+    arm = fc.model.paper_arm()
+    x2 = -np.arccos((0.7**2 + 0.5**2 - 0.5) / 0.5)
+    x1 = np.arctan2(0.5, 0.7) - np.arctan2(0.5 * np.sin(x2), 0.5 + 0.5 * np.cos(x2))
+    tip = np.asarray(arm.end_effector(np.array([x1, x2])))
+    assert np.allclose(tip, [0.7, 0.5], atol=1e-12), tip
+    return [float(x1), float(x2)]
+
+
+def rigid() -> dict:
+    """8.4. Hypothesis: our rigid controller feeds back the link angles X (a non-collocated
+    measurement across the springs). U_r then puts no damping on the fast spring mode
+    theta - X (frequency about sqrt(K / J)), which the coupling destabilises, at K = 5000
+    as at K = 200. The report's rigid controller, which behaves well at K = 5000, is
+    consistent with a rigid law fed with the motor angles (collocated): the spring mode
+    is then damped by the motor-side velocity feedback. Test: the spring deflection before
+    the failure (growth rate, frequency); the same law started on the path; the rigid law
+    on the motor angles at K = 5000 and K = 200."""
+    x0_path = _on_path_x0()
+    variants = [
+        ("links, K = 5000", {"K": 5000.0}, False),
+        ("links, K = 5000, start on path", {"K": 5000.0, "X0": x0_path}, False),
+        ("links, K = 50000", {"K": 50000.0}, False),
+        ("motors, K = 5000", {"K": 5000.0}, True),
+        ("motors, K = 200", {"K": 200.0}, True),
+        ("motors, K = 2000", {"K": 2000.0}, True),
+    ]
+    rows = []
+    for label, params, motor in variants:
+        sc0 = fc.scenarios.load("paper-8.1", rigid=True, rounds=2, **params)
+        ctrl = MotorSideRigid(sc0.controller) if motor else None
+        sc, traj, tip, info = _run("paper-8.1", controller=ctrl, rigid=True, rounds=2, **params)
+        t = np.asarray(traj.t)
+        q = np.asarray(traj.q)
+        ok = np.ones(len(t), bool)
+        if info["t_fail"] is not None:
+            ok = t < info["t_fail"]
+        defl = q[ok, 2:] - q[ok, :2]  # theta - X
+        # Growth of the spring oscillation: envelope of theta - X minus its slow part.
+        fast = defl - _moving_mean(defl, 25)
+        amp = np.abs(fast).max(axis=1)
+        t_ok = t[ok]
+        rate, freq = _growth_and_frequency(t_ok, fast[:, 0], amp)
+        p_d = np.asarray(traj.records["p_d"])[ok]
+        err = np.linalg.norm(tip[ok] - p_d, axis=1)
+        rows.append({"variant": label, "params": params, "motor_side": motor, **info,
+                     "rms_tracking_m": float(np.sqrt(np.mean(err**2))),
+                     "max_spring_oscillation_rad": float(amp.max()),
+                     "spring_oscillation_growth_1_s": rate,
+                     "spring_oscillation_frequency_rad_s": freq,
+                     "sqrt_K_over_J_rad_s": float(np.sqrt(params["K"] / 0.1))})
+        r = rows[-1]
+        print(f"{label:>30}: {r['status'][:40]:40}  rms {r['rms_tracking_m']:.3g} m  "
+              f"spring osc. max {r['max_spring_oscillation_rad']:.2e} rad, growth "
+              f"{r['spring_oscillation_growth_1_s']} 1/s, freq "
+              f"{r['spring_oscillation_frequency_rad_s']} rad/s (sqrt(K/J) "
+              f"{r['sqrt_K_over_J_rad_s']:.0f})", flush=True)
+    return {"hypothesis": rigid.__doc__, "rows": rows}
+
+
+def _moving_mean(x, w):
+    kernel = np.ones(w) / w
+    return np.stack([np.convolve(x[:, j], kernel, mode="same") for j in range(x.shape[1])],
+                    axis=1)
+
+
+def _growth_and_frequency(t, signal, amp):
+    """Exponential growth rate of the envelope over the last second before the end, and
+    the dominant angular frequency of ``signal`` there (zero crossings)."""
+    sel = t >= t[-1] - 1.0
+    if sel.sum() < 50:
+        return None, None
+    tt, aa = t[sel], np.maximum(amp[sel], 1e-300)
+    rate = float(np.polyfit(tt, np.log(aa), 1)[0])
+    s = signal[sel]
+    crossings = np.nonzero(np.diff(np.signbit(s)))[0]
+    if crossings.size < 4:
+        return round(rate, 2), None
+    period = 2 * np.mean(np.diff(tt[crossings]))
+    return round(rate, 2), round(float(2 * np.pi / period), 1)
+
+
+# ---------------------------------------------------------------------------------------
+def table3() -> dict:
+    """Table 3. Hypotheses: (a) our N_i^2 counts every impact in I_2, on the floor as well
+    as on the wall; the report counts the impacts of the new constraint (the wall) only;
+    (b) the report's H ("height of the first jump of the trajectory") is the height of
+    the first bounce of the tip in y. Its 0.044-0.104 m needs an impact velocity of
+    sqrt(2 g H) / e ~ 1.9-1.6 m/s, set by the approach of (22): ours impacts at the
+    velocity of the 0.7 s cubic to a 0.1 m capped depth. Test: split the impacts of I_2
+    by constraint; measure the impact velocity and bounce height, and the same with the
+    report's 0.2 s cubic and the depth nu V^(1/3)(tau_0) uncapped (max_depth large)."""
+    rows = []
+    variants = [(e, label, params) for e in (0.5, 0.7, 0.9) for label, params in [
+        ("scenario defaults", {}),
+        ("cubic 0.2 s", {"cubic_time": 0.2}),
+    ]]
+    for e, label, params in variants:
+        sc, traj, tip, info = _run("paper-8.1", e=e, rounds=1, **params)
+        trs = transitions(traj, 0, 1, 10.0)
+        ev = impact_events(traj)
+        row = {"e": e, "variant": label, "params": params, **info}
+        for k, tr in enumerate(trs[:2], start=1):
+            lo, hi = tr["tau0"], tr["end"] if tr["end"] is not None else float(traj.t[-1])
+            inside = [x for x in ev if lo <= x["t"] <= hi]
+            row[f"N{k}_all"] = len(inside)
+            row[f"N{k}_floor"] = sum(1 for x in inside if x["constraint"] == 0)
+            row[f"N{k}_wall"] = sum(1 for x in inside if x["constraint"] == 1)
+        first = next((x for x in ev if x["constraint"] == 0), None)
+        if first is not None:
+            k0 = int(np.searchsorted(np.asarray(traj.t), first["t"]))
+            # first bounce: highest tip y between the first impact and the next floor impact
+            nxt = next((x for x in ev if x["constraint"] == 0 and x["t"] > first["t"]), None)
+            k1 = int(np.searchsorted(np.asarray(traj.t), nxt["t"])) if nxt else k0 + 1
+            row["first_impact_velocity_m_s"] = first["approach_velocity"]
+            row["first_bounce_m"] = float(tip[k0:max(k1, k0 + 1), 1].max())
+            row["V_first_jump"] = trs[0]["first_jump"] if trs else None
+        rows.append(row)
+        print(f"e = {e} {label:>18}: N1 {row.get('N1_all')} (floor {row.get('N1_floor')})  "
+              f"N2 {row.get('N2_all')} (floor {row.get('N2_floor')}, wall {row.get('N2_wall')})"
+              f"  v_imp {row.get('first_impact_velocity_m_s', float('nan')):.3f} m/s  "
+              f"bounce {row.get('first_bounce_m', float('nan')):.4f} m  "
+              f"V jump {row.get('V_first_jump')}  [{row['status']}]", flush=True)
+    return {"hypothesis": table3.__doc__, "report": {"N1": [9, 15, 35], "N2": [7, 11, 30],
+                                                     "H": [0.044, 0.072, 0.104]},
+            "rows": rows}
+
+
+EXPERIMENTS = {"tangential": tangential, "rigid": rigid, "table3": table3}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("which", choices=[*EXPERIMENTS, "all"])
+    args = ap.parse_args(argv)
+    names = list(EXPERIMENTS) if args.which == "all" else [args.which]
+    for name in names:
+        print(f"== {name}", flush=True)
+        res = EXPERIMENTS[name]()
+        res["flexcontact_version"] = fc.__version__
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        write_json(RESULTS / f"{name}.json", json.loads(json.dumps(res, default=float)))
+        print(f"wrote {RESULTS / (name + '.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
