@@ -45,9 +45,11 @@ def tangential() -> dict:
     whether the tip then touches the floor is decided by the sign of the tracking error
     when y_d reaches 0: a tip below y_d (e_y < 0) reaches y = 0 with a small velocity. The
     report's outcome (no impact in 30 s, V -> 0, stuck in the transition) is the case
-    e_y > 0: the tip converges to the floor from above. Test: measure e_y at tau_1 and
-    at the first contact; change the sign of e_y at tau_1 (gravity-side lag) by a slower
-    cubic and by larger gamma2, and see whether the impact disappears."""
+    e_y > 0: the tip converges to the floor from above. Test: measure e_y during the
+    cubic and at the first contact, over variants that change the tracking error (gains,
+    stiffness, a slower path: a smaller velocity jump at tau_0, a longer cubic: a smaller
+    acceleration jump) and with a start of the transition that keeps q_d C^2
+    (smooth_start: q_d, q_d', q_d'' continuous at tau_0)."""
     variants = [
         ("report values", {}),
         ("cubic 1.5 s", {"cubic_time": 1.5}),
@@ -58,6 +60,9 @@ def tangential() -> dict:
         ("period 20 s", {"period": 20.0, "t_final": 60.0}),
         ("period 40 s", {"period": 40.0, "t_final": 120.0}),
         ("period 80 s", {"period": 80.0, "t_final": 240.0}),
+        ("smooth start", {"smooth_start": True}),
+        ("smooth start, K = 200", {"smooth_start": True, "K": 200.0}),
+        ("smooth start, cubic 0.2 s", {"smooth_start": True, "cubic_time": 0.2}),
     ]
     rows = []
     for label, params in variants:

@@ -26,6 +26,7 @@ import enum
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
 from ..integrate import Controller
@@ -82,7 +83,11 @@ class Gains(eqx.Module):
     takeoff_acceleration > 0: initial acceleration away from the wall (m/s^2);
     max_depth > 0: cap on the depth nu V^(1/3)(tau0) of the target of (22) (m), which keeps
     q_d* inside the workspace when V(tau0) is large;
-    persist_steps: consecutive steps with positive contact force that end a transition.
+    persist_steps: consecutive steps with positive contact force that end a transition;
+    smooth_start: False (the report's (22)): the transition's signal starts at rest from
+    q_d(tau0), tangential components frozen, so q_d' and q_d'' jump at tau0; True: a
+    quintic from (q_d, q_d', q_d'')(tau0) to (target, 0, 0) at tau1 on the new constraint
+    and to rest at q_d + q_d' (tau1 - tau0) / 2 on the other components (q_d stays C^2).
     """
 
     gamma1: jax.Array
@@ -98,10 +103,11 @@ class Gains(eqx.Module):
     takeoff_acceleration: jax.Array
     max_depth: jax.Array
     persist_steps: int = eqx.field(static=True)
+    smooth_start: bool = eqx.field(static=True)
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, takeoff_time=0.5, detach_acceleration=0.2,
-                 takeoff_acceleration=0.2, max_depth=0.1, persist_steps=3):
+                 takeoff_acceleration=0.2, max_depth=0.1, persist_steps=3, smooth_start=False):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
                           ("blend_time", blend_time), ("takeoff_time", takeoff_time),
@@ -124,6 +130,9 @@ class Gains(eqx.Module):
         self.takeoff_acceleration = jnp.asarray(takeoff_acceleration, jnp.float64)
         self.max_depth = jnp.asarray(max_depth, jnp.float64)
         self.persist_steps = int(persist_steps)
+        if not isinstance(smooth_start, (bool, np.bool_)):
+            raise ConfigError(f"smooth_start = {smooth_start!r}: expected true or false")
+        self.smooth_start = bool(smooth_start)
 
 
 class Segment(eqx.Module):
@@ -405,8 +414,14 @@ class SwitchingController(Controller):
         depth = jnp.minimum(g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0)), g.max_depth)
         target = -depth
         # (22)-(24): cubic on the new constraint coordinates, everything else frozen.
-        star_p = jnp.where(new_set[:, None], cubic22_coeffs(q_d_now, jnp.full(n, target)),
-                           constant_coeffs(q_d_now))
+        if g.smooth_start:
+            p0, v0, a0 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 2)
+            end = jnp.where(new_set, target, p0 + 0.5 * g.cubic_time * v0)
+            zero = jnp.zeros(n)
+            star_p = quintic_coeffs(g.cubic_time, p0, v0, a0, end, zero, zero)
+        else:
+            star_p = jnp.where(new_set[:, None], cubic22_coeffs(q_d_now, jnp.full(n, target)),
+                               constant_coeffs(q_d_now))
         star = Segment(t_, g.cubic_time, star_p, zeros6)
         trans = eqx.tree_at(
             lambda s: (s.phase, s.transitions, s.tau0, s.tau1, s.v_tau0, s.target, s.q_frozen,
@@ -419,10 +434,12 @@ class SwitchingController(Controller):
         go_post1 = (ph == PHASE.T1_PRE) & (imp[i1] > 0)
         go_post2 = (ph == PHASE.T2_PRE) & (imp[i2] > 0)
         on_set = jnp.where(go_post1, m1, m12)
-        reset = Segment(t_, jnp.asarray(1.0), constant_coeffs(jnp.where(on_set, 0.0, cs.q_frozen)),
-                        zeros6)
-        post = eqx.tree_at(lambda s: (s.phase, s.t_impact, s.persist, s.q_d), cs,
-                           (cs.phase + 1, t_, jnp.asarray(0, jnp.int32), reset))
+        # The other components keep their value at the impact (frozen since tau0 with
+        # (22); still moving with smooth_start): q_d is continuous there.
+        held = jnp.where(on_set, 0.0, q_d_now)
+        reset = Segment(t_, jnp.asarray(1.0), constant_coeffs(held), zeros6)
+        post = eqx.tree_at(lambda s: (s.phase, s.t_impact, s.persist, s.q_d, s.q_frozen), cs,
+                           (cs.phase + 1, t_, jnp.asarray(0, jnp.int32), reset, held))
         new = pick(go_post1 | go_post2, post, new)
 
         # Persistent contact ends a transition (t_f).

@@ -23,7 +23,8 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
                                                                                f"{p['wall_x']:g}")],
         restitution=p["e"])
     gains = Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
-                  contact_force=p["contact_force"], cubic_time=p["cubic_time"])
+                  contact_force=p["contact_force"], cubic_time=p["cubic_time"],
+                  smooth_start=p["smooth_start"])
     path = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
     ctrl = SwitchingController(system, path, gains, first=0, second=1, flexible=not p["rigid"])
     check_reachable(ctrl, p["period"])

@@ -21,7 +21,8 @@ def build_single_constraint(name: str, p: dict) -> Scenario:
     arm = model.rigid
     system = ContactSystem(model, [floor(arm, name="floor y >= 0")], restitution=p["e"])
     gains = Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
-                  contact_force=p["contact_force"], cubic_time=p["cubic_time"])
+                  contact_force=p["contact_force"], cubic_time=p["cubic_time"],
+                  smooth_start=p["smooth_start"])
     # x = cx + r cos(2 pi t / P), y = r sin(2 pi t / P) (scenarios.md): phase 0.
     path = Circle(centre=tuple(p["centre"]), radius=p["radius"], period=p["period"], phase=0.0)
     ctrl = SwitchingController(system, path, gains, first=0, second=None,
