@@ -153,12 +153,16 @@ def rigid() -> dict:
         ("motors, K = 5000", {"K": 5000.0}, True),
         ("motors, K = 200", {"K": 200.0}, True),
         ("motors, K = 2000", {"K": 2000.0}, True),
+        ("this controller, K = 200", {"K": 200.0}, None),
+        ("this controller, K = 5000", {"K": 5000.0}, None),
     ]
     rows = []
     for label, params, motor in variants:
-        sc0 = fc.scenarios.load("paper-8.1", rigid=True, rounds=2, **params)
+        rigid_law = motor is not None
+        sc0 = fc.scenarios.load("paper-8.1", rigid=rigid_law, rounds=2, **params)
         ctrl = MotorSideRigid(sc0.controller) if motor else None
-        sc, traj, tip, info = _run("paper-8.1", controller=ctrl, rigid=True, rounds=2, **params)
+        sc, traj, tip, info = _run("paper-8.1", controller=ctrl, rigid=rigid_law, rounds=2,
+                                   **params)
         t = np.asarray(traj.t)
         q = np.asarray(traj.q)
         ok = np.ones(len(t), bool)
@@ -172,14 +176,23 @@ def rigid() -> dict:
         rate, freq = _growth_and_frequency(t_ok, fast[:, 0], amp)
         p_d = np.asarray(traj.records["p_d"])[ok]
         err = np.linalg.norm(tip[ok] - p_d, axis=1)
+        r2 = (t_ok >= 10.0) & (t_ok < 20.0)
+        u = np.asarray(traj.u)[ok]
+        after = t_ok > 10.0 + 2.6  # round 2, after its first floor impact (about 12.6 s)
         rows.append({"variant": label, "params": params, "motor_side": motor, **info,
                      "rms_tracking_m": float(np.sqrt(np.mean(err**2))),
+                     "rms_tracking_round2_m": float(np.sqrt(np.mean(err[r2]**2)))
+                     if r2.any() else None,
+                     "torque_rate_rms_round2_Nm_s": float(np.sqrt(np.mean(
+                         (np.diff(u[after], axis=0) / float(sc.stepper.h))**2)))
+                     if after.sum() > 2 else None,
                      "max_spring_oscillation_rad": float(amp.max()),
                      "spring_oscillation_growth_1_s": rate,
                      "spring_oscillation_frequency_rad_s": freq,
                      "sqrt_K_over_J_rad_s": float(np.sqrt(params["K"] / 0.1))})
         r = rows[-1]
-        print(f"{label:>30}: {r['status'][:40]:40}  rms {r['rms_tracking_m']:.3g} m  "
+        print(f"{label:>30}: {r['status'][:40]:40}  rms {r['rms_tracking_m']:.3g} m "
+              f"(round 2: {r['rms_tracking_round2_m']})  "
               f"spring osc. max {r['max_spring_oscillation_rad']:.2e} rad, growth "
               f"{r['spring_oscillation_growth_1_s']} 1/s, freq "
               f"{r['spring_oscillation_frequency_rad_s']} rad/s (sqrt(K/J) "

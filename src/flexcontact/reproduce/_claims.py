@@ -202,12 +202,12 @@ def _tangential_reason(r):
     k = int(np.searchsorted(r.t, tr["tau0"]))
     e = r.tip[k] - np.asarray(r.traj.records["p_d"])[k]
     return (f"the tip reaches the floor at t = {tr['first_impact']:.3f} s, "
-            f"{tr['first_impact'] - tr['tau0']:.3f} s after tau_0 = {tr['tau0']:.2f} s: "
-            "with nu = 0 the cubic (22) ends on y = 0 with zero slope, and the tracking error "
-            "at tau_0 "
-            f"(V(tau_0) = {tr['V_tau0']:.2e}, tip - q_d = ({e[0]:+.4f}, {e[1]:+.4f}) m) and the "
-            "lag of the flexible closed loop carry the tip onto the surface with a small approach "
-            "velocity; the report's run stays above it")
+            f"{tr['first_impact'] - tr['tau0']:.3f} s after tau_0 = {tr['tau0']:.2f} s "
+            f"(tip - q_d at tau_0: ({e[0]:+.4f}, {e[1]:+.4f}) m). The start of (22) at rest "
+            "with frozen tangential components makes q_d' and q_d'' jump at tau_0; V jumps and "
+            "the tip drops mm below y_d, more than the clearance left near the end of the "
+            "cubic. With smooth_start = true (q_d C^2 at tau_0) there is no impact in 30 s "
+            "(experiments/section8_differences.py tangential)")
 
 
 def c_no_impact(runs):

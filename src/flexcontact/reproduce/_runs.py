@@ -64,8 +64,10 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
        gamma2=3.0),
     _r("e0.9-g4", "this controller, e = 0.9, gamma2 = 4", t_full=20.0, t_quick=7.0, e=0.9,
        gamma2=4.0),
-    _r("tangential", "single constraint, nu = 0 (tangential approach)", scenario="paper-8.3",
-       t_full=30.0, t_quick=10.0),
+    # smooth_start: with (22) started at rest, q_d's velocity jumps at tau_0 and the tip
+    # reaches the floor (docs/reproduction.md, "8.3"); the report's run did not.
+    _r("tangential", "single constraint, nu = 0 (tangential approach), C^2 start of (22)",
+       scenario="paper-8.3", t_full=30.0, t_quick=10.0, smooth_start=True),
     _r("rigid-K5000", "rigid controller, K = 5000", t_full=30.0, t_quick=3.0, K=5000.0,
        rigid=True),
     _r("rigid-K200", "rigid controller, K = 200", t_full=20.0, t_quick=3.0, K=200.0, rigid=True),
@@ -149,11 +151,17 @@ class Run:
         return self._impacts
 
 
-def tip_path(q: np.ndarray, l1: float = 0.5, l2: float = 0.5) -> np.ndarray:
-    """End-effector (x, y) of the report's arm from the link angles (NumPy, no compilation)."""
-    x1, x2 = q[:, 0], q[:, 1]
-    return np.stack([l1 * np.cos(x1) + l2 * np.cos(x1 + x2),
-                     l1 * np.sin(x1) + l2 * np.sin(x1 + x2)], axis=1)
+def tip_path(q: np.ndarray) -> np.ndarray:
+    """End-effector (x, y) of the report's arm (``model.paper_arm``) from the link angles."""
+    from ..analysis import end_effector_path
+    from ..model import paper_arm
+
+    return end_effector_path(_Positions(q), paper_arm())
+
+
+class _Positions:
+    def __init__(self, q):
+        self.q = q
 
 
 def build(spec: RunSpec, quick: bool):
