@@ -135,6 +135,36 @@ def bench_single(scs, batch: int, distinct: int, repeats: int) -> dict:
             "runs_per_s": 2 * batch / median(walls)}
 
 
+_CACHE_PROBE = """
+import json, sys, time
+import jax
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+import flexcontact as fc
+sc = fc.scenarios.load("paper-8.1", rounds=1)
+t0 = time.perf_counter(); fc.simulate(sc, progress=False); first = time.perf_counter() - t0
+t0 = time.perf_counter(); fc.simulate(sc, progress=False); second = time.perf_counter() - t0
+print(json.dumps({"first_s": first, "second_s": second}))
+"""
+
+
+def bench_compile_cache() -> dict:
+    """Compile time of paper-8.1 (batch 1) in a fresh process with an empty persistent
+    cache (cold), then in a second fresh process that finds the first one's entries."""
+    import json
+    import subprocess
+    import tempfile
+
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for name in ("cold", "cached"):
+            proc = subprocess.run([sys.executable, "-c", _CACHE_PROBE, cache], check=True,
+                                  capture_output=True, text=True)
+            r = json.loads(proc.stdout.strip().splitlines()[-1])
+            out[f"compile_{name}_s"] = r["first_s"] - r["second_s"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,6 +176,8 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true")
     ap.add_argument("--jax-cache", default=None,
                     help="persistent compilation cache for the Dask workers (default: none)")
+    ap.add_argument("--no-cache-probe", action="store_true",
+                    help="skip the cold / persistent-cache compile measurement")
     ap.add_argument("--out", default="benchmarks/results/sweep_throughput.json")
     args = ap.parse_args()
 
@@ -164,6 +196,8 @@ def main() -> None:
         res["single"] = bench_single(scs, args.dask_batch, args.distinct, args.repeats)
         res["dask"] = bench_dask(args.dask_batch, args.distinct, args.repeats, args.jax_cache)
         res["dask_speedup"] = res["single"]["median_wall_s"] / res["dask"]["median_wall_s"]
+    if not args.no_cache_probe:
+        res["compile_cache"] = bench_compile_cache()
     write_json_atomic(args.out, res)
 
     print(f"\npaper-8.1 closed loop, rounds={ROUNDS} ({res['batch'][0]['steps']} steps), "
@@ -180,6 +214,10 @@ def main() -> None:
         print(f"  single process : {s['median_wall_s']:7.2f} s  {s['runs_per_s']:6.2f} runs/s")
         print(f"  Dask, 2 workers: {d['median_wall_s']:7.2f} s  {d['runs_per_s']:6.2f} runs/s "
               f"(speed-up {res['dask_speedup']:.2f}; warm-up {d['warmup_s']:.1f} s)")
+    if not args.no_cache_probe:
+        c = res["compile_cache"]
+        print(f"\ncompile, batch 1, fresh process: cold {c['compile_cold_s']:.1f} s, with the "
+              f"persistent cache {c['compile_cached_s']:.1f} s")
     print(f"wrote {args.out}")
 
 

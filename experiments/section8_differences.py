@@ -21,7 +21,6 @@ import numpy as np
 
 import flexcontact as fc
 from flexcontact.analysis import end_effector_path, impact_events, transitions
-from flexcontact.integrate import Controller
 from flexcontact.io import write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -104,28 +103,6 @@ def tangential() -> dict:
 
 
 # ---------------------------------------------------------------------------------------
-class MotorSideRigid(Controller):
-    """The rigid controller evaluated on the motor angles: U_r(theta, theta') in place of
-    U_r(X, X') (a collocated measurement; the rigid model does not tell links from motors).
-    """
-
-    inner: Controller
-
-    def init(self, t0, q0, v0, system):
-        return self.inner.init(t0, q0, v0, system)
-
-    def n_inputs(self, system) -> int:
-        return self.inner.n_inputs(system)
-
-    def __call__(self, t, q, v, state, contact):
-        import jax.numpy as jnp
-
-        n = q.shape[0] // 2
-        qm = jnp.concatenate([q[n:], q[n:]])
-        vm = jnp.concatenate([v[n:], v[n:]])
-        return self.inner(t, qm, vm, state, contact)
-
-
 def _on_path_x0():
     """Link angles (elbow as in X(0) = (1.5, -0.9)) that put the tip on q_nc(0) = (0.7, 0.5)."""
     arm = fc.model.paper_arm()
@@ -137,7 +114,7 @@ def _on_path_x0():
 
 
 def rigid() -> dict:
-    """8.4. Hypothesis: our rigid controller feeds back the link angles X (a non-collocated
+    """8.4. Hypothesis: a rigid controller that feeds back the link angles X (a non-collocated
     measurement across the springs). U_r then puts no damping on the fast spring mode
     theta - X (frequency about sqrt(K / J)), which the coupling destabilises, at K = 5000
     as at K = 200. The report's rigid controller, which behaves well at K = 5000, is
@@ -147,22 +124,19 @@ def rigid() -> dict:
     on the motor angles at K = 5000 and K = 200."""
     x0_path = _on_path_x0()
     variants = [
-        ("links, K = 5000", {"K": 5000.0}, False),
-        ("links, K = 5000, start on path", {"K": 5000.0, "X0": x0_path}, False),
-        ("links, K = 50000", {"K": 50000.0}, False),
-        ("motors, K = 5000", {"K": 5000.0}, True),
-        ("motors, K = 200", {"K": 200.0}, True),
-        ("motors, K = 2000", {"K": 2000.0}, True),
+        ("links, K = 5000", {"K": 5000.0}, "links"),
+        ("links, K = 5000, start on path", {"K": 5000.0, "X0": x0_path}, "links"),
+        ("links, K = 50000", {"K": 50000.0}, "links"),
+        ("motors, K = 5000", {"K": 5000.0}, "motors"),
+        ("motors, K = 200", {"K": 200.0}, "motors"),
+        ("motors, K = 2000", {"K": 2000.0}, "motors"),
         ("this controller, K = 200", {"K": 200.0}, None),
         ("this controller, K = 5000", {"K": 5000.0}, None),
     ]
     rows = []
     for label, params, motor in variants:
-        rigid_law = motor is not None
-        sc0 = fc.scenarios.load("paper-8.1", rigid=rigid_law, rounds=2, **params)
-        ctrl = MotorSideRigid(sc0.controller) if motor else None
-        sc, traj, tip, info = _run("paper-8.1", controller=ctrl, rigid=rigid_law, rounds=2,
-                                   **params)
+        law = {"rigid": False} if motor is None else {"rigid": True, "rigid_feedback": motor}
+        sc, traj, tip, info = _run("paper-8.1", rounds=2, **law, **params)
         t = np.asarray(traj.t)
         q = np.asarray(traj.q)
         ok = np.ones(len(t), bool)
@@ -179,7 +153,7 @@ def rigid() -> dict:
         r2 = (t_ok >= 10.0) & (t_ok < 20.0)
         u = np.asarray(traj.u)[ok]
         after = t_ok > 10.0 + 2.6  # round 2, after its first floor impact (about 12.6 s)
-        rows.append({"variant": label, "params": params, "motor_side": motor, **info,
+        rows.append({"variant": label, "params": params, "rigid_feedback": motor, **info,
                      "rms_tracking_m": float(np.sqrt(np.mean(err**2))),
                      "rms_tracking_round2_m": float(np.sqrt(np.mean(err[r2]**2)))
                      if r2.any() else None,

@@ -18,7 +18,14 @@ err_console = Console(stderr=True)
 
 @app.callback()
 def _main() -> None:
-    """flexcontact: simulation and passivity-based switching control with impacts."""
+    """flexcontact: simulation and passivity-based switching control with impacts.
+
+    Compiled programs are kept in ~/.cache/flexcontact/jax between commands
+    (FLEXCONTACT_JAX_CACHE=DIR picks another folder, =none turns the cache off).
+    """
+    from .compilation_cache import enable
+
+    enable()
 
 
 def _fail(message: str) -> None:

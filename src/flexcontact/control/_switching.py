@@ -183,6 +183,10 @@ class SwitchingController(Controller):
         second: 0-based index of the constraint added at the second transition (the wall),
             or None for a single-constraint task (Section 8.3).
         flexible: True for (19)-(20); False for the rigid-joint controller (U = U_r).
+        rigid_feedback: what the rigid-joint controller measures: "motors" (U_r evaluated
+            on theta, theta': collocated, the default) or "links" (on X, X': across the
+            springs; it leaves the spring mode undamped and diverges at every stiffness
+            tried, docs/reproduction.md "8.4"). Ignored when ``flexible``.
     """
 
     system: object
@@ -192,9 +196,10 @@ class SwitchingController(Controller):
     first: int = eqx.field(static=True)
     second: int | None = eqx.field(static=True)
     flexible: bool = eqx.field(static=True)
+    rigid_feedback: str = eqx.field(static=True)
 
     def __init__(self, system, path: Circle, gains: Gains, first: int = 0,
-                 second: int | None = 1, flexible: bool = True):
+                 second: int | None = 1, flexible: bool = True, rigid_feedback: str = "motors"):
         model = system.model
         if not hasattr(model, "rigid"):
             raise ConfigError("the switching controller needs a FlexibleJointModel "
@@ -204,6 +209,9 @@ class SwitchingController(Controller):
             if idx is not None and not (0 <= idx < m):
                 raise ConfigError(f"task constraint {name} = {idx + 1} (1-based) does not exist: "
                                   f"the model has {m} constraint(s)")
+        if rigid_feedback not in ("motors", "links"):
+            raise ConfigError(f"rigid_feedback = {rigid_feedback!r}: expected 'motors' or "
+                              "'links'")
         if second is not None and second == first:
             raise ConfigError("the task's first and second constraints must differ")
         task = [system.constraints[first]] + (
@@ -215,6 +223,7 @@ class SwitchingController(Controller):
         self.first = first
         self.second = second
         self.flexible = flexible
+        self.rigid_feedback = rigid_feedback
 
     # ----- task-coordinate helpers -------------------------------------------------------
     @property
@@ -496,6 +505,11 @@ class SwitchingController(Controller):
 
     def __call__(self, t, q, v, cs, contact):
         cs = self._switch(t, cs, contact)
+        if not self.flexible and self.rigid_feedback == "motors":
+            # The rigid model has one set of angles: read them on the motors.
+            n = self.n
+            q = jnp.concatenate([q[n:], q[n:]])
+            v = jnp.concatenate([v[n:], v[n:]])
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
         q_d, q_star = self.desired(t, cs)

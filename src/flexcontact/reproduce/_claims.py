@@ -251,29 +251,60 @@ def c_rigid_stiff(runs):
         "K = 5000"
 
 
+def _rms_after_round_1(run, t_max):
+    """rms tracking error from the start of round 2 to t_max (all valid points if the
+    run ends in round 1): round 1 is dominated by the initial error for every law."""
+    t = run.t
+    sel = run.valid & (t <= t_max) & (t >= run.period)
+    if sel.sum() < 10:
+        return rms_valid(run, t_max)
+    err = np.linalg.norm(run.tip[sel] - np.asarray(run.traj.records["p_d"])[sel], axis=1)
+    return float(np.sqrt(np.mean(err**2)))
+
+
 def c_rigid_soft(runs):
     rig, flex = need(runs, "rigid-K200", "flex-K200")
-    t_max = rig.t[rig.valid][-1]
-    er, ef = rms_valid(rig, t_max), rms_valid(flex, t_max)
+    t_max = min(rig.t[rig.valid][-1], flex.t[-1])
+    er, ef = _rms_after_round_1(rig, t_max), _rms_after_round_1(flex, t_max)
     ok = (not rig.ok) or er >= 10 * ef
-    return {"rms_rigid_K200": er, "rms_this_K200_same_interval": ef, "status": rig.status,
-            "failed_at_s": rig.t_fail}, \
+    return {"rms_rigid_K200": er, "rms_this_K200_same_interval": ef, "ratio": er / ef,
+            "status": rig.status, "failed_at_s": rig.t_fail}, \
         "at K = 200 the rigid controller's behaviour is completely deteriorated: it diverges or " \
-        "its error is >= 10x this controller's", ok, "the rigid controller still tracks at K = 200"
+        "its error after round 1 is >= 10x this controller's", ok, \
+        f"the rigid controller (fed with the motor angles) still tracks at K = 200: its error " \
+        f"after round 1 is {er / ef:.1f} times this controller's, not 10x; fed with the link " \
+        "angles it diverges at every K tried (docs/reproduction.md, 8.4)"
+
+
+def _torque_rate_after_first_impact(run, window=1.0):
+    """rms of dU/dt over ``window`` s after the run's first impact (N m / s), or None."""
+    if not run.impacts:
+        return None
+    t = run.t
+    t0 = run.impacts[0]["t"]
+    sel = run.valid & (t > t0) & (t <= t0 + window)
+    if sel.sum() < 3:
+        return None
+    u = np.asarray(run.traj.u)[sel]
+    return float(np.sqrt(np.mean((np.diff(u, axis=0) / np.diff(t[sel])[:, None]) ** 2)))
 
 
 def c_rigid_oscillates_after_impact(runs):
-    (rig,) = need(runs, "rigid-K200")
+    rig, flex = need(runs, "rigid-K200", "flex-K200")
+    rr, rf = _torque_rate_after_first_impact(rig), _torque_rate_after_first_impact(flex)
     first = rig.impacts[0]["t"] if rig.impacts else None
-    ok = first is not None and (rig.t_fail is None or rig.t_fail > first)
-    reason = (f"our rigid controller diverges before any impact: the Newton iteration stops "
-              f"converging at t = {rig.t_fail:.3f} s of the first free-motion phase (the "
-              "uncompensated springs, sqrt(K/J) = 45 rad/s, destabilise the loop)"
-              if rig.t_fail is not None and first is None else
-              "no impact before the end of the run")
-    return {"first_impact": first, "failed_at_s": rig.t_fail}, \
-        "the rigid controller reaches the floor and its torque oscillates after the first " \
-        "impact (Figure 11)", ok, reason
+    ok = rr is not None and rf is not None and rr >= 3 * rf
+    if first is None:
+        reason = (f"the rigid controller fails at t = {rig.t_fail:.3f} s before any impact"
+                  if rig.t_fail is not None else "no impact before the end of the run")
+    else:
+        reason = (f"rms dU/dt in the second after the first impact: rigid {rr:.3g}, this "
+                  f"controller {rf:.3g} N m/s (ratio {rr / rf:.2f}, expected >= 3)"
+                  if rr is not None and rf is not None else "too few points after the impact")
+    return {"first_impact": first, "failed_at_s": rig.t_fail,
+            "torque_rate_rms_rigid": rr, "torque_rate_rms_this": rf}, \
+        "the rigid controller's torque oscillates after the first impact (Figure 11): rms " \
+        "dU/dt over the following second >= 3x this controller's at K = 200", ok, reason
 
 
 def c_this_soft(runs):
@@ -446,7 +477,7 @@ CLAIMS: list[Claim] = [
           "deteriorated behaviour (Figure 10).", c_rigid_soft, ("rigid-K200", "flex-K200")),
     Claim("8.4-rigid-K200-impact", "8.4", "At K = 200 the rigid control oscillates very much "
           "after the first impact (Figure 11).", c_rigid_oscillates_after_impact,
-          ("rigid-K200",)),
+          ("rigid-K200", "flex-K200")),
     Claim("8.4-this-K200", "8.4", "This controller tracks the desired trajectory at K = 200 "
           "(Figures 12, 13).", c_this_soft, ("flex-K200",)),
     Claim("8.4-H-vs-K", "8.4", "Higher flexibility: more violent impacts, H decreases as K grows "

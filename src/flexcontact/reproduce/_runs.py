@@ -68,9 +68,12 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     # reaches the floor (docs/reproduction.md, "8.3"); the report's run did not.
     _r("tangential", "single constraint, nu = 0 (tangential approach), C^2 start of (22)",
        scenario="paper-8.3", t_full=30.0, t_quick=10.0, smooth_start=True),
-    _r("rigid-K5000", "rigid controller, K = 5000", t_full=30.0, t_quick=3.0, K=5000.0,
-       rigid=True),
-    _r("rigid-K200", "rigid controller, K = 200", t_full=20.0, t_quick=3.0, K=200.0, rigid=True),
+    # The rigid controller reads the motor angles (rigid_feedback = "motors"): fed with the
+    # link angles it diverges at every stiffness tried (docs/reproduction.md, "8.4").
+    _r("rigid-K5000", "rigid controller (motor angles), K = 5000", t_full=30.0, t_quick=15.0,
+       K=5000.0, rigid=True),
+    _r("rigid-K200", "rigid controller (motor angles), K = 200", t_full=30.0, t_quick=15.0,
+       K=200.0, rigid=True),
 ]}
 
 

@@ -26,7 +26,8 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
                   contact_force=p["contact_force"], cubic_time=p["cubic_time"],
                   smooth_start=p["smooth_start"])
     path = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
-    ctrl = SwitchingController(system, path, gains, first=0, second=1, flexible=not p["rigid"])
+    ctrl = SwitchingController(system, path, gains, first=0, second=1, flexible=not p["rigid"],
+                               rigid_feedback=p["rigid_feedback"])
     check_reachable(ctrl, p["period"])
     x0 = np.asarray(p["X0"], dtype=float)
     q0 = jnp.asarray(np.concatenate([x0, x0]))

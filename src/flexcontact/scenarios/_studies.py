@@ -26,7 +26,8 @@ def build_single_constraint(name: str, p: dict) -> Scenario:
     # x = cx + r cos(2 pi t / P), y = r sin(2 pi t / P) (scenarios.md): phase 0.
     path = Circle(centre=tuple(p["centre"]), radius=p["radius"], period=p["period"], phase=0.0)
     ctrl = SwitchingController(system, path, gains, first=0, second=None,
-                               flexible=not p["rigid"])
+                               flexible=not p["rigid"],
+                               rigid_feedback=p["rigid_feedback"])
     check_reachable(ctrl, p["period"])
     x0 = np.asarray(p["X0"], dtype=float)
     q0 = jnp.asarray(np.concatenate([x0, x0]))

@@ -11,26 +11,13 @@ import os
 import socket
 import time
 
-#: Where compiled programs are kept between processes (JAX's persistent cache), unless
-#: the payload says otherwise; "none" disables it.
-ENV_CACHE = "FLEXCONTACT_JAX_CACHE"
-
-
-def default_cache_dir() -> str:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "flexcontact", "jax")
+from ..compilation_cache import ENV_CACHE, default_cache_dir  # noqa: F401  (re-exported)
+from ..compilation_cache import enable as _enable
 
 
 def _enable_cache(cache_dir: str | None) -> None:
-    import jax
-
-    if not cache_dir or cache_dir == "none":
-        return
-    if jax.config.jax_compilation_cache_dir:
-        return
-    os.makedirs(cache_dir, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    if cache_dir:
+        _enable(cache_dir)
 
 
 def payload(spec, chunk, cache_dir: str | None) -> dict:

@@ -1,0 +1,43 @@
+"""JAX's persistent compilation cache for flexcontact's commands.
+
+Compiled programs are written to ``~/.cache/flexcontact/jax`` (or
+``$XDG_CACHE_HOME/flexcontact/jax``) so that a second ``flexcontact run``,
+``reproduce`` or ``sweep`` of the same structures starts without compiling.
+``FLEXCONTACT_JAX_CACHE=DIR`` picks another folder, ``FLEXCONTACT_JAX_CACHE=none``
+turns it off. From Python nothing is cached unless ``enable()`` is called.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: Environment variable naming the cache folder ("none" disables the cache).
+ENV_CACHE = "FLEXCONTACT_JAX_CACHE"
+
+
+def default_cache_dir() -> str:
+    """The folder used when neither an argument nor ``FLEXCONTACT_JAX_CACHE`` names one."""
+    env = os.environ.get(ENV_CACHE)
+    if env:
+        return env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "flexcontact", "jax")
+
+
+def enable(cache_dir: str | None = None) -> str | None:
+    """Turn JAX's persistent cache on (programs that took more than 0.5 s to compile).
+
+    Returns the folder in use, or None when disabled (``cache_dir`` or the environment
+    variable is "none"). A cache already configured in this process is kept.
+    """
+    import jax
+
+    cache_dir = default_cache_dir() if cache_dir is None else cache_dir
+    if not cache_dir or cache_dir == "none":
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    os.makedirs(cache_dir, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return cache_dir
