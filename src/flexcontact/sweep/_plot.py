@@ -62,8 +62,13 @@ def plot_sweep(out, x: str, y: str, *, by: str | None = None, path=None, logx: b
     fig, ax = plt.subplots(figsize=(6, 4))
     for key, sel in groups:
         order = np.argsort(xs[sel], kind="stable")
-        ax.plot(xs[sel][order], ys[sel][order], "o-",
-                label=None if key is None else f"{by} = {key:g}")
+        xv, yv = xs[sel][order], ys[sel][order]
+        # Lines join the points of a grid axis; scattered samples (several y per x, or
+        # many distinct x) are drawn as points only.
+        distinct = np.unique(xv).size
+        line = distinct == xv.size and distinct <= 50
+        ax.plot(xv, yv, "o-" if line else "o", markersize=6 if line else 3,
+                alpha=1.0 if line else 0.6, label=None if key is None else f"{by} = {key:g}")
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     if logx:
