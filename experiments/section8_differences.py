@@ -2,6 +2,7 @@
 
     python experiments/section8_differences.py tangential   # 8.3: why our tip touches the floor
     python experiments/section8_differences.py rigid        # 8.4: the rigid controller at K = 5000
+    python experiments/section8_differences.py table2       # Table 2: H against the depth of (22)
     python experiments/section8_differences.py table3       # Table 3: impacts in I_2 and H
     python experiments/section8_differences.py all
 
@@ -242,7 +243,35 @@ def table3() -> dict:
             "rows": rows}
 
 
-EXPERIMENTS = {"tangential": tangential, "rigid": rigid, "table3": table3}
+def table2() -> dict:
+    """Table 2. Hypothesis: H (the jump of V at the first impact of I_3) is set by the
+    impact velocity, i.e. by the depth nu V^(1/3)(tau_0^3) of the target of (22). Ours is
+    4.1 cm (V(tau_0^3) = 7e-8), the report's 2.2 cm (V = 1.06e-8): with nu scaled so that
+    our depth is the report's (nu = 10 x 2.2 / 4.1 = 5.4), H should come down to the
+    report's values for every K, and the decrease of H with K should remain."""
+    rows = []
+    for nu in (10.0, 5.4):
+        for k in (200.0, 1000.0, 2000.0):
+            sc, traj, tip, info = _run("paper-8.1", rounds=2, K=k, nu=nu)
+            trs = transitions(traj, 0, 1, 10.0)
+            tr = trs[2] if len(trs) >= 3 else None
+            ev = impact_events(traj)
+            first = next((x for x in ev if tr and x["t"] >= tr["tau0"]), None)
+            rows.append({"K": k, "nu": nu, **info,
+                         "V_tau0": tr["V_tau0"] if tr else None,
+                         "depth_m": min(nu * tr["V_tau0"] ** (1 / 3), 0.1) if tr else None,
+                         "H": tr["first_jump"] if tr else None,
+                         "impact_velocity_m_s": first["approach_velocity"] if first else None})
+            r = rows[-1]
+            print(f"nu = {nu:4.1f}  K = {k:6.0f}: V(tau0) {r['V_tau0']:.3e}  depth "
+                  f"{r['depth_m']:.4f} m  v_imp {r['impact_velocity_m_s']:.3f} m/s  "
+                  f"H {r['H']:.4f}  [{r['status']}]", flush=True)
+    return {"hypothesis": table2.__doc__, "report": {"K": [200, 1000, 2000],
+                                                     "H": [0.304, 0.058, 0.024]},
+            "rows": rows}
+
+
+EXPERIMENTS = {"tangential": tangential, "rigid": rigid, "table2": table2, "table3": table3}
 
 
 def main(argv=None) -> int:
