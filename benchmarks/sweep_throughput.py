@@ -83,7 +83,15 @@ def bench_batch(scs, batch: int, repeats: int) -> dict:
     return {"batch": batch, "steps": n_steps, "first_call_s": first,
             "compile_s": first - med, "median_s": med, "times_s": times,
             "runs_per_s": batch / med, "us_per_step": 1e6 * med / (batch * n_steps),
-            "worst_step_status": bad}
+            "worst_step_status": bad, "peak_rss_mib_after": _peak_rss_mib()}
+
+
+def _peak_rss_mib() -> float:
+    """This process's peak resident memory so far (batches run in increasing size, so
+    the value after batch B is the peak of the largest batch so far), MiB."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _worker_chunk(batch: int, distinct: int, cache_dir: str | None) -> dict:
@@ -204,10 +212,11 @@ def main() -> None:
           f"save_every={SAVE_EVERY}, {res['machine']['nproc']} CPUs, "
           f"medians of {args.repeats}")
     print(f"scenario build: {build_s:.2f} s per run (not in the batch numbers)")
-    print(f"{'batch':>6} {'runs/s':>9} {'us/step':>9} {'compile s':>10} {'call s':>8}")
+    print(f"{'batch':>6} {'runs/s':>9} {'us/step':>9} {'compile s':>10} {'call s':>8} "
+          f"{'peak MiB':>9}")
     for r in res["batch"]:
         print(f"{r['batch']:>6} {r['runs_per_s']:>9.2f} {r['us_per_step']:>9.3f} "
-              f"{r['compile_s']:>10.1f} {r['median_s']:>8.3f}")
+              f"{r['compile_s']:>10.1f} {r['median_s']:>8.3f} {r['peak_rss_mib_after']:>9.0f}")
     if not args.no_dask:
         s, d = res["single"], res["dask"]
         print(f"\n{s['runs']} runs as 2 chunks of {args.dask_batch} (builds included):")

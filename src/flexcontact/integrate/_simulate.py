@@ -368,7 +368,7 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
 
 
 #: Smallest number of members per part worth a thread of its own.
-_MIN_PART = 64
+_MIN_PART = 32
 #: Largest part (beyond a few hundred members the working set leaves the cache).
 _MAX_PART = 256
 # Signatures already compiled: a new one is compiled once before the parts run, so that
@@ -385,6 +385,8 @@ def _n_workers() -> int:
 
 
 def _n_parts(n_batch: int) -> int:
+    if jax.default_backend() != "cpu":  # an accelerator takes the whole batch at once
+        return 1
     workers = min(_n_workers(), n_batch // _MIN_PART)
     if workers <= 1:
         return 1
