@@ -1,5 +1,6 @@
 """Experiments behind the `differs` verdicts of Section 8 (docs/reproduction.md).
 
+    python experiments/section8_differences.py table1       # Table 1: V(tau_0^1), initial state
     python experiments/section8_differences.py tangential   # 8.3: why our tip touches the floor
     python experiments/section8_differences.py rigid        # 8.4: the rigid controller at K = 5000
     python experiments/section8_differences.py table2       # Table 2: H against the depth of (22)
@@ -271,7 +272,28 @@ def table2() -> dict:
             "rows": rows}
 
 
-EXPERIMENTS = {"tangential": tangential, "rigid": rigid, "table2": table2, "table3": table3}
+def table1() -> dict:
+    """Table 1, round 1. Hypothesis: V(tau_0^1) is 3e3 times the report's because of the
+    initial state: X(0) = (1.5, -0.9) puts the tip 0.38 m from q_nc(0), and V decays like
+    exp(-2 gamma2 t) in free motion, so V(0) = 3.3 leaves 4e-2 at tau_0 = 2.18 s. Test:
+    start on the path (tip on q_nc(0), at rest): V(tau_0^1) should fall to the report's
+    order (1.4e-5) or below; the later rounds should not change much."""
+    rows = []
+    for label, params in [("X(0) = (1.5, -0.9)", {}), ("X(0) on the path", {"X0": _on_path_x0()})]:
+        sc, traj, tip, info = _run("paper-8.1", rounds=4, **params)
+        trs = [tr for tr in transitions(traj, 0, 1, 10.0) if tr["constraints"] == [1]]
+        v0 = float(np.asarray(traj.records["V"])[0])
+        rows.append({"variant": label, "params": params, **info, "V_0": v0,
+                     "V_tau0": [tr["V_tau0"] for tr in trs]})
+        print(f"{label:>20}: V(0) {v0:.3e}  V(tau_0^k) "
+              + ", ".join(f"{v:.3e}" for v in rows[-1]["V_tau0"]) + f"  [{info['status']}]",
+              flush=True)
+    return {"hypothesis": table1.__doc__,
+            "report": [1.4017e-5, 1.0623e-8, 3.9964e-9, 3.6527e-9], "rows": rows}
+
+
+EXPERIMENTS = {"table1": table1, "tangential": tangential, "rigid": rigid, "table2": table2,
+               "table3": table3}
 
 
 def main(argv=None) -> int:

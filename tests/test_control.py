@@ -227,3 +227,72 @@ def test_task_constraint_the_model_lacks():
     arm_sc = fc.scenarios.load("flexible-arm-floor")
     with pytest.raises(fc.ConfigError, match="does not exist"):
         SwitchingController(arm_sc.system, Circle(), Gains(), first=0, second=1)
+
+
+def _switch_instant(sc):
+    """The first instant of (25) on paper-8.3's circle: y_nc = nu1 on the way down."""
+    p = sc.params
+    return p["period"] * (np.pi - np.arcsin(p["nu1"] / p["radius"])) / (2 * np.pi) + 1e-6
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_transition_start_of_22(smooth):
+    """(22) starts at rest from q_d(tau_0) (frozen tangential part); smooth_start keeps
+    q_d, q_d', q_d'' continuous and still ends on the target at rest at tau_1."""
+    from flexcontact.control._reference import time_derivatives
+    from flexcontact.integrate import ContactInfo
+
+    sc = fc.scenarios.load("paper-8.3", smooth_start=smooth)
+    ctrl = sc.controller
+    cs0 = ctrl.init(0.0, sc.q0, sc.v0, sc.system)
+    t = _switch_instant(sc)
+    ci = ContactInfo(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool), jnp.ones(1))
+    cs1 = ctrl._switch(t, cs0, ci)
+    assert int(cs1.phase) == PHASE.T1_PRE
+    before = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs0)[0], t, 2)]
+    after = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t, 2)]
+    np.testing.assert_allclose(after[0], before[0], atol=1e-9)  # position is continuous
+    # The circle's own velocity there: 2 pi r / P in magnitude.
+    speed = 2 * np.pi * sc.params["radius"] / sc.params["period"]
+    assert np.linalg.norm(before[1]) == pytest.approx(speed, rel=1e-6)
+    if smooth:
+        np.testing.assert_allclose(after[1], before[1], atol=1e-9)
+        np.testing.assert_allclose(after[2], before[2], atol=1e-8)
+    else:
+        np.testing.assert_allclose(after[1], 0.0, atol=1e-12)  # at rest
+    t1 = t + sc.params["cubic_time"]
+    end = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t1, 1)]
+    assert end[0][0] == pytest.approx(0.0, abs=1e-12)  # nu = 0: the target is the floor
+    np.testing.assert_allclose(end[1], 0.0, atol=1e-12)
+
+
+def test_rigid_feedback_motors_reads_the_motor_angles():
+    """U_r with rigid_feedback = motors at (X, theta) is U_r with links at (theta, theta)."""
+    from flexcontact.integrate import ContactInfo
+
+    motors = fc.scenarios.load("paper-8.1", rigid=True).controller
+    links = fc.scenarios.load("paper-8.1", rigid=True, rigid_feedback="links").controller
+    sc = fc.scenarios.load("paper-8.1", rigid=True)
+    x, th = np.array([1.5, -0.9]), np.array([1.52, -0.93])
+    xd, thd = np.array([0.1, -0.2]), np.array([0.3, 0.1])
+    cs = motors.init(0.0, sc.q0, sc.v0, sc.system)
+    ci = ContactInfo(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2, bool), jnp.ones(2))
+    q, v = jnp.asarray(np.r_[x, th]), jnp.asarray(np.r_[xd, thd])
+    qm, vm = jnp.asarray(np.r_[th, th]), jnp.asarray(np.r_[thd, thd])
+    u_m = np.asarray(motors(0.3, q, v, cs, ci)[0])
+    u_l = np.asarray(links(0.3, qm, vm, cs, ci)[0])
+    np.testing.assert_allclose(u_m, u_l, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(u_m, np.asarray(links(0.3, q, v, cs, ci)[0]))
+    with pytest.raises(fc.ConfigError, match="rigid_feedback"):
+        fc.scenarios.load("paper-8.1", rigid=True, rigid_feedback="both")
+
+
+def test_small_solve_matches_lapack():
+    from flexcontact.lcp._principal import small_solve
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 5, 8, 9):
+        a = rng.normal(size=(n, n)) + n * np.eye(n)
+        b = rng.normal(size=(n, 2))
+        np.testing.assert_allclose(np.asarray(small_solve(jnp.asarray(a), jnp.asarray(b))),
+                                   np.linalg.solve(a, b), rtol=1e-12, atol=1e-12)

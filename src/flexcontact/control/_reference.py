@@ -34,6 +34,16 @@ class Circle(eqx.Module):
         return self.centre + self.radius * jnp.stack([jnp.cos(a), jnp.sin(a)])
 
 
+def unit_clip(s):
+    """s clipped to [0, 1], with the derivative of the inside at s = 0 and s = 1 exactly.
+
+    ``jnp.clip`` gives half the derivative at a tie (max/min split the tangent), and a
+    segment is evaluated at exactly s = 0 on the step it starts: its rate would be halved
+    there for one step.
+    """
+    return jnp.where(s < 0.0, 0.0, jnp.where(s > 1.0, 1.0, s))
+
+
 def time_derivatives(fn, t, order: int = 2):
     """(f(t), f'(t), ..., f^(order)(t)) by Taylor-mode AD (``jax.experimental.jet``).
 
@@ -60,21 +70,21 @@ def impacting_cubic(t, tau0, tau1, start, target):
 
     ``target`` is -nu V^(1/3)(tau0); a3 = 2 (start - target), a2 = -3 (start - target).
     """
-    s = jnp.clip((t - tau0) / (tau1 - tau0), 0.0, 1.0)
+    s = unit_clip((t - tau0) / (tau1 - tau0))
     amp = start - target
     return 2 * amp * s**3 - 3 * amp * s**2 + start
 
 
 def smoothstep5(s):
     """0 -> 1 with zero first and second derivatives at both ends."""
-    s = jnp.clip(s, 0.0, 1.0)
+    s = unit_clip(s)
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
     """The quintic matching position, velocity and acceleration at t0 and t1."""
     dt = t1 - t0
-    s = jnp.clip((t - t0) / dt, 0.0, 1.0)
+    s = unit_clip((t - t0) / dt)
     v0s, a0s, v1s, a1s = v0 * dt, a0 * dt**2, v1 * dt, a1 * dt**2
     c0, c1, c2 = p0, v0s, a0s / 2
     d = p1 - (c0 + c1 + c2)
@@ -127,5 +137,5 @@ def quintic_coeffs(dt, p0, v0, a0, p1, v1, a1):
 
 
 def segment_value(t, t0, duration, p_coeffs, w_coeffs, path_value):
-    s = jnp.clip((t - t0) / duration, 0.0, 1.0)
+    s = unit_clip((t - t0) / duration)
     return poly_eval(p_coeffs, s) + poly_eval(w_coeffs, s) * path_value
