@@ -179,8 +179,9 @@ def c_table1_magnitudes(runs):
     ok = all(0.1 <= x <= 10 for x in ratios)
     return {"ratios_ours_over_report": ratios}, "every row of Table 1 within a factor 10", ok, (
         "round 1: V(0) = 3.3 with X(0) = (1.5, -0.9) decays like exp(-2 gamma2 t) to 4e-2 at "
-        "tau_0 = 2.18 s; the report's 1.4e-5 needs a start within ~1 cm of the path; later rows "
-        "depend on the take-off polynomial and desired force the report does not give")
+        "tau_0 = 2.18 s; started with the tip on the path V(tau_0^1) is 2.6e-4 "
+        "(experiments/section8_differences.py table1); later rows depend on the take-off "
+        "polynomial and desired force the report does not give")
 
 
 def c_control_decreases(runs):
