@@ -277,9 +277,17 @@ def table1() -> dict:
     initial state: X(0) = (1.5, -0.9) puts the tip 0.38 m from q_nc(0), and V decays like
     exp(-2 gamma2 t) in free motion, so V(0) = 3.3 leaves 4e-2 at tau_0 = 2.18 s. Test:
     start on the path (tip on q_nc(0), at rest): V(tau_0^1) should fall to the report's
-    order (1.4e-5) or below; the later rounds should not change much."""
+    order (1.4e-5) or below; the later rounds should not change much. Rounds 2-4: V(tau_0^k)
+    is what the previous round's corner, wall and take-off phases leave, decayed over the
+    free motion; it should move with choices the report does not give (the desired
+    contact force nu_p of (27), the start of (22))."""
     rows = []
-    for label, params in [("X(0) = (1.5, -0.9)", {}), ("X(0) on the path", {"X0": _on_path_x0()})]:
+    variants = [("X(0) = (1.5, -0.9)", {}), ("X(0) on the path", {"X0": _on_path_x0()}),
+                # rounds 2-4: choices the report does not give
+                ("desired force 0.5 N", {"contact_force": 0.5}),
+                ("desired force 8 N", {"contact_force": 8.0}),
+                ("smooth start", {"smooth_start": True})]
+    for label, params in variants:
         sc, traj, tip, info = _run("paper-8.1", rounds=4, **params)
         trs = [tr for tr in transitions(traj, 0, 1, 10.0) if tr["constraints"] == [1]]
         v0 = float(np.asarray(traj.records["V"])[0])
