@@ -107,10 +107,13 @@ def figure_7(t, tip, p_d, centre=(0.4, 0.0), radius=0.3, note=None):
     a.plot(p_d[:, 0], p_d[:, 1], color="tab:red", lw=1, label="q_d")
     a.plot(tip[:, 0], tip[:, 1], color="tab:blue", lw=1, label="end-effector")
     a.legend(fontsize=8, loc="upper right")
-    b.plot(t, tip[:, 1], lw=1, label="y")
-    b.plot(t, p_d[:, 1], lw=1, ls="--", label="y_d")
-    b.axhline(0, color="k", lw=1)
-    b.set(xlabel="t (s)", ylabel="y (m)", title="y near the floor", ylim=(-0.005, 0.05))
+    # Log scale: y decreasing to the floor shows as a straight-ish descent; a contact
+    # shows as the curve dropping to the bottom of the axis (clamped at 1e-9 m).
+    floor_ = 1e-9
+    b.semilogy(t, np.maximum(tip[:, 1], floor_), lw=1, label="y")
+    b.semilogy(t, np.maximum(p_d[:, 1], floor_), lw=1, ls="--", label="y_d")
+    b.set(xlabel="t (s)", ylabel="y (m), log scale", ylim=(floor_ / 2, 1.0),
+          title="y decreasing to the floor (log scale, floor at 1e-9 m)")
     b.legend(fontsize=8)
     b.grid(alpha=0.3)
     _note(fig, note)
@@ -123,7 +126,7 @@ def figure_8(t, v, windows=None, note=None):
     fig, axes = plt.subplots(1, len(windows), figsize=(4.2 * len(windows), 4))
     for ax, (lo, hi) in zip(np.atleast_1d(axes), windows, strict=True):
         sel = (t >= lo) & (t <= hi)
-        ax.semilogy(t[sel], np.maximum(v[sel], 1e-16), lw=1)
+        ax.semilogy(t[sel], np.maximum(v[sel], 1e-30), lw=1)
         ax.set(xlabel="t (s)", ylabel="V (21)", title=f"V, {lo:.0f}-{hi:.0f} s")
         ax.grid(True, which="both", alpha=0.3)
     _note(fig, note)
