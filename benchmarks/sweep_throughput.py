@@ -97,9 +97,9 @@ def _peak_rss_mib() -> float:
 def _worker_chunk(batch: int, distinct: int, cache_dir: str | None) -> dict:
     """Run in a Dask worker: build, one batched call (timed), return the timings."""
     if cache_dir:
-        import jax
+        from flexcontact import compilation_cache
 
-        jax.config.update("jax_compilation_cache_dir", cache_dir)
+        compilation_cache.enable(cache_dir)
     scs, _ = _members(distinct)
     call, _ = _batch_call(scs, batch)
     t, bad = _timed(call)

@@ -108,11 +108,9 @@ def tangential() -> dict:
 def _on_path_x0():
     """Link angles (elbow as in X(0) = (1.5, -0.9)) that put the tip on q_nc(0) = (0.7, 0.5)."""
     arm = fc.model.paper_arm()
-    x2 = -np.arccos((0.7**2 + 0.5**2 - 0.5) / 0.5)
-    x1 = np.arctan2(0.5, 0.7) - np.arctan2(0.5 * np.sin(x2), 0.5 + 0.5 * np.cos(x2))
-    tip = np.asarray(arm.end_effector(np.array([x1, x2])))
-    assert np.allclose(tip, [0.7, 0.5], atol=1e-12), tip
-    return [float(x1), float(x2)]
+    x0 = np.asarray(arm.inverse_kinematics(np.array([0.7, 0.5]), elbow=-1.0))
+    assert np.allclose(np.asarray(arm.end_effector(x0)), [0.7, 0.5], atol=1e-12)
+    return [float(v) for v in x0]
 
 
 def rigid() -> dict:

@@ -13,13 +13,14 @@ _POST = {2: "T1", 5: "T2"}
 
 
 def end_effector_path(traj, arm) -> np.ndarray:
-    """Tip positions (x, y) of the arm along the run, ``(N+1, 2)``."""
+    """Tip positions (x, y) of the arm along a run (a ``Trajectory``, or its positions q
+    as an ``(N+1, ndof)`` array), ``(N+1, 2)``."""
     import jax
     import jax.numpy as jnp
 
-    n = arm.ndof
+    q = np.asarray(getattr(traj, "q", traj))
     fk = jax.jit(jax.vmap(arm.end_effector))
-    return np.asarray(fk(jnp.asarray(np.asarray(traj.q)[:, :n])))
+    return np.asarray(fk(jnp.asarray(q[:, :arm.ndof])))
 
 
 def transitions(traj, first: int = 0, second: int | None = 1, period: float = 10.0) -> list[dict]:

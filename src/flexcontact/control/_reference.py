@@ -65,37 +65,6 @@ def curve_derivatives(fn, primals, first, second):
     return y0, y1, y2
 
 
-def impacting_cubic(t, tau0, tau1, start, target):
-    """Equation (22)-(23): from ``start`` (zero slope) at tau0 to ``target`` at tau1, then flat.
-
-    ``target`` is -nu V^(1/3)(tau0); a3 = 2 (start - target), a2 = -3 (start - target).
-    """
-    s = unit_clip((t - tau0) / (tau1 - tau0))
-    amp = start - target
-    return 2 * amp * s**3 - 3 * amp * s**2 + start
-
-
-def smoothstep5(s):
-    """0 -> 1 with zero first and second derivatives at both ends."""
-    s = unit_clip(s)
-    return s**3 * (10 - 15 * s + 6 * s**2)
-
-
-def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
-    """The quintic matching position, velocity and acceleration at t0 and t1."""
-    dt = t1 - t0
-    s = unit_clip((t - t0) / dt)
-    v0s, a0s, v1s, a1s = v0 * dt, a0 * dt**2, v1 * dt, a1 * dt**2
-    c0, c1, c2 = p0, v0s, a0s / 2
-    d = p1 - (c0 + c1 + c2)
-    e = v1s - (c1 + 2 * c2)
-    f = a1s - 2 * c2
-    c3 = 10 * d - 4 * e + f / 2
-    c4 = -15 * d + 7 * e - f
-    c5 = 6 * d - 3 * e + f / 2
-    return c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
-
-
 # ----- segments: q_i(t) = P_i(s) + W_i(s) q_nc,i(t), s = clip((t - t0) / T, 0, 1) --------------
 # Every desired signal of the switching scheme (free path, cubic (22), frozen components,
 # blends into the projected path, detachment and take-off polynomials) has this form, with
@@ -139,3 +108,25 @@ def quintic_coeffs(dt, p0, v0, a0, p1, v1, a1):
 def segment_value(t, t0, duration, p_coeffs, w_coeffs, path_value):
     s = unit_clip((t - t0) / duration)
     return poly_eval(p_coeffs, s) + poly_eval(w_coeffs, s) * path_value
+
+
+# ----- the same curves as plain functions of time (for users and plots) ----------------------
+def impacting_cubic(t, tau0, tau1, start, target):
+    """Equation (22)-(23): from ``start`` (zero slope) at tau0 to ``target`` at tau1, then flat.
+
+    ``target`` is -nu V^(1/3)(tau0); a3 = 2 (start - target), a2 = -3 (start - target).
+    """
+    start, target = jnp.broadcast_arrays(jnp.asarray(start), jnp.asarray(target))
+    return poly_eval(cubic22_coeffs(start, target), unit_clip((t - tau0) / (tau1 - tau0)))
+
+
+def smoothstep5(s):
+    """0 -> 1 with zero first and second derivatives at both ends."""
+    return poly_eval(jnp.asarray(SMOOTHSTEP), unit_clip(s))
+
+
+def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
+    """The quintic matching position, velocity and acceleration at t0 and t1."""
+    dt = t1 - t0
+    return poly_eval(quintic_coeffs(dt, *jnp.broadcast_arrays(p0, v0, a0, p1, v1, a1)),
+                     unit_clip((t - t0) / dt))

@@ -401,7 +401,13 @@ class SwitchingController(Controller):
         n = self.n
         two = self.second is not None
         qnc, qnc1 = time_derivatives(self.q_nc, t, 1)
-        q_d_now = self.desired(t, cs)[0]
+        t_ = jnp.asarray(t, jnp.float64)
+        # q_d and (where a new segment must join it smoothly) its first two derivatives now.
+        if g.smooth_start or two:
+            q_d_now, q_d_rate, q_d_acc = time_derivatives(
+                lambda tt: self.desired(tt, cs)[0], t_, 2)
+        else:
+            q_d_now = self.desired(t, cs)[0]
         ph = cs.phase
         imp, force = contact.impulse, contact.force
         i1 = self.first
@@ -410,7 +416,6 @@ class SwitchingController(Controller):
         m2 = self._mask(1) if two else m1
         m12 = m1 | m2
         zeros6 = jnp.zeros((n, 6))
-        t_ = jnp.asarray(t, jnp.float64)
 
         def pick(cond, a, b):
             return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
@@ -424,10 +429,9 @@ class SwitchingController(Controller):
         target = -depth
         # (22)-(24): cubic on the new constraint coordinates, everything else frozen.
         if g.smooth_start:
-            p0, v0, a0 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 2)
-            end = jnp.where(new_set, target, p0 + 0.5 * g.cubic_time * v0)
+            end = jnp.where(new_set, target, q_d_now + 0.5 * g.cubic_time * q_d_rate)
             zero = jnp.zeros(n)
-            star_p = quintic_coeffs(g.cubic_time, p0, v0, a0, end, zero, zero)
+            star_p = quintic_coeffs(g.cubic_time, q_d_now, q_d_rate, q_d_acc, end, zero, zero)
         else:
             star_p = jnp.where(new_set[:, None], cubic22_coeffs(q_d_now, jnp.full(n, target)),
                                constant_coeffs(q_d_now))
@@ -487,8 +491,8 @@ class SwitchingController(Controller):
             new = pick(end2, wall_state, new)
             # Take-off at k P: a quintic from the wall to q_nc(k P + takeoff_time).
             go_takeoff = (ph == PHASE.WALL) & (t >= cs.t_end)
-            p0, v0, a0 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 2)
-            a0 = jnp.where(m2, g.takeoff_acceleration, a0)
+            p0, v0 = q_d_now, q_d_rate
+            a0 = jnp.where(m2, g.takeoff_acceleration, q_d_acc)
             t1 = t_ + g.takeoff_time
             p1, v1, a1 = time_derivatives(self.q_nc, t1, 2)
             away = Segment(t_, g.takeoff_time, quintic_coeffs(g.takeoff_time, p0, v0, a0, p1, v1,

@@ -63,10 +63,12 @@ def rms(run, k):
     return run.rounds[k - 1]["rms_tracking_error"]
 
 
-def rms_valid(run, t_max=None):
-    """rms tracking error over the saved points before any failure (and t <= t_max)."""
+def rms_valid(run, t_max=None, t_min=None):
+    """rms tracking error over the saved points before any failure (and t_min <= t <= t_max)."""
     t = run.t
     sel = run.valid & (t <= (t_max if t_max is not None else t[-1]))
+    if t_min is not None:
+        sel &= t >= t_min
     err = np.linalg.norm(run.tip[sel] - np.asarray(run.traj.records["p_d"])[sel], axis=1)
     return float(np.sqrt(np.mean(err**2)))
 
@@ -256,11 +258,9 @@ def _rms_after_round_1(run, t_max):
     """rms tracking error from the start of round 2 to t_max (all valid points if the
     run ends in round 1): round 1 is dominated by the initial error for every law."""
     t = run.t
-    sel = run.valid & (t <= t_max) & (t >= run.period)
-    if sel.sum() < 10:
+    if (run.valid & (t <= t_max) & (t >= run.period)).sum() < 10:
         return rms_valid(run, t_max)
-    err = np.linalg.norm(run.tip[sel] - np.asarray(run.traj.records["p_d"])[sel], axis=1)
-    return float(np.sqrt(np.mean(err**2)))
+    return rms_valid(run, t_max, t_min=run.period)
 
 
 def c_rigid_soft(runs):

@@ -159,12 +159,7 @@ def tip_path(q: np.ndarray) -> np.ndarray:
     from ..analysis import end_effector_path
     from ..model import paper_arm
 
-    return end_effector_path(_Positions(q), paper_arm())
-
-
-class _Positions:
-    def __init__(self, q):
-        self.q = q
+    return end_effector_path(q, paper_arm())
 
 
 def build(spec: RunSpec, quick: bool):

@@ -20,9 +20,10 @@ import time
 from pathlib import Path
 
 from .._checks import ConfigError
+from ..compilation_cache import default_cache_dir
 from . import _store
 from ._spec import MAX_RUNS, SweepSpec, expand, load_spec, make_chunks, structure_key
-from ._worker import default_cache_dir, n_steps_of, payload, run_chunk
+from ._worker import n_steps_of, payload, run_chunk
 
 #: Seconds to wait for an existing scheduler (and for it to have a worker).
 CONNECT_TIMEOUT = 5.0

@@ -11,13 +11,7 @@ import os
 import socket
 import time
 
-from ..compilation_cache import ENV_CACHE, default_cache_dir  # noqa: F401  (re-exported)
-from ..compilation_cache import enable as _enable
-
-
-def _enable_cache(cache_dir: str | None) -> None:
-    if cache_dir:
-        _enable(cache_dir)
+from .. import compilation_cache
 
 
 def payload(spec, chunk, cache_dir: str | None) -> dict:
@@ -62,7 +56,8 @@ def run_chunk(task: dict) -> dict:
     and each group runs as one ``simulate_batch`` call, padded to ``batch_size``.
     """
     t_start = time.perf_counter()
-    _enable_cache(task.get("cache_dir"))
+    if task.get("cache_dir"):  # None: the worker keeps its own setting
+        compilation_cache.enable(task["cache_dir"])
     import jax
     import numpy as np
 
