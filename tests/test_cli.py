@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import h5py
+import pytest
 
 
 def flexcontact(*args):
@@ -52,3 +53,49 @@ def test_unknown_scenario():
     res = flexcontact("run", "no-such-thing", "--out", "/tmp/unused")
     assert res.returncode == 2
     assert "unknown scenario" in res.stderr
+
+
+def _long_path(base, length=400):
+    """A folder path of about ``length`` characters below ``base`` (components < 255)."""
+    path = base
+    while len(str(path)) < length:
+        path = path / ("very-long-folder-name-" * 4)
+    return path
+
+
+def test_long_out_path_printed_unwrapped(tmp_path):
+    out = _long_path(tmp_path)
+    res = flexcontact("run", "bouncing-ball", "--out", str(out), "--set", "t_final=0.05",
+                      "--no-progress")
+    assert res.returncode == 0, res.stderr
+    (line,) = [ln for ln in res.stdout.splitlines() if ln.strip()]
+    assert str(out / "trajectory.h5") in line and str(out / "summary.json") in line
+    # an error naming the long path is one line too, pasted as it is
+    (out / "summary.json").rename(out / "file")
+    res = flexcontact("run", "bouncing-ball", "--out", str(out / "file"))
+    assert res.returncode == 2
+    (line,) = res.stderr.strip().splitlines()
+    assert line == f"error: --out {str(out / 'file')!r} is a file; give a folder"
+
+
+@pytest.mark.parametrize("kind", ["file", "empty", "unwritable", "under-a-file"])
+def test_bad_out_refused_before_running(tmp_path, kind):
+    (tmp_path / "f").write_text("x")
+    out = {"file": str(tmp_path / "f"), "empty": "", "unwritable": "/proc/flexcontact-x",
+           "under-a-file": str(tmp_path / "f" / "sub")}[kind]
+    res = flexcontact("run", "bouncing-ball", "--out", out, "--no-progress")
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.startswith("error: --out ") and repr(out) in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("command", [("sweep", "--example", "table2", "--out"),
+                                     ("reproduce", "--only", "8.1", "--out"),
+                                     ("plot-sweep", "unused", "--x", "e", "--y", "H",
+                                      "--png")])
+def test_unwritable_out_of_other_commands(command):
+    target = "/proc/flexcontact-x" + (".png" if command[0] == "plot-sweep" else "")
+    res = flexcontact(*command, target, "--no-progress"
+                      if command[0] != "plot-sweep" else "--logx")
+    assert res.returncode == 2, res.stderr
+    assert "/proc" in res.stderr and "Traceback" not in res.stderr, res.stderr

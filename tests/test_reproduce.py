@@ -97,9 +97,14 @@ def test_bad_input(tmp_path):
                          timeout=120)
     assert res.returncode == 2 and "unknown study" in res.stderr
     assert not (tmp_path / "x").exists()
+    # The error names the folder whatever its length and is never wrapped: one line.
+    empty = tmp_path / ("long-folder-name-" * 12)
+    empty.mkdir()
     res = subprocess.run([sys.executable, "-m", "flexcontact.cli", "reproduce", "--redraw",
-                          str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 2 and "nothing to redraw" in res.stderr
+                          str(empty)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("error: ") and "nothing to redraw" in line and str(empty) in line
 
 
 def test_torque_pulse_is_free_motion_only(quick):

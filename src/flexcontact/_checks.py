@@ -8,6 +8,8 @@ known; it was checked when the concrete object was first built).
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -100,3 +102,36 @@ def check_int(name: str, value: Any, *, minimum: int = 1) -> int:
     if value < minimum:
         raise ConfigError(f"{name} must be an integer >= {minimum}; got {value!r}")
     return int(value)
+
+
+def check_output_dir(name: str, path: Any) -> Path:
+    """An output folder that can be written: created if needed, probed with a temporary file.
+
+    Refuses "" (it would mean the current folder), an existing file, and places where a
+    file cannot be created (read-only, no permission, ``/proc``), so a command fails before
+    it simulates anything and not when it writes its results.
+    """
+    if path is None or str(path).strip() == "":
+        raise ConfigError(f"{name} must name a folder; got {path!r}")
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{name} {str(out)!r} is a file; give a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out, prefix=".write-test."):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{name} {str(out)!r} is not a writable folder "
+                          f"({exc.strerror or exc})") from None
+    return out
+
+
+def check_output_file(name: str, path: Any) -> Path:
+    """An output file whose folder can be written (see ``check_output_dir``)."""
+    if path is None or str(path).strip() == "":
+        raise ConfigError(f"{name} must name a file; got {path!r}")
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(f"{name} {str(target)!r} is a folder; give a file name")
+    check_output_dir(f"the folder of {name}", target.parent)
+    return target

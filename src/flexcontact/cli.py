@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -12,8 +13,10 @@ from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Simulate and control flexible-joint systems with impacts.")
-console = Console()
-err_console = Console(stderr=True)
+# Messages are never wrapped or reflowed (users grep and paste them, paths included); no
+# emoji codes either (a path may hold ":name:").
+console = Console(soft_wrap=True, emoji=False)
+err_console = Console(stderr=True, soft_wrap=True, emoji=False)
 
 
 @app.callback()
@@ -29,23 +32,28 @@ def _main() -> None:
 
 
 def _fail(message: str) -> None:
+    """Print ``error: MESSAGE`` to stderr as plain text (no markup, no wrapping); exit 2."""
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    raise typer.Exit(code=2)
+
+
+def _path(path) -> str:
     from rich.markup import escape
 
-    err_console.print(f"[bold red]error:[/] {escape(message)}")
-    raise typer.Exit(code=2)
+    return escape(str(path))
 
 
 @app.command()
 def run(
     scenario: str = typer.Argument(None, help="scenario name (see --list)"),
-    out: Path = typer.Option(None, "--out", help="output folder"),
+    out: str = typer.Option(None, "--out", help="output folder"),
     set_: list[str] = typer.Option([], "--set", help="override a parameter: key=value"),
     list_: bool = typer.Option(False, "--list", help="list the scenarios and exit"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
 ):
     """Run SCENARIO and write OUT/trajectory.h5 and OUT/summary.json."""
     from . import scenarios
-    from ._checks import ConfigError
+    from ._checks import ConfigError, check_output_dir
 
     if list_:
         _list_scenarios()
@@ -57,6 +65,7 @@ def run(
     try:
         overrides = scenarios.parse_set_options(set_)
         sc = scenarios.load(scenario, **overrides)
+        out = check_output_dir("--out", out)  # before anything is simulated
     except ConfigError as exc:
         _fail(str(exc))
     runner = getattr(scenarios.spec(scenario).builder, "runner", None)
@@ -67,7 +76,8 @@ def run(
             summary = _run_plain(sc, out, progress)
     except ConfigError as exc:
         _fail(str(exc))
-    console.print(f"[green]wrote[/] {out / 'trajectory.h5'} and {out / 'summary.json'}")
+    console.print(f"[green]wrote[/] {_path(out / 'trajectory.h5')} and "
+                  f"{_path(out / 'summary.json')}")
     if summary.get("status") != "ok":
         err_console.print(f"[yellow]run status:[/] {summary.get('status')}")
         raise typer.Exit(code=1)
@@ -91,7 +101,7 @@ def _run_plain(sc, out: Path, progress: bool) -> dict:
 
 @app.command()
 def reproduce(
-    out: Path = typer.Option(None, "--out", help="output folder"),
+    out: str = typer.Option(None, "--out", help="output folder"),
     only: list[str] = typer.Option([], "--only", help="study id (8.1 ... 8.5); repeatable"),
     quick: bool = typer.Option(False, "--quick", help="shortened runs (marked as quick)"),
     redraw: Path = typer.Option(None, "--redraw",
@@ -100,7 +110,7 @@ def reproduce(
 ):
     """Run the studies of Section 8; write figures, tables, claims.json, data and report.html."""
     from . import reproduce as rp
-    from ._checks import ConfigError
+    from ._checks import ConfigError, check_output_dir
 
     if redraw is None and out is None:
         _fail("give an output folder with --out DIR (or --redraw DIR)")
@@ -112,13 +122,13 @@ def reproduce(
             manifest = rp.redraw(redraw, only or None)
             target = Path(redraw)
         else:
-            manifest = rp.reproduce(out, ids, quick=quick, progress=progress)
-            target = Path(out)
+            target = check_output_dir("--out", out)
+            manifest = rp.reproduce(target, ids, quick=quick, progress=progress)
     except ConfigError as exc:
         _fail(str(exc))
     v = manifest["verdicts"]
-    console.print(f"[green]wrote[/] {target / 'report.html'}: {v['reproduced']} reproduced, "
-                  f"{v['differs']} differ, {v['not-run']} not run"
+    console.print(f"[green]wrote[/] {_path(target / 'report.html')}: {v['reproduced']} "
+                  f"reproduced, {v['differs']} differ, {v['not-run']} not run"
                   + (" (quick)" if manifest.get("quick") else ""))
 
 
@@ -133,21 +143,13 @@ def _list_scenarios() -> None:
         sp = scenarios.spec(name)
         params = ", ".join(f"{k}={json.dumps(v)}" for k, v in sp.defaults.items())
         table.add_row(name, sp.description, params)
-    console.print(table)
-
-
-def _fail_text(message: str) -> None:
-    """``_fail`` for messages that may contain brackets (no rich markup, no wrapping)."""
-    from rich.markup import escape
-
-    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
-    raise typer.Exit(code=2)
+    console.print(table, soft_wrap=False)
 
 
 @app.command()
 def sweep(
     spec: Path = typer.Argument(None, help="sweep spec (TOML); see docs/sweeps.md"),
-    out: Path = typer.Option(None, "--out", help="results folder"),
+    out: str = typer.Option(None, "--out", help="results folder"),
     example: str = typer.Option(None, "--example", help="a shipped spec instead of SPEC "
                                                         "(table2, table3, ...)"),
     scheduler: str = typer.Option(None, "--scheduler",
@@ -173,7 +175,7 @@ def sweep(
             console.print(f"{name}: {sw.load_spec(f'example:{name}').description}")
         return
     if (spec is None) == (example is None):
-        _fail_text("give a spec file or --example NAME (one of them)")
+        _fail("give a spec file or --example NAME (one of them)")
     try:
         source = f"example:{example}" if example is not None else spec
         parsed = sw.load_spec(source)
@@ -186,14 +188,15 @@ def sweep(
                           f"varied: {', '.join(parsed.varied_names) or 'nothing'}")
             return
         if out is None:
-            _fail_text("give an output folder with --out DIR")
+            _fail("give an output folder with --out DIR")
         summary = sw.run_sweep(parsed, out, scheduler=scheduler, workers=workers, resume=resume,
                                yes=yes, progress=progress, cache_dir=jax_cache,
                                console=err_console)
     except ConfigError as exc:
-        _fail_text(str(exc))
-    console.print(f"[green]wrote[/] {out} ({summary['n_runs']} runs, {summary['n_run']} run now, "
-                  f"{summary['n_missing']} missing, {summary['wall_s']:.1f} s)")
+        _fail(str(exc))
+    console.print(f"[green]wrote[/] {_path(out)} ({summary['n_runs']} runs, "
+                  f"{summary['n_run']} run now, {summary['n_missing']} missing, "
+                  f"{summary['wall_s']:.1f} s)")
     if summary["n_missing"]:
         err_console.print(f"[yellow]{summary['n_missing']} run(s) missing[/]; "
                           f"rerun with --resume to complete the sweep")
@@ -207,19 +210,21 @@ def plot_sweep(
     y: str = typer.Option(..., "--y", help="metric on the y axis; name[i] picks element i of a "
                                            "list column, e.g. tr_H[2]"),
     by: str = typer.Option(None, "--by", help="one line per value of this column"),
-    png: Path = typer.Option(None, "--png", help="output file (default OUT/plot-Y-vs-X.png)"),
+    png: str = typer.Option(None, "--png", help="output file (default OUT/plot-Y-vs-X.png)"),
     logx: bool = typer.Option(False, "--logx"),
     logy: bool = typer.Option(False, "--logy"),
 ):
     """Plot a metric of a sweep against a parameter (PNG, written atomically)."""
-    from ._checks import ConfigError
+    from ._checks import ConfigError, check_output_file
     from .sweep._plot import plot_sweep as plot
 
     try:
+        if png is not None:
+            png = check_output_file("--png", png)
         path = plot(out, x, y, by=by, path=png, logx=logx, logy=logy)
     except ConfigError as exc:
-        _fail_text(str(exc))
-    console.print(f"[green]wrote[/] {path}")
+        _fail(str(exc))
+    console.print(f"[green]wrote[/] {_path(path)}")
 
 
 def main() -> None:  # pragma: no cover - entry point
