@@ -327,3 +327,62 @@ def test_plot_sweep_writes_a_png(closed_loop_store, tmp_path):
         column_values(df, "tr_H")
     res = cli("plot-sweep", str(closed_loop_store), "--x", "K", "--y", "nope")
     assert res.returncode == 2 and "no column 'nope'" in res.stderr
+
+
+# ------------------------------------------------------------------ one sweep per folder
+
+
+def test_folder_lock_refuses_a_second_holder(tmp_path):
+    from flexcontact.sweep import _store
+
+    out = tmp_path / "out"
+    with _store.locked(out):
+        with pytest.raises(fc.ConfigError, match="in use by another sweep") as err:
+            with _store.locked(out):
+                pass
+        assert str(out) in str(err.value)
+        with pytest.raises(fc.ConfigError, match="in use by another sweep"):
+            sw.run_sweep(dict(BALL), out, workers=0, progress=False, resume=True)
+    _store.check_not_locked(out)  # released on exit
+    assert [p.name for p in out.iterdir()] == [".lock"]
+
+
+def test_manifest_is_created_exclusively(tmp_path):
+    from flexcontact.sweep import _store
+
+    _store.write_manifest(tmp_path, {"name": "first"}, create=True)
+    with pytest.raises(fc.ConfigError, match="already holds a sweep"):
+        _store.write_manifest(tmp_path, {"name": "second"}, create=True)
+    assert _store.read_manifest(tmp_path)["name"] == "first"
+    assert not list(tmp_path.glob(".*.tmp"))
+    _store.write_manifest(tmp_path, {"name": "first", "status": "complete"})  # an update
+
+
+def test_second_sweep_process_into_the_same_folder_is_refused(tmp_path):
+    spec = tmp_path / "slow.toml"
+    spec.write_text('scenario = "bouncing-ball"\nsave_every = 1000\n[fixed]\nt_final = 20000.0\n'
+                    '[grid]\ne = [0.1, 0.2]\n')
+    out = tmp_path / "out"
+    args = ["sweep", str(spec), "--out", str(out), "--no-progress", "--workers", "0",
+            "--jax-cache", "none"]
+    first = subprocess.Popen([sys.executable, "-m", "flexcontact.cli", *args],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "manifest.json").exists():  # written with the lock held
+            assert first.poll() is None, first.communicate()
+            assert time.monotonic() < deadline, "the first sweep wrote no manifest in 120 s"
+            time.sleep(0.02)
+        for extra in ([], ["--resume"]):
+            res = cli(*args, *extra)
+            assert first.poll() is None, "the first sweep ended before the second was refused"
+            assert res.returncode == 2, res.stderr
+            assert "in use by another sweep" in res.stderr and str(out) in res.stderr
+    finally:
+        try:
+            os.killpg(first.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        first.communicate()
+    sw._store.check_not_locked(out)  # a killed holder leaves no lock behind

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -23,20 +23,54 @@ _ARRAYS = ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active", "kine
            "newton_iterations", "status", "u")
 
 
+def _new_temp(folder: Path, prefix: str, suffix: str) -> Path:
+    """Create an empty, unique file in ``folder`` and return its path.
+
+    Unlike ``tempfile.mkstemp`` (always mode 0600) the file is created with mode 0666 less
+    the umask (and the folder's default ACL), so the final file gets the permissions any
+    other program's output would get.
+    """
+    for _ in range(100):
+        tmp = folder / f"{prefix}{secrets.token_hex(6)}{suffix}"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return tmp
+    raise FileExistsError(f"no free temporary name {prefix}*{suffix} in {folder}")
+
+
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str = ""):
-    """Yield a temporary path next to ``path``; rename it to ``path`` on success."""
+def atomic_path(path: str | os.PathLike, suffix: str = "", *, exclusive: bool = False):
+    """Yield a temporary path next to ``path``; rename it to ``path`` on success.
+
+    ``exclusive``: ``path`` must not exist yet; it is created with its full content in
+    one step (a hard link of the temporary), and ``FileExistsError`` is raised if another
+    writer created it first.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = _new_temp(path.parent, f".{path.name}.", suffix + ".tmp")
     try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
+        yield tmp
+        if exclusive:
+            _link_exclusive(tmp, path)
+        else:
+            os.replace(tmp, path)
+    finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+
+
+def _link_exclusive(tmp: Path, path: Path) -> None:
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
         raise
+    except OSError:  # a file system without hard links: claim the name, then fill it
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        os.replace(tmp, path)
 
 
 def _jsonable(x: Any) -> Any:
@@ -58,9 +92,12 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def write_json(path, data: dict) -> None:
-    """Write ``data`` as indented JSON, atomically (NaN/inf become null)."""
-    with atomic_path(path) as tmp:
+def write_json(path, data: dict, *, exclusive: bool = False) -> None:
+    """Write ``data`` as indented JSON, atomically (NaN/inf become null).
+
+    ``exclusive``: refuse (``FileExistsError``) if ``path`` exists (see ``atomic_path``).
+    """
+    with atomic_path(path, exclusive=exclusive) as tmp:
         tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
 
 

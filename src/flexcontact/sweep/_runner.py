@@ -3,13 +3,15 @@
 Order of work in ``run_sweep`` (nothing is compiled before step 5):
 
 1. read the spec, expand it into runs (every run's parameters resolved; the size limit);
-2. check the output folder (a sweep there needs ``resume``);
+2. check the output folder (a sweep there needs ``resume``; one being written by
+   another sweep, i.e. locked, is refused);
 3. connect to ``scheduler`` (short timeout) when one is given;
 4. build a few representative scenarios (one per structure group and the extreme
    value of every varied parameter), so bad values fail here and not on a worker;
 5. run the chunks not yet present: each one ``simulate_batch`` call, on an embedded
    ``LocalCluster`` (``workers`` processes, one thread each), an existing scheduler,
    or in this process (``workers=0``); each finished chunk is written at once.
+   The folder's lock is held from the first write to the last (see ``_store``).
 """
 
 from __future__ import annotations
@@ -95,14 +97,17 @@ def validate_builds(spec: SweepSpec, runs) -> dict:
     return steps
 
 
-def _check_out(out: Path, resume: bool) -> dict | None:
+def _check_out(out: Path, resume: bool, *, probe_lock: bool = True) -> dict | None:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} is a file; give a folder")
+    if probe_lock and out.is_dir():
+        _store.check_not_locked(out)
     manifest = _store.read_manifest(out) if out.is_dir() else None
     if manifest is not None and not resume:
         raise ConfigError(f"--out {str(out)!r} already holds a sweep; pass --resume to "
                           f"complete it or choose another folder")
-    if manifest is None and out.is_dir() and any(out.iterdir()):
+    if manifest is None and out.is_dir() and any(p.name != _store.LOCK_FILE
+                                                 for p in out.iterdir()):
         raise ConfigError(f"--out {str(out)!r} is not empty and holds no sweep "
                           f"(no manifest.json); choose an empty or new folder")
     return manifest
@@ -166,8 +171,10 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
         raise ConfigError(f"--workers must be an integer >= 0 (0: in this process); "
                           f"got {workers!r}")
     runs = expand(spec, max_runs=None if yes else MAX_RUNS)
+    if out is None or str(out).strip() == "":
+        raise ConfigError(f"--out must name a folder; got {out!r}")
     out = Path(out)
-    manifest = _check_out(out, resume)
+    _check_out(out, resume)  # at once; again under the folder's lock below
     client = connect(scheduler) if scheduler else None
     try:
         steps = validate_builds(spec, runs)
@@ -185,54 +192,66 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
         if cache_dir is None and (workers > 0 or client is not None):
             cache_dir = default_cache_dir()
 
-        out.mkdir(parents=True, exist_ok=True)
-        done: set[str] = set()
-        if manifest is not None or resume:
-            _store.clean_temporaries(out)
-
-            def corrupt(path, exc):
-                bad = path.with_name(path.name + ".corrupt")
-                path.replace(bad)
-                console.print(f"[yellow]unreadable result file {path.name} moved to "
-                              f"{bad.name}: {exc}[/]")
-
-            done = _store.present_run_ids(out, corrupt) & {r.run_id for r in runs}
-        todo = [r for r in runs if r.run_id not in done]
-        _store.write_plan(out, runs)
-        base = {"spec": spec.source, "spec_hash": spec.spec_hash(), "scenario": spec.scenario,
-                "name": spec.name, "varied": spec.varied_names, "settings": spec.settings(),
-                "chunk_size": spec.chunk_size, "n_runs": len(runs),
-                "created": (manifest or {}).get("created", _store._now())}
-        from .. import __version__
-
-        base["flexcontact_version"] = __version__
-        _store.write_manifest(out, {**base, "status": "running", "n_present": len(done)})
-        chunks = make_chunks(spec, todo, max(1, n_workers))
-        where = ("this process" if client is None and workers == 0
-                 else scheduler if client is not None else f"a local cluster of {workers} "
-                 f"worker process{'es' if workers > 1 else ''}")
-        console.print(f"{spec.name}: {len(runs)} runs ({len(done)} present), "
-                      f"{len(todo)} to run in {len(chunks)} chunk(s) on {where}")
-        bar = _Progress(progress, len(runs), len(done), console)
-        stats = {"chunks_done": 0, "chunks_failed": [], "runs_written": 0}
-        try:
-            for result, chunk, error in _execute(chunks, spec, client, workers, cache_dir):
-                if error is not None:
-                    stats["chunks_failed"].append({"chunk_id": chunk.chunk_id,
-                                                   "error": repr(error)})
-                    console.print(f"[red]chunk {chunk.chunk_id} failed:[/] {error!r}")
-                    continue
-                _write_chunk(out, chunk, result)
-                stats["chunks_done"] += 1
-                stats["runs_written"] += len(chunk.runs)
-                bar.advance(len(chunk.runs))
-                if on_chunk is not None:
-                    on_chunk(result)
-        finally:
-            bar.close()
+        with _store.locked(out):
+            return _run_locked(spec, runs, out, resume=resume, scheduler=scheduler,
+                               client=client, workers=workers, n_workers=n_workers,
+                               cache_dir=cache_dir, progress=progress, console=console,
+                               on_chunk=on_chunk, t_start=t_start)
     finally:
         if client is not None:
             client.close()
+
+
+def _run_locked(spec, runs, out: Path, *, resume, scheduler, client, workers, n_workers,
+                cache_dir, progress, console, on_chunk, t_start) -> dict:
+    """The part of ``run_sweep`` that writes into ``out`` (its lock held)."""
+    manifest = _check_out(out, resume, probe_lock=False)
+    done: set[str] = set()
+    if manifest is not None or resume:
+        _store.clean_temporaries(out)
+
+        def corrupt(path, exc):
+            bad = path.with_name(path.name + ".corrupt")
+            path.replace(bad)
+            console.print(f"[yellow]unreadable result file {path.name} moved to "
+                          f"{bad.name}: {exc}[/]")
+
+        done = _store.present_run_ids(out, corrupt) & {r.run_id for r in runs}
+    todo = [r for r in runs if r.run_id not in done]
+    base = {"spec": spec.source, "spec_hash": spec.spec_hash(), "scenario": spec.scenario,
+            "name": spec.name, "varied": spec.varied_names, "settings": spec.settings(),
+            "chunk_size": spec.chunk_size, "n_runs": len(runs),
+            "created": (manifest or {}).get("created", _store._now())}
+    from .. import __version__
+
+    base["flexcontact_version"] = __version__
+    # A new sweep claims the folder by creating its manifest exclusively.
+    _store.write_manifest(out, {**base, "status": "running", "n_present": len(done)},
+                          create=manifest is None)
+    _store.write_plan(out, runs)
+    chunks = make_chunks(spec, todo, max(1, n_workers))
+    where = ("this process" if client is None and workers == 0
+             else scheduler if client is not None
+             else f"a local cluster of {workers} worker process{'es' if workers > 1 else ''}")
+    console.print(f"{spec.name}: {len(runs)} runs ({len(done)} present), "
+                  f"{len(todo)} to run in {len(chunks)} chunk(s) on {where}")
+    bar = _Progress(progress, len(runs), len(done), console)
+    stats = {"chunks_done": 0, "chunks_failed": [], "runs_written": 0}
+    try:
+        for result, chunk, error in _execute(chunks, spec, client, workers, cache_dir):
+            if error is not None:
+                stats["chunks_failed"].append({"chunk_id": chunk.chunk_id,
+                                               "error": repr(error)})
+                console.print(f"[red]chunk {chunk.chunk_id} failed:[/] {error!r}")
+                continue
+            _write_chunk(out, chunk, result)
+            stats["chunks_done"] += 1
+            stats["runs_written"] += len(chunk.runs)
+            bar.advance(len(chunk.runs))
+            if on_chunk is not None:
+                on_chunk(result)
+    finally:
+        bar.close()
     present = _store.present_run_ids(out) & {r.run_id for r in runs}
     missing = len(runs) - len(present)
     summary = {"n_runs": len(runs), "n_present_before": len(done),

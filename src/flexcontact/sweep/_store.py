@@ -1,5 +1,6 @@
 """The results store of a sweep: a folder of Parquet files and a manifest.
 
+    DIR/.lock                         held (flock) by the sweep writing into DIR
     DIR/manifest.json                 the spec, its hash, settings, counts, status, timings
     DIR/plan.parquet                  one row per planned run: run_id, index, varied parameters
     DIR/chunks/chunk-<id>.parquet     results, one row per run (written once per chunk)
@@ -9,11 +10,19 @@ place (``os.replace``) after an ``fsync``, so a killed sweep leaves complete fil
 and possibly a hidden ``.chunk-*.tmp`` temporary, never a partial ``chunk-*.parquet``.
 A run is present when a chunk file holds its ``run_id``; reading the store keeps
 one row per planned run.
+
+One sweep at a time writes into a folder: it holds an exclusive ``flock`` on
+``DIR/.lock`` for its whole run (released by the kernel if it is killed), and a
+second sweep into the same folder is refused at once. The manifest of a new sweep
+is created exclusively, so two sweeps can never both claim a folder.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import errno
+import fcntl
 import json
 import os
 from pathlib import Path
@@ -24,6 +33,7 @@ from ..io import atomic_path, write_json
 FORMAT = "flexcontact-sweep"
 FORMAT_VERSION = 1
 CHUNK_DIR = "chunks"
+LOCK_FILE = ".lock"
 
 
 def _now() -> str:
@@ -87,9 +97,65 @@ def read_manifest(out) -> dict | None:
     return data
 
 
-def write_manifest(out, data: dict) -> None:
+def write_manifest(out, data: dict, *, create: bool = False) -> None:
+    """Write the manifest atomically; ``create``: it must not exist yet (exclusive)."""
     data = {"format": FORMAT, "format_version": FORMAT_VERSION, **data, "updated": _now()}
-    write_json(Path(out) / "manifest.json", data)
+    path = Path(out) / "manifest.json"
+    try:
+        write_json(path, data, exclusive=create)
+    except FileExistsError:
+        raise ConfigError(f"--out {str(out)!r} already holds a sweep (another one created "
+                          f"{path.name} first); choose another folder") from None
+
+
+def _busy(out) -> ConfigError:
+    return ConfigError(f"--out {str(out)!r} is in use by another sweep (it holds "
+                       f"{str(Path(out) / LOCK_FILE)!r}); wait for it to finish or choose "
+                       f"another folder")
+
+
+def _try_lock(fd: int) -> bool:
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            return False
+        raise
+    return True
+
+
+def check_not_locked(out) -> None:
+    """``ConfigError`` if a sweep holds the lock of ``out`` now (creates nothing)."""
+    try:
+        fd = os.open(Path(out) / LOCK_FILE, os.O_RDONLY)
+    except OSError:  # no lock file (or not readable): the locked write below decides
+        return
+    try:
+        if not _try_lock(fd):
+            raise _busy(out)
+    finally:
+        os.close(fd)  # also releases the probe's lock
+
+
+@contextlib.contextmanager
+def locked(out):
+    """Hold the exclusive lock of the results folder ``out`` (created if needed).
+
+    Refused at once with ``ConfigError`` when another process holds it.
+    """
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out)!r}: cannot create the results folder "
+                          f"({exc.strerror or exc})") from None
+    try:
+        if not _try_lock(fd):
+            raise _busy(out)
+        yield
+    finally:
+        os.close(fd)
 
 
 def write_plan(out, runs) -> None:
@@ -133,6 +199,8 @@ def read_store(out, *, include_missing: bool = False, all_results: bool = False)
     out = Path(out)
     if read_manifest(out) is None:
         raise ConfigError(f"{out} holds no sweep (no manifest.json)")
+    if not (out / "plan.parquet").is_file():
+        raise ConfigError(f"{out} holds a sweep that has not written its plan yet")
     plan = pq.read_table(out / "plan.parquet").to_pandas()
     frames = _read_chunks(out)
     if frames:
