@@ -6,10 +6,9 @@ import numpy as np
 
 from ._basic import basic_summary, impact_events
 
-# Phase codes of flexcontact.control.PHASE (kept numeric here so that a saved
-# trajectory can be analysed without building a controller).
-_PRE = {1: "T1", 4: "T2"}
-_POST = {2: "T1", 5: "T2"}
+# Modes of flexcontact.control.MODE (kept numeric here so that a saved trajectory can
+# be analysed without building a controller).
+_FREE, _PRE, _POST = 0, 1, 2
 
 
 def end_effector_path(traj, arm) -> np.ndarray:
@@ -23,24 +22,31 @@ def end_effector_path(traj, arm) -> np.ndarray:
     return np.asarray(fk(jnp.asarray(q[:, :arm.ndof])))
 
 
-def transitions(traj, first: int = 0, second: int | None = 1, period: float = 10.0) -> list[dict]:
-    """One entry per transition phase I_k = [tau_0, t_f], in order (see ``closed_loop_summary``)."""
+def transitions(traj, period: float | None = None) -> list[dict]:
+    """One entry per transition phase I_k = [tau_0, t_f], in order (see ``closed_loop_summary``).
+
+    Read from the records ``mode`` (0 free, 1 before the first impact, 2 after it, ...) and
+    ``B`` / ``B_target`` (the task set, the set being reached): ``constraints`` are the
+    constraints the transition adds (1-based
+    indices of the system's constraints), ``from_free`` whether it starts from free motion.
+    """
     rec = traj.records
-    phase = np.asarray(rec["phase"])
+    mode = np.asarray(rec["mode"])
+    b = np.asarray(rec["B"], dtype=bool)
     t = np.asarray(traj.t)
     v = np.asarray(rec["V"])
     events = impact_events(traj)
     out = []
-    starts = np.nonzero(np.isin(phase, list(_PRE)) & ~np.isin(np.r_[-1, phase[:-1]],
-                                                               list(_PRE)))[0]
+    prev = np.r_[-1, mode[:-1]]
+    starts = np.nonzero((mode == _PRE) & (prev != _PRE))[0]
     for k0 in starts:
-        kind = _PRE[int(phase[k0])]
-        post_code = 2 if kind == "T1" else 5
-        after = np.nonzero(phase[k0:] == post_code)[0]
+        after = np.nonzero(mode[k0:] == _POST)[0]
         k_imp = k0 + int(after[0]) if after.size else None
+        if k_imp is not None and np.any(mode[k0:k_imp] != _PRE):
+            k_imp = None  # the transition was left before any impact
         k_end = None
         if k_imp is not None:
-            left = np.nonzero(phase[k_imp:] != post_code)[0]
+            left = np.nonzero(mode[k_imp:] != _POST)[0]
             k_end = k_imp + int(left[0]) if left.size else None
         t_end_idx = k_end if k_end is not None else len(t) - 1
         seg = slice(k0, t_end_idx + 1)
@@ -49,13 +55,14 @@ def transitions(traj, first: int = 0, second: int | None = 1, period: float = 10
         first_jump = None
         if k_imp is not None:
             first_jump = float(max(0.0, v[k_imp] - v[k_imp - 1]))
-        constraint = first if kind == "T1" else second
+        added = np.asarray(rec["B_target"], dtype=bool)[k0] & ~b[k0]
         t0 = float(t[k0])
         n_imp = sum(1 for ev in events if t0 <= ev["t"] <= float(t[t_end_idx]))
         out.append({
-            "round": int(np.floor(t0 / period)) + 1,
+            "round": int(np.floor(t0 / period)) + 1 if period else 1,
             "index": int(rec["transitions"][k0]),
-            "constraints": [int(constraint) + 1],
+            "constraints": [int(i) + 1 for i in np.nonzero(added)[0]],
+            "from_free": bool(not b[k0].any()),
             "tau0": t0,
             "V_tau0": float(rec["v_tau0"][k0]),
             "first_impact": None if k_imp is None else float(t[k_imp]),
@@ -87,13 +94,13 @@ def rounds(traj, tip: np.ndarray, period: float) -> list[dict]:
     return out
 
 
-def closed_loop_summary(traj, arm, first=0, second=1, period=10.0) -> dict:
-    """``summary.json`` of a closed-loop run: basic metrics, transitions and rounds."""
+def closed_loop_summary(traj, arm, period=None) -> dict:
+    """``summary.json`` of a closed-loop run: basic metrics, transitions and rounds
+    (``period``: the task's cycle; None: the whole run is one round)."""
     summary = basic_summary(traj)
     tip = end_effector_path(traj, arm)
-    summary["transitions"] = transitions(traj, first, second, period)
-    summary["rounds"] = rounds(traj, tip, period)
-    summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if
-                         tr["constraints"] == [first + 1]]
+    summary["transitions"] = transitions(traj, period)
+    summary["rounds"] = rounds(traj, tip, period or float(traj.t[-1]) + 1e-9)
+    summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if tr["from_free"]]
     summary.pop("impacts")
     return summary

@@ -1,6 +1,6 @@
-"""Passivity-based switching control: coordinates, desired signals and forces, supervisor."""
+"""Passivity-based switching control: task coordinates, tasks, the law, the supervisor."""
 
-from ._coordinates import TaskCoordinates, TransformedModel
+from ._coordinates import PlanarArmComplement, TaskCoordinates
 from ._forces import (
     closed_loop_force_term,
     constraint_terms,
@@ -8,25 +8,62 @@ from ._forces import (
     detachment_contact_force,
     lcp_29,
 )
-from ._reference import Circle, impacting_cubic, quintic, smoothstep5, time_derivatives
-from ._switching import PHASE, PHASE_LABELS, Gains, SupervisorState, SwitchingController
+from ._law import (
+    closed_loop_force_26,
+    desired_force_30,
+    force_terms_20,
+    lyapunov_21,
+    lyapunov_rate_theorem_2b,
+    motor_law_19,
+    rigid_law_20,
+    stiffness_terms_16,
+    tracking_errors,
+)
+from ._reference import (
+    Circle,
+    ConstantPath,
+    TipPath,
+    impacting_cubic,
+    quintic,
+    smoothstep5,
+    time_derivatives,
+)
+from ._switching import Gains, Segment, SupervisorState, SwitchingController
+from ._task import EXIT, MODE, MODE_LABELS, Leave, Phase, Reach, Task
 
 __all__ = [
-    "PHASE",
-    "PHASE_LABELS",
+    "EXIT",
+    "MODE",
+    "MODE_LABELS",
     "Circle",
+    "ConstantPath",
     "Gains",
+    "Leave",
+    "Phase",
+    "PlanarArmComplement",
+    "Reach",
+    "Segment",
     "SupervisorState",
     "SwitchingController",
+    "Task",
     "TaskCoordinates",
-    "TransformedModel",
+    "TipPath",
+    "closed_loop_force_26",
     "closed_loop_force_term",
     "constraint_terms",
     "desired_contact_force",
+    "desired_force_30",
     "detachment_contact_force",
+    "force_terms_20",
     "impacting_cubic",
     "lcp_29",
+    "lyapunov_21",
+    "lyapunov_rate_theorem_2b",
+    "motor_law_19",
     "quintic",
+    "rigid_law_20",
     "smoothstep5",
+    "stiffness_terms_16",
     "time_derivatives",
+    "tracking_errors",
 ]

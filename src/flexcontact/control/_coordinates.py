@@ -1,132 +1,269 @@
-"""Section 3: coordinates in which the constraints are coordinates (q_1 = F(X) >= 0).
+"""Section 3: coordinates in which the task's constraints are coordinates.
 
-For a planar arm whose constraints are half-planes on the end-effector p(X),
-the map
+For a rigid model with configuration X (n coordinates) and m task constraints
+F_1 .. F_m, the task coordinates are
 
-    q = phi(X) = A p(X) - c,   rows of A: the constraint normals (completed by
-                               tangential unit vectors when m < 2),
+    q = Q(X) = (F_1(X), ..., F_m(X), c(X)),
 
-makes every constraint a coordinate, q_i = F_i(X) for i < m. Its inverse
-X = psi(q) goes through the arm's inverse kinematics (one elbow branch), so it
-is valid away from the kinematic singularities (full extension, folded arm).
-The transformed rigid dynamics (13)
+with c(X) n - m complementary coordinates chosen so that dQ/dX is invertible on
+the region the task visits. The report's change of coordinates (12) is the
+special case Q(X) = (X_1 - xi(X_2), X_2). Everything the controller needs of the
+change is computed from X, where the model is given:
 
-    M(q) = Pi(q)^T M(psi(q)) Pi(q),  Pi = d psi / dq,   V_q(q) = V(psi(q)),
+- Pi = dX/dq = (dQ/dX)^-1 (the report's Pi), and its time derivative
+  Pi' = -Pi (dQ/dX)' Pi;
+- the transformed model (13), M(q) = Pi^T M(X) Pi, C(q, q') = Pi^T (C(X, X') Pi + M Pi'),
+  G(q) = Pi^T G(X);
+- the inverse X = psi(q) by Newton's method warm-started from a given X (only
+  needed for desired configurations: records, path checks), and the time
+  derivatives of X(t) = psi(q(t)) by implicit differentiation, order by order.
 
-are a ``RigidModel`` again, so C(q, q') and G(q) follow by AD as for any model.
+No closed-form inverse kinematics is needed.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import jet
 
 from .._checks import ConfigError
-from ..model import HalfPlane, PlanarArm, RigidModel
+from ..lcp._principal import small_solve
+from ..model import Constraint, HalfPlane, PlanarArm, RigidModel
 
 
-class TransformedModel(RigidModel):
-    """The rigid link dynamics written in the coordinates q (equation (13))."""
+def _tip_half_planes(rigid, constraints) -> bool:
+    return isinstance(rigid, PlanarArm) and all(
+        isinstance(c, HalfPlane) and c.point is not None and hasattr(c.point, "end_effector")
+        for c in constraints)
 
-    rigid: RigidModel
-    coords: TaskCoordinates
 
-    @property
-    def ndof(self) -> int:
-        return self.rigid.ndof
+class PlanarArmComplement(eqx.Module):
+    """Default complementary coordinates of a planar arm whose task constraints are
+    half-planes on its tip: with one constraint, the tip's coordinate along the surface
+    (t . p, t = (n_y, -n_x) / |n|); then the absolute angles of the links beyond the
+    second (link 3 onwards)."""
 
-    def mass_matrix(self, q):
-        pi = self.coords.jacobian_inverse(q)
-        return pi.T @ self.rigid.mass_matrix(self.coords.to_links(q)) @ pi
+    arm: PlanarArm
+    tangent: jax.Array | None
+    size: int = eqx.field(static=True)
 
-    def potential_energy(self, q):
-        return self.rigid.potential_energy(self.coords.to_links(q))
+    def __init__(self, arm: PlanarArm, constraints):
+        n, m = arm.ndof, len(constraints)
+        if m == 1 and n >= 2:
+            nrm = np.asarray(constraints[0].normal, dtype=float)
+            nrm = nrm / np.linalg.norm(nrm)
+            self.tangent = jnp.asarray([nrm[1], -nrm[0]])
+        else:
+            self.tangent = None
+        self.arm = arm
+        self.size = n - m
+
+    def __call__(self, x):
+        parts = []
+        if self.tangent is not None:
+            parts.append(jnp.reshape(self.tangent @ self.arm.end_effector(x), (1,)))
+        parts.append(jnp.cumsum(x)[2:])
+        out = jnp.concatenate(parts) if parts else jnp.zeros((0,))
+        return out[: self.size]
 
 
 class TaskCoordinates(eqx.Module):
-    """q = A p(X) - c for a 2-link planar arm; the first m coordinates are the constraints.
+    """q = Q(X) = (F_task(X), c(X)) for any rigid model and m <= n task constraints.
 
     Args:
-        arm: the rigid ``PlanarArm`` (2 links).
-        constraints: the half-planes of the task, in order (q_i = F_i).
-        elbow: -1 or +1, the inverse-kinematics branch (sign of X2).
+        rigid: the rigid link model (``RigidModel``), n degrees of freedom.
+        constraints: the task's constraints, in order (each a ``Constraint`` of the
+            system: ``HalfPlane``, ``FunctionConstraint``, ...); q_i = F_i(X), i < m.
+        complement: ``c(X) -> (n - m,)``, the complementary coordinates; default for a
+            ``PlanarArm`` with tip half-planes: the tip's coordinate along the surface
+            (one constraint) and the absolute angles of links 3..n. Not needed when m = n.
+        names: optional names of the n coordinates (for records and plots).
     """
 
-    arm: PlanarArm
-    a: jax.Array
-    a_inv: jax.Array
-    c: jax.Array
-    elbow: float = eqx.field(static=True)
+    rigid: RigidModel
+    constraints: tuple[Constraint, ...]
+    complement: Callable | None
+    n: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
+    names: tuple[str, ...] = eqx.field(static=True)
 
-    def __init__(self, arm: PlanarArm, constraints, elbow: float = -1.0):
-        if arm.ndof != 2:
-            raise ConfigError(f"TaskCoordinates needs a 2-link arm; got {arm.ndof} links")
-        rows, offs = [], []
-        for i, con in enumerate(constraints):
-            if not isinstance(con, HalfPlane):
-                raise ConfigError(f"constraint {i + 1} must be an end-effector HalfPlane for "
-                                  f"end-effector coordinates; got {type(con).__name__}")
-            nrm = np.asarray(con.normal, dtype=float)
-            rows.append(nrm)
-            offs.append(float(con.offset))
-        if len(rows) == 0 or len(rows) > 2:
-            raise ConfigError(f"a task needs 1 or 2 half-plane constraints; got {len(rows)}")
-        if len(rows) == 1:
-            nrm = rows[0] / np.linalg.norm(rows[0])
-            rows.append(np.array([nrm[1], -nrm[0]]))  # tangential direction
+    def __init__(self, rigid: RigidModel, constraints, complement: Callable | None = None,
+                 names=None):
+        if not isinstance(rigid, RigidModel):
+            raise ConfigError(f"TaskCoordinates needs a RigidModel (the links); got "
+                              f"{type(rigid).__name__}")
+        constraints = tuple(constraints)
+        for i, c in enumerate(constraints):
+            if not isinstance(c, Constraint):
+                raise ConfigError(f"task constraint {i + 1} must be a flexcontact Constraint; "
+                                  f"got {c!r}")
+        n = rigid.ndof
+        m = sum(c.size for c in constraints)
+        if m == 0:
+            raise ConfigError("a task needs at least one constraint; got none")
+        if m > n:
+            raise ConfigError(f"constraints: the task has {m} constraints for {n} degrees of "
+                              f"freedom; at most n = {n} can be coordinates")
+        if complement is None and m < n:
+            if not _tip_half_planes(rigid, constraints):
+                raise ConfigError(
+                    f"complement: the task has m = {m} constraints for n = {n} degrees of "
+                    f"freedom; give complement=fn(X) returning the {n - m} complementary "
+                    "coordinates (a default exists only for a PlanarArm with half-planes on "
+                    "its tip)")
+            complement = PlanarArmComplement(rigid, constraints)
+        self.rigid = rigid
+        self.constraints = constraints
+        self.complement = complement if m < n else None
+        self.n = n
+        self.m = m
+        if names is None:
+            names = tuple(f"F{i + 1}" for i in range(m)) + tuple(
+                f"c{j + 1}" for j in range(n - m))
+        names = tuple(str(s) for s in names)
+        if len(names) != n:
+            raise ConfigError(f"names: expected {n} names; got {len(names)}")
+        self.names = names
+        self._check_shapes()
+
+    def _check_shapes(self):
+        x = jnp.full((self.n,), 0.1)
+        if self.complement is not None:
+            try:
+                c = jax.eval_shape(self.complement, x)
+            except Exception as exc:  # noqa: BLE001  (report the user's function)
+                raise ConfigError(f"complement: calling it on X of shape ({self.n},) failed: "
+                                  f"{exc}") from exc
+            if getattr(c, "shape", None) != (self.n - self.m,):
+                raise ConfigError(
+                    f"complement: must return shape ({self.n - self.m},) (n - m = {self.n} - "
+                    f"{self.m}); got {getattr(c, 'shape', c)}")
+
+    # ----- the map and its Jacobians ---------------------------------------------------
+    def __call__(self, x):
+        """q = Q(X), shape (n,)."""
+        parts = [c(x) for c in self.constraints]
+        if self.complement is not None:
+            parts.append(jnp.reshape(self.complement(x), (self.n - self.m,)))
+        return jnp.concatenate(parts)
+
+    def jacobian(self, x):
+        """dQ/dX, shape (n, n)."""
+        return jax.jacfwd(self.__call__)(x)
+
+    def pi(self, x):
+        """Pi = dX/dq = (dQ/dX)^-1 at q = Q(X)."""
+        return small_solve(self.jacobian(x), jnp.eye(self.n))
+
+    def velocity(self, x, xdot):
+        """q' = (dQ/dX) X'."""
+        return jax.jvp(self.__call__, (x,), (xdot,))[1]
+
+    def pi_and_rate(self, x, xdot):
+        """(Pi, Pi') along the motion (X, X'): Pi' = -Pi (dQ/dX)' Pi."""
+        a, adot = jax.jvp(self.jacobian, (x,), (xdot,))
+        pi = small_solve(a, jnp.eye(self.n))
+        return pi, -pi @ adot @ pi
+
+    # ----- the inverse X = psi(q) -------------------------------------------------------
+    def to_links(self, q, x0, tol: float = 1e-12, max_iter: int = 30):
+        """X = psi(q): Newton's method on Q(X) = q from the warm start ``x0``.
+
+        Returns X after convergence (|Q(X) - q|_inf <= tol) or ``max_iter`` iterations;
+        use ``inverse_residual`` to check.
+        """
+        q = jnp.asarray(q, jnp.float64)
+
+        def cond(c):
+            _, r, k = c
+            return (jnp.max(jnp.abs(r)) > tol) & (k < max_iter)
+
+        def body(c):
+            x, r, k = c
+            x = x - small_solve(self.jacobian(x), r)
+            return x, self(x) - q, k + 1
+
+        x0 = jnp.asarray(x0, jnp.float64)
+        x, _, _ = jax.lax.while_loop(cond, body, (x0, self(x0) - q, jnp.asarray(0)))
+        return x
+
+    def inverse_residual(self, q, x):
+        return jnp.max(jnp.abs(self(x) - q))
+
+    def inverse_series(self, x, q_derivs):
+        """Time derivatives of X(t) = psi(q(t)) at a point where Q(X) = q(t).
+
+        ``q_derivs`` = (q', q'', ..., q^(k)); returns (X', X'', ..., X^(k)) by implicit
+        differentiation of Q(X(t)) = q(t), one order at a time: with the lower orders
+        known, the Taylor coefficient of order j of Q(X(t)) is A X^(j) + (terms of lower
+        orders), A = dQ/dX, so X^(j) = A^-1 (q^(j) - lower terms). The lower terms are
+        the j-th Taylor coefficient of Q along the curve with X^(j) set to zero.
+        """
+        a = self.jacobian(x)
+        xs: list = []
+        for j, qj in enumerate(q_derivs, start=1):
+            if j == 1:
+                rest = jnp.zeros(self.n)
+            else:
+                series = [*xs, jnp.zeros(self.n)]
+                _, coeffs = jet.jet(self.__call__, (x,), (series,))
+                rest = coeffs[j - 1]
+            xs.append(small_solve(a, qj - rest))
+        return tuple(xs)
+
+    # ----- the transformed rigid model (13) ---------------------------------------------
+    def transformed(self, x, xdot):
+        """(q, q', M(q), C(q, q'), G(q), Pi) of (13) at the link state (X, X')."""
+        pi, pidot = self.pi_and_rate(x, xdot)
+        mass_x = self.rigid.mass_matrix(x)
+        mq = pi.T @ mass_x @ pi
+        cq = pi.T @ (self.rigid.coriolis_matrix(x, xdot) @ pi + mass_x @ pidot)
+        gq = pi.T @ self.rigid.gravity_force(x)
+        return self(x), self.velocity(x, xdot), mq, cq, gq, pi
+
+    def tip_path(self, point_path, rest=None):
+        """The desired motion q_nc(t) of a tip path p(t) (a function of time, shape (2,)),
+        for coordinates whose first entries are affine in the tip: the task's half-planes
+        on the tip and (one constraint) the tip's coordinate along the surface. ``rest``
+        gives the remaining coordinates (absolute angles of links 3..n) as a function of
+        time (e.g. ``ConstantPath``)."""
+        from ._reference import TipPath
+
+        if not _tip_half_planes(self.rigid, self.constraints):
+            raise ConfigError("tip_path needs half-plane constraints on a planar arm's tip; "
+                              "give q_nc in task coordinates instead")
+        rows = [np.asarray(c.normal, float) for c in self.constraints]
+        offs = [float(c.offset) for c in self.constraints]
+        comp = self.complement
+        if comp is not None and comp.tangent is not None:
+            rows.append(np.asarray(comp.tangent, float))
             offs.append(0.0)
-        a = np.vstack(rows)
-        if abs(np.linalg.det(a)) < 1e-9:
-            raise ConfigError("the task's constraint normals are parallel: no coordinates q")
-        self.arm = arm
-        self.a = jnp.asarray(a)
-        self.a_inv = jnp.asarray(np.linalg.inv(a))
-        self.c = jnp.asarray(offs)
-        self.elbow = float(elbow)
-        self.m = len(constraints)
+        k = len(rows)
+        extra = self.n - k
+        if extra > 0 and rest is None:
+            raise ConfigError(f"rest: the task has {extra} coordinates beyond the tip "
+                              "(absolute angles of links 3..n); give rest=fn(t)")
+        if extra == 0:
+            rest = None
+        return TipPath(point_path, jnp.asarray(np.vstack(rows)), jnp.asarray(offs), rest)
 
-    def from_point(self, p):
-        return self.a @ p - self.c
-
-    def to_point(self, q):
-        return self.a_inv @ (q + self.c)
-
-    def from_links(self, x):
-        """q = phi(X)."""
-        return self.from_point(self.arm.end_effector(x))
-
-    def to_links(self, q):
-        """X = psi(q) (inverse kinematics)."""
-        return self.arm.inverse_kinematics(self.to_point(q), elbow=self.elbow)
-
-    def jacobian_inverse(self, q):
-        """Pi(q) = d psi / d q (the Jacobian of Q in (12)-(13)), shape (n, n)."""
-        return jax.jacfwd(self.to_links)(q)
-
-    def transformed_model(self, rigid: RigidModel) -> TransformedModel:
-        """The link dynamics (13) in q: M(q), and C(q, q'), G(q) by AD."""
-        return TransformedModel(rigid, self)
-
-    def reach_margin(self, p):
-        """Signed distance of the point p to the boundary of the reachable annulus, m."""
-        l1, l2 = self.arm.lengths
-        r = jnp.linalg.norm(p)
-        return jnp.minimum(l1 + l2 - r, r - jnp.abs(l1 - l2))
-
-    def check_path(self, points: np.ndarray, times: np.ndarray, what: str,
-                   margin: float = 1e-3) -> None:
-        """Raise ``ConfigError`` if a desired point is out of reach or at a singularity."""
-        pts = np.asarray(points)
-        l1, l2 = (float(v) for v in self.arm.lengths)
-        r = np.linalg.norm(pts, axis=1)
-        out = (r > l1 + l2 - margin) | (r < abs(l1 - l2) + margin)
-        if np.any(out):
-            k = int(np.argmax(out))
+    # ----- checks before a run ----------------------------------------------------------
+    def check_invertible(self, xs: np.ndarray, times: np.ndarray, what: str,
+                         rcond: float = 1e-8) -> None:
+        """Raise ``ConfigError`` where dQ/dX is (nearly) singular at the sampled X."""
+        jac = np.asarray(jax.vmap(self.jacobian)(jnp.asarray(xs)))
+        sv = np.linalg.svd(jac, compute_uv=False)
+        ratio = sv[:, -1] / np.maximum(sv[:, 0], 1e-300)
+        bad = ~np.isfinite(ratio) | (ratio < rcond)
+        if np.any(bad):
+            k = int(np.argmax(bad))
             raise ConfigError(
-                f"{what} leaves the arm's workspace at t = {times[k]:.4g} s: point "
-                f"({pts[k, 0]:.4g}, {pts[k, 1]:.4g}) m is at distance {r[k]:.4g} m from the base; "
-                f"reachable without singularity: {abs(l1 - l2) + margin:.4g} < r < "
-                f"{l1 + l2 - margin:.4g} m")
+                f"{what}: the task coordinates are singular at t = {times[k]:.4g} s, "
+                f"X = {np.array2string(xs[k], precision=4)}: dQ/dX has condition number "
+                f"{1 / max(ratio[k], 1e-300):.3g} (the constraint gradients and the "
+                "complementary coordinates must be independent)")

@@ -130,3 +130,36 @@ def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
     dt = t1 - t0
     return poly_eval(quintic_coeffs(dt, *jnp.broadcast_arrays(p0, v0, a0, p1, v1, a1)),
                      unit_clip((t - t0) / dt))
+
+
+# ----- desired motions in task coordinates --------------------------------------------------
+class TipPath(eqx.Module):
+    """q_nc(t) = (A p(t) - c, rest(t)): a point path p(t) of a planar tip mapped to task
+    coordinates that are affine in the tip (half-planes and the tip's coordinate along a
+    surface), followed by the remaining coordinates ``rest(t)`` (None: none).
+
+    ``TaskCoordinates.tip_path`` builds it from the coordinates' own rows.
+    """
+
+    point: object
+    a: jax.Array
+    c: jax.Array
+    rest: object = None
+
+    def __call__(self, t):
+        q = self.a @ self.point(t) - self.c
+        if self.rest is None:
+            return q
+        return jnp.concatenate([q, jnp.atleast_1d(self.rest(t))])
+
+
+class ConstantPath(eqx.Module):
+    """q(t) = value (for coordinates held constant along a task)."""
+
+    value: jax.Array
+
+    def __init__(self, value):
+        self.value = jnp.atleast_1d(jnp.asarray(value, jnp.float64))
+
+    def __call__(self, t):
+        return self.value + 0.0 * t

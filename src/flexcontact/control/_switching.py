@@ -1,27 +1,16 @@
 """The passivity-based switching tracking controller (19)-(20), its rigid-joint
-predecessor, and the phase supervisor for tasks of the form (5).
+predecessor, and the phase supervisor of a ``Task``.
 
-The controller is written in the link coordinates X of the model, where the
-joint springs K (theta - X) are linear; the report's (18) is then the identity
-change of coordinates (Pi = I, Z = 0). The desired signals are designed in the
-coordinates q of Section 3 (the constraints are coordinates there) and mapped
-to the links by X_d = psi(q_d), with every time derivative by forward AD. See
-docs/theory.md for the derivation.
-
-Phases of one round of the two-constraint task of Section 8 (task sets
-B = {}, {1}, {1, 2}, {2}):
-
-    FREE -> T1_PRE -> T1_POST -> FLOOR -> T2_PRE -> T2_POST -> WALL -> TAKEOFF -> FREE
-
-T*_PRE is the impacting transition I_k before its first impact (U_c, q_d = q_d*),
-T*_POST after it (U_t with s1-bar, q_d on the surface), FLOOR/WALL the
-constrained phases (U_c with force feedback), TAKEOFF the polynomial that joins
-the free-motion path after the wall.
+The law is written in the task coordinates q = Q(X) of Section 3 (the task's
+constraints are coordinates there: q_i = F_i(X)), as the report writes it:
+(13) for the transformed rigid model, (16)-(18) for the springs, (19)-(20) for
+the input, (21) for V, (27)/(30) for the desired contact force. All derivatives
+come from JAX; see docs/theory.md for the derivation and for the one algebraic
+equation the law solves (the motor acceleration, when the spring remainder P1
+of (16) depends on theta).
 """
 
 from __future__ import annotations
-
-import enum
 
 import equinox as eqx
 import jax
@@ -32,15 +21,18 @@ from .._checks import ConfigError, check_int, check_positive
 from ..integrate import Controller
 from ..lcp._principal import small_solve
 from ._coordinates import TaskCoordinates
-from ._forces import (
-    closed_loop_force_term,
-    constraint_terms,
-    desired_contact_force,
-    state_contact_force,
+from ._forces import constraint_terms, state_contact_force
+from ._law import (
+    closed_loop_force_26,
+    desired_force_30,
+    force_terms_20,
+    lyapunov_21,
+    motor_law_19,
+    rigid_law_20,
+    stiffness_terms_16,
+    tracking_errors,
 )
 from ._reference import (
-    SMOOTHSTEP,
-    Circle,
     constant_coeffs,
     cubic22_coeffs,
     curve_derivatives,
@@ -48,46 +40,23 @@ from ._reference import (
     segment_value,
     time_derivatives,
 )
-
-
-class PHASE(enum.IntEnum):
-    FREE = 0
-    T1_PRE = 1
-    T1_POST = 2
-    FLOOR = 3
-    T2_PRE = 4
-    T2_POST = 5
-    WALL = 6
-    TAKEOFF = 7
-
-
-PHASE_LABELS = {
-    PHASE.FREE: "free motion",
-    PHASE.T1_PRE: "transition 1, before first impact",
-    PHASE.T1_POST: "transition 1, after first impact",
-    PHASE.FLOOR: "constrained (first set)",
-    PHASE.T2_PRE: "transition 2, before first impact",
-    PHASE.T2_POST: "transition 2, after first impact",
-    PHASE.WALL: "constrained (second set), first set detached",
-    PHASE.TAKEOFF: "take-off",
-}
+from ._task import MODE, Task
 
 
 class Gains(eqx.Module):
     """Controller gains and design constants (defaults: Section 8 and the scenario notes).
 
     gamma1, gamma2 > 0 (19)-(21); kf > 0 force feedback (20); nu >= 0 in (22)
-    (0: tangential approach); nu1 > 0 in (25); contact_force > 0: nu_p of (27);
-    cubic_time = tau_1 - tau_0 (s); blend_time: joining the projected path after t_f (s);
-    takeoff_time: the take-off polynomial (s); detach_acceleration > 0: a in (34) (m/s^2);
-    takeoff_acceleration > 0: initial acceleration away from the wall (m/s^2);
-    max_depth > 0: cap on the depth nu V^(1/3)(tau0) of the target of (22) (m), which keeps
-    q_d* inside the workspace when V(tau0) is large;
-    persist_steps: consecutive steps with positive contact force that end a transition;
-    smooth_start: False (the report's (22)): the transition's signal starts at rest from
-    q_d(tau0), tangential components frozen, so q_d' and q_d'' jump at tau0; True: a
-    quintic from (q_d, q_d', q_d'')(tau0) to (target, 0, 0) at tau1 on the new constraint
-    and to rest at q_d + q_d' (tau1 - tau0) / 2 on the other components (q_d stays C^2).
+    (0: tangential approach); nu1 > 0 in (25); contact_force > 0: nu_p of (27) (N, or the
+    unit of the constraint function times N/m); cubic_time = tau_1 - tau_0 of (22) (s);
+    blend_time: joining the projected path after t_f (s); detach_acceleration > 0: a of
+    (34); max_depth > 0: cap on the depth nu V^(1/3)(tau0) of the target of (22), which
+    keeps q_d* inside the workspace when V(tau0) is large; persist_steps: consecutive
+    steps with positive contact force that end a transition (t_f);
+    smooth_start: False (the report's (22)): the transition's signal starts at rest
+    from q_d(tau0), the other components frozen (24), so q_d' and q_d'' jump at tau0;
+    True: a quintic from (q_d, q_d', q_d'')(tau0) to (target, 0, 0) at tau1 on the new
+    constraints and to rest at q_d + q_d' (tau1 - tau0) / 2 on the others (q_d stays C^2).
     """
 
     gamma1: jax.Array
@@ -98,37 +67,27 @@ class Gains(eqx.Module):
     contact_force: jax.Array
     cubic_time: jax.Array
     blend_time: jax.Array
-    takeoff_time: jax.Array
     detach_acceleration: jax.Array
-    takeoff_acceleration: jax.Array
     max_depth: jax.Array
     persist_steps: int = eqx.field(static=True)
     smooth_start: bool = eqx.field(static=True)
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
-                 cubic_time=0.2, blend_time=0.5, takeoff_time=0.5, detach_acceleration=0.2,
-                 takeoff_acceleration=0.2, max_depth=0.1, persist_steps=3, smooth_start=False):
+                 cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
+                 persist_steps=3, smooth_start=False):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
-                          ("blend_time", blend_time), ("takeoff_time", takeoff_time),
+                          ("blend_time", blend_time),
                           ("detach_acceleration", detach_acceleration),
-                          ("takeoff_acceleration", takeoff_acceleration),
                           ("max_depth", max_depth)]:
             check_positive(name, val)
         check_positive("nu", nu, strict=False)
         check_int("persist_steps", persist_steps)
-        self.gamma1 = jnp.asarray(gamma1, jnp.float64)
-        self.gamma2 = jnp.asarray(gamma2, jnp.float64)
-        self.kf = jnp.asarray(kf, jnp.float64)
-        self.nu = jnp.asarray(nu, jnp.float64)
-        self.nu1 = jnp.asarray(nu1, jnp.float64)
-        self.contact_force = jnp.asarray(contact_force, jnp.float64)
-        self.cubic_time = jnp.asarray(cubic_time, jnp.float64)
-        self.blend_time = jnp.asarray(blend_time, jnp.float64)
-        self.takeoff_time = jnp.asarray(takeoff_time, jnp.float64)
-        self.detach_acceleration = jnp.asarray(detach_acceleration, jnp.float64)
-        self.takeoff_acceleration = jnp.asarray(takeoff_acceleration, jnp.float64)
-        self.max_depth = jnp.asarray(max_depth, jnp.float64)
+        f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+        self.gamma1, self.gamma2, self.kf = f64(gamma1), f64(gamma2), f64(kf)
+        self.nu, self.nu1, self.contact_force = f64(nu), f64(nu1), f64(contact_force)
+        self.cubic_time, self.blend_time = f64(cubic_time), f64(blend_time)
+        self.detach_acceleration, self.max_depth = f64(detach_acceleration), f64(max_depth)
         self.persist_steps = int(persist_steps)
         if not isinstance(smooth_start, (bool, np.bool_)):
             raise ConfigError(f"smooth_start = {smooth_start!r}: expected true or false")
@@ -136,390 +95,495 @@ class Gains(eqx.Module):
 
 
 class Segment(eqx.Module):
-    """q(t) = P(s) + W(s) q_nc(t), s = clip((t - t0) / duration, 0, 1); P, W: (n, 6)."""
+    """q_i(t) = P_i(s_i) + W_i(s_i) q_nc,i(t), s_i = clip((t - t0_i) / duration_i, 0, 1).
 
-    t0: jax.Array
-    duration: jax.Array
-    p: jax.Array
-    w: jax.Array
+    Every desired signal of the scheme (the free path, the cubic (22), frozen components,
+    blends into the path, the (34) polynomials) has this form with quintic P, W; a phase
+    change rewrites the coefficients of some components, so the function that AD
+    differentiates in time has no branch.
+    """
+
+    t0: jax.Array        # (n,)
+    duration: jax.Array  # (n,)
+    p: jax.Array         # (n, 6)
+    w: jax.Array         # (n, 6)
 
     def __call__(self, t, path_value):
         return segment_value(t, self.t0, self.duration, self.p, self.w, path_value)
 
+    def replace(self, mask, t0, duration, p, w) -> Segment:
+        """Components ``mask`` rewritten; the others kept."""
+        n = mask.shape[0]
+        t0 = jnp.broadcast_to(t0, (n,))
+        duration = jnp.broadcast_to(duration, (n,))
+        p = jnp.broadcast_to(p, (n, 6))
+        w = jnp.broadcast_to(w, (n, 6))
+        return Segment(jnp.where(mask, t0, self.t0), jnp.where(mask, duration, self.duration),
+                       jnp.where(mask[:, None], p, self.p), jnp.where(mask[:, None], w, self.w))
+
 
 def _follow_path(n):
-    return Segment(jnp.asarray(0.0), jnp.asarray(1.0), jnp.zeros((n, 6)),
-                   constant_coeffs(jnp.ones(n)))
+    return Segment(jnp.zeros(n), jnp.ones(n), jnp.zeros((n, 6)), constant_coeffs(jnp.ones(n)))
+
+
+def _on_path(seg: Segment, mask, t):
+    return seg.replace(mask, t, 1.0, 0.0, constant_coeffs(jnp.ones(mask.shape[0])))
 
 
 class SupervisorState(eqx.Module):
     """The controller's memory (all arrays, carried through the scan)."""
 
-    phase: jax.Array
-    transitions: jax.Array  # number of transition phases started (I_1, I_2, ...)
+    phase: jax.Array        # index into the task's phase program
+    phase_start: jax.Array
+    transitions: jax.Array  # transitions I_k started so far
+    cycle_start: jax.Array
+    cycle_end: jax.Array
     tau0: jax.Array
     tau1: jax.Array
     v_tau0: jax.Array
-    target: jax.Array  # -nu V^(1/3)(tau0), capped at max_depth
-    q_frozen: jax.Array  # q_d(tau0): start of the cubic, frozen tangential components
+    target: jax.Array       # -nu V^(1/3)(tau0), capped at max_depth
     t_impact: jax.Array
     t_f: jax.Array
-    persist: jax.Array
     t_d: jax.Array
-    t_end: jax.Array  # period boundary k P closing the constrained phases of the round
-    v_prev: jax.Array  # V at the previous step (V(tau0) is taken from it)
-    q_d: Segment  # the signal entering V
-    q_star: Segment  # the signal entering the control input
+    t_end: jax.Array        # end of the current (34) polynomial
+    persist: jax.Array
+    v_prev: jax.Array       # V at the previous step (V(tau0) is taken from it)
+    q_d: Segment            # the signal entering V
+    q_star: Segment         # the signal entering the control input
+
+
+_NO_PERIOD_END = 1e9
 
 
 class SwitchingController(Controller):
-    """Passivity-based switching controller for the two-constraint task of Section 8.
+    """The report's controller for a flexible-joint model, any task constraints, any task.
 
     Args:
-        system: the ``ContactSystem`` (a ``FlexibleJointModel`` on a 2-link ``PlanarArm``).
-        path: the unconstrained desired end-effector path q_nc (a ``Circle``).
+        system: the ``ContactSystem``; its model a ``FlexibleJointModel``.
+        task: the ``Task`` (q_nc(t) in task coordinates and its Reach/Leave events).
         gains: ``Gains``.
-        first: 0-based index of the constraint reached first (the floor).
-        second: 0-based index of the constraint added at the second transition (the wall),
-            or None for a single-constraint task (Section 8.3).
-        flexible: True for (19)-(20); False for the rigid-joint controller (U = U_r).
-        rigid_feedback: what the rigid-joint controller measures: "motors" (U_r evaluated
-            on theta, theta': collocated, the default) or "links" (on X, X': across the
-            springs; it leaves the spring mode undamped and diverges at every stiffness
-            tried, docs/reproduction.md "8.4"). Ignored when ``flexible``.
+        constraints: 0-based indices of the system's constraints that are the task's
+            constraints, in order (q_i = F_{constraints[i]}(X)); each of size 1.
+        complement: the complementary coordinates c(X) (see ``TaskCoordinates``).
+        flexible: True for (19)-(20); False for the rigid-joint controller (U = the
+            joint torque of U_r, no flexibility compensation).
+        rigid_feedback: what the rigid-joint controller measures: "motors" (theta,
+            theta': collocated, the default) or "links" (X, X'). Ignored when flexible.
+        coordinate_names: names of the task coordinates (records, plots).
     """
 
     system: object
     coords: TaskCoordinates
-    path: Circle
+    task: Task
     gains: Gains
-    first: int = eqx.field(static=True)
-    second: int | None = eqx.field(static=True)
+    sys_index: tuple[int, ...] = eqx.field(static=True)
     flexible: bool = eqx.field(static=True)
     rigid_feedback: str = eqx.field(static=True)
+    tables: tuple = eqx.field(static=True)
+    labels: tuple[str, ...] = eqx.field(static=True)
 
-    def __init__(self, system, path: Circle, gains: Gains, first: int = 0,
-                 second: int | None = 1, flexible: bool = True, rigid_feedback: str = "motors"):
+    def __init__(self, system, task: Task, gains: Gains, constraints, complement=None,
+                 flexible: bool = True, rigid_feedback: str = "motors",
+                 coordinate_names=None):
         model = system.model
         if not hasattr(model, "rigid"):
             raise ConfigError("the switching controller needs a FlexibleJointModel "
                               f"(links + motors); got {type(model).__name__}")
-        m = system.n_constraints
-        for name, idx in [("first", first), ("second", second)]:
-            if idx is not None and not (0 <= idx < m):
-                raise ConfigError(f"task constraint {name} = {idx + 1} (1-based) does not exist: "
-                                  f"the model has {m} constraint(s)")
+        if not isinstance(task, Task):
+            raise ConfigError(f"task must be a flexcontact.control.Task; got {task!r}")
+        if not isinstance(gains, Gains):
+            raise ConfigError(f"gains must be flexcontact.control.Gains; got {gains!r}")
         if rigid_feedback not in ("motors", "links"):
             raise ConfigError(f"rigid_feedback = {rigid_feedback!r}: expected 'motors' or "
                               "'links'")
-        if second is not None and second == first:
-            raise ConfigError("the task's first and second constraints must differ")
-        task = [system.constraints[first]] + (
-            [system.constraints[second]] if second is not None else [])
+        constraints = [int(i) for i in constraints]
+        n_obj = len(system.constraints)
+        if len(set(constraints)) != len(constraints):
+            raise ConfigError(f"constraints = {constraints}: each constraint at most once")
+        offsets = np.cumsum([0] + [c.size for c in system.constraints])
+        for i in constraints:
+            if not 0 <= i < n_obj:
+                raise ConfigError(f"constraints: {i} is not a constraint of the system "
+                                  f"(0 <= index < {n_obj})")
+            if system.constraints[i].size != 1:
+                raise ConfigError(f"constraints: system constraint {i} has size "
+                                  f"{system.constraints[i].size}; task constraints are scalar")
         self.system = system
-        self.coords = TaskCoordinates(model.rigid, task)
-        self.path = path
+        self.coords = TaskCoordinates(model.rigid, [system.constraints[i] for i in constraints],
+                                      complement, coordinate_names)
+        self.task = task
         self.gains = gains
-        self.first = first
-        self.second = second
-        self.flexible = flexible
+        self.sys_index = tuple(int(offsets[i]) for i in constraints)
+        self.flexible = bool(flexible)
         self.rigid_feedback = rigid_feedback
+        names = task.names or tuple(system.constraint_names()[offsets[i]] for i in constraints)
+        program = task.program(self.coords.n, self.coords.m, names)
+        self.labels = tuple(ph.label for ph in program)
+        self.tables = tuple({
+            "mode": tuple(int(ph.mode) for ph in program),
+            "active": tuple(ph.active for ph in program),
+            "new": tuple(ph.new for ph in program),
+            "released": tuple(ph.released for ph in program),
+            "exit": tuple(int(ph.exit) for ph in program),
+            "exit_arg": tuple(ph.exit_arg for ph in program),
+            "exit_set": tuple(ph.exit_set for ph in program),
+            "next": tuple(ph.next for ph in program),
+            "release_duration": tuple(ph.release_duration for ph in program),
+            "ramp": tuple(ph.ramp for ph in program),
+        }.items())
 
-    # ----- task-coordinate helpers -------------------------------------------------------
+    # ----- helpers ---------------------------------------------------------------------
     @property
     def n(self) -> int:
         return self.system.model.n
 
-    def _mask(self, *indices):
-        """Mask over the task coordinates q (q_0 <- first, q_1 <- second)."""
-        mask = [False] * self.n
-        for i in indices:
-            mask[i] = True
-        return jnp.array(mask)
+    @property
+    def m(self) -> int:
+        return self.coords.m
 
-    def _system_mask(self, *task_indices):
-        """Mask over the system's m constraints for task coordinates ``task_indices``."""
-        idx = [self.first, self.second]
-        mask = [False] * self.system.n_constraints
-        for i in task_indices:
-            mask[idx[i]] = True
-        return jnp.array(mask)
+    @property
+    def period(self):
+        """Length of one cycle of the task (s), or None."""
+        return self.task.period
+
+    def _tab(self, name, phase):
+        return jnp.asarray(np.asarray(dict(self.tables)[name]))[phase]
+
+    def _task_values(self, values):
+        return jnp.stack([values[i] for i in self.sys_index])
+
+    def _system_mask(self, task_mask):
+        out = jnp.zeros((self.system.n_constraints,), bool)
+        for k, i in enumerate(self.sys_index):
+            out = out.at[i].set(task_mask[k])
+        return out
 
     def q_nc(self, t):
-        return self.coords.from_point(self.path(t))
+        return jnp.asarray(self.task.q_nc(t), jnp.float64)
 
-    # ----- desired signals ---------------------------------------------------------------
     def desired(self, t, cs: SupervisorState):
         """(q_d(t), q_d*(t)) in task coordinates."""
         path = self.q_nc(t)
         return cs.q_d(t, path), cs.q_star(t, path)
 
-    # ----- control law -------------------------------------------------------------------
-    def _terms(self, t, q, v, cs: SupervisorState, contact):
-        """Everything of (19)-(21) at one instant: returns (u, V, record pieces).
+    def phase_labels(self) -> list[str]:
+        return list(self.labels)
 
-        U_r depends on time only through X_d, dX_d/dt, d2X_d/dt2 (and X_d* and its rate
-        after a first impact). Their derivatives up to order 4 come from nested forward AD
-        of the small map t -> psi(q_d(t)); the first and second time derivatives of U_r are
-        then one and two forward derivatives along the link velocity, acceleration and jerk,
-        with the acceleration M^-1 (K (theta - X) - C v - G + W lambda) and its derivative
-        computed from the state: no acceleration is measured.
-        """
+    # ----- the law ---------------------------------------------------------------------
+    def _law_parts(self, t, cs, contact):
+        """The pieces of U_r that do not depend on the state: masks and force level."""
+        g = self.gains
+        mode = self._tab("mode", cs.phase)
+        active = self._tab("active", cs.phase)[: self.m]
+        gap = self._task_values(contact.gap)
+        touching = self._task_values(contact.active) | (gap <= 0.0)
+        force_mask = active & touching & (mode != MODE.POST)
+        ramp = self._tab("ramp", cs.phase)[: self.m]
+        span = jnp.maximum(cs.cycle_end - cs.phase_start, 1e-9)
+        lam_meas = jnp.where(force_mask, self._task_values(contact.force), 0.0)
+
+        def nu_level(tt):
+            frac = jnp.clip((cs.cycle_end - tt) / span, 0.0, 1.0)
+            return g.contact_force * jnp.where(ramp, frac, 1.0)
+
+        return mode, force_mask, lam_meas, nu_level
+
+    def _rigid_law(self, mode, force_mask, lam_meas, nu_level, spring: bool):
+        """U_r of (20) (and lambda_d of (30)) as a function of the state and the desired
+        signals: (X, X', theta, q_d, q_d', q_d'', q_d*, q_d*', t) -> [U_r, lambda_d]."""
+        g = self.gains
+        coords = self.coords
+        kmat = self.system.model.stiffness if spring else jnp.zeros((self.n, self.n))
+        post = mode == MODE.POST
+
+        def fn(x, xdot, theta, qd0, qd1, qd2, qs0, qs1, tt):
+            q, qdot, mq, cq, gq, pi = coords.transformed(x, xdot)
+            if spring:
+                _, p1 = stiffness_terms_16(q, x, theta, pi, kmat)
+            else:
+                p1 = jnp.zeros(self.n)
+            e, _, s1, qr1, qr2 = tracking_errors(q, qdot, qd0, qd1, qd2, g.gamma2)
+            sbar = (qdot - qs1) + g.gamma2 * (q - qs0)
+            u_nc = rigid_law_20(mq, cq, gq, p1, qr1, qr2, jnp.where(post, sbar, s1), g.gamma1)
+            # (27)/(30), the algebraic loop broken with theta~ = 0 (docs/theory.md); a
+            # unilateral contact can only push.
+            f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g.gamma1)
+            lam_d = jnp.maximum(desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask), 0.0)
+            u_r = u_nc + force_terms_20(lam_d, lam_meas, g.kf, self.n)
+            return jnp.concatenate([u_r, lam_d])
+
+        return fn
+
+    def _terms(self, t, q, v, cs: SupervisorState, contact):
+        """Everything of (19)-(21) at one instant: returns (u, V, record pieces)."""
         g = self.gains
         model = self.system.model
         rigid = model.rigid
         n = self.n
         x, xdot, th, thdot = q[:n], v[:n], q[n:], v[n:]
         kmat, jmat = model.stiffness, model.motor_inertia
-        phase = cs.phase
-        post = (phase == PHASE.T1_POST) | (phase == PHASE.T2_POST)
-        constrained = (phase == PHASE.FLOOR) | (phase == PHASE.T2_PRE) | (phase == PHASE.WALL)
-
-        def x_ref(tt):
-            return self.coords.to_links(self.desired(tt, cs)[0])
-
-        def x_star(tt):
-            return self.coords.to_links(self.desired(tt, cs)[1])
-
-        w, fdot = constraint_terms(self.system, x, xdot)
-        force_meas = contact.force
-
-        def phi(xx, xxd, r0, r1, r2, s0, s1_):
-            """U_nc (or U_t after a first impact) from the state and the desired signals."""
-            e, e1 = xx - r0, xxd - r1
-            s1 = e1 + g.gamma2 * e
-            xr1, xr2 = r1 - g.gamma2 * e, r2 - g.gamma2 * e1
-            base = (rigid.mass_matrix(xx) @ xr2 + rigid.coriolis_product(xx, xxd, xr1)
-                    + rigid.gravity_force(xx))
-            sbar = (xxd - s1_) + g.gamma2 * (xx - s0)
-            return base - g.gamma1 * jnp.where(post, sbar, s1)
-
+        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, contact)
         order = 4 if self.flexible else 2
-        ref = time_derivatives(x_ref, t, order)
-        star = time_derivatives(x_star, t, order - 1)
-        xd, xd1, xd2 = ref[:3]
-        e, e1 = x - xd, xdot - xd1
-        s1 = e1 + g.gamma2 * e
-        mass = rigid.mass_matrix(x)
+        ref = time_derivatives(lambda tt: self.desired(tt, cs)[0], t, order)
+        star = time_derivatives(lambda tt: self.desired(tt, cs)[1], t, order - 1)
+        t_ = jnp.asarray(t, jnp.float64)
 
-        # Desired contact force (27)/(30) on the constrained set of the phase. On the wall
-        # phase (t > t_d) the first surface is released: only the second one is in the set.
-        touching = contact.active | (contact.gap <= 0.0)
-        none = jnp.zeros_like(self._system_mask(0))
-        first_set = self._system_mask(0)
-        wall_set = self._system_mask(1) if self.second is not None else first_set
-        # Force control acts on constraints that touch: a unilateral contact that has opened
-        # is brought back by the position loop (its desired coordinate is on the surface).
-        force_mask = jnp.where(phase == PHASE.WALL, wall_set,
-                               jnp.where(constrained, first_set, none)) & touching
-        wall_nu = 1.0
-        ramp = jnp.clip((cs.t_end - t) / (cs.t_end - cs.t_d), 0.0, 1.0)
-        nu_level = g.contact_force * jnp.where(phase == PHASE.WALL, ramp * wall_nu, 1.0)
-        # The algebraic loop of (27) (theta~ depends on lambda_d through theta_d) is broken
-        # by evaluating F with theta~ = 0: the force the contact would carry with the motors
-        # on their desired angles (docs/theory.md).
-        f_term = closed_loop_force_term(mass, xd2 - g.gamma2 * e1, rigid.coriolis_matrix(x, xdot),
-                                        s1, jnp.zeros(n), e, kmat, g.gamma1)
-        # A unilateral contact can only push: lambda_d >= 0.
-        lam_d = jnp.maximum(
-            desired_contact_force(mass, w, fdot, f_term, nu_level, g.kf, force_mask), 0.0)
-        lam_fb = jnp.where(force_mask & (nu_level > 0), force_meas, 0.0)
-        u_force = jnp.where(constrained, -w @ lam_d + g.kf * (w @ (lam_fb - lam_d)), 0.0)
-
-        primals = (x, xdot, ref[0], ref[1], ref[2], star[0], star[1])
-        ur = phi(*primals) + u_force
         if not self.flexible:
-            v_val = 0.5 * s1 @ mass @ s1 + g.gamma1 * g.gamma2 * e @ e
+            xh, xhd = (th, thdot) if self.rigid_feedback == "motors" else (x, xdot)
+            fn = self._rigid_law(mode, force_mask, lam_meas, nu_level, spring=False)
+            out = fn(xh, xhd, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
+            ur, lam_d = out[:n], out[n:]
+            qq, qqd, mq, _, _, _ = self.coords.transformed(xh, xhd)
+            e, e1, s1, _, _ = tracking_errors(qq, qqd, ref[0], ref[1], ref[2], g.gamma2)
+            u = self.coords.jacobian(xh).T @ ur  # joint torques: Pi^T tau = U_r
+            v_val = 0.5 * s1 @ mq @ s1 + g.gamma1 * g.gamma2 * e @ e
             nan = jnp.full(n, jnp.nan)
             rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
-                       x_tilde=e, x_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
-            return ur, v_val, rec
+                       q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
+            return u, v_val, rec
 
-        # The link acceleration from the state: the contact force of the touching
-        # constraints is the solution of the acceleration-level LCP at this state (the
-        # measured impulse / h is an impact spike, not an acceleration).
-        free_acc_force = kmat @ (th - x) + rigid.free_force(x, xdot)
-        lam_acc = state_contact_force(mass, w, fdot, free_acc_force, touching)
+        fn = self._rigid_law(mode, force_mask, lam_meas, nu_level, spring=True)
+        # Link acceleration and jerk from the state: the contact force of the touching
+        # constraints is the acceleration-level LCP's solution (the measured impulse / h is
+        # an impact spike at an impact step, not a force).
+        w, fdot = constraint_terms(self.system, x, xdot)
+        mass = rigid.mass_matrix(x)
+        touching = contact.active | (contact.gap <= 0.0)
+        lam_acc = state_contact_force(mass, w, fdot, kmat @ (th - x) + rigid.free_force(x, xdot),
+                                      touching)
 
         def link_acc(xx, xxd, tth):
-            return small_solve(
-                rigid.mass_matrix(xx),
-                kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam_acc)
+            return small_solve(rigid.mass_matrix(xx),
+                               kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam_acc)
 
-        acc, jerk = jax.jvp(link_acc, (x, xdot, th), (xdot, link_acc(x, xdot, th), thdot))
-        d1 = (xdot, acc, ref[1], ref[2], ref[3], star[1], star[2])
-        d2 = (acc, jerk, ref[2], ref[3], ref[4], star[2], star[3])
-
-        ur_smooth, ur1, ur2 = curve_derivatives(phi, primals, d1, d2)
-        del ur_smooth
-
-        th_d = xd + small_solve(kmat, ur)
-        th_d1 = xd1 + small_solve(kmat, ur1)
-        th_d2 = xd2 + small_solve(kmat, ur2)
+        acc = link_acc(x, xdot, th)
+        _, jerk = jax.jvp(link_acc, (x, xdot, th), (xdot, acc, thdot))
+        primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
+        d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
+        # theta'' is not known yet (it depends on U): its coefficient is set to zero and
+        # the term B theta'' (B = dU_r/dtheta) is added once theta'' is solved for.
+        d2 = (acc, jerk, jnp.zeros(n), ref[2], ref[3], ref[4], star[2], star[3], jnp.zeros(()))
+        out0, out1, out2 = curve_derivatives(fn, primals, d1, d2)
+        ur, lam_d = out0[:n], out0[n:]
+        ur1, ur2_rest = out1[:n], out2[:n]
+        b_th = jax.jacfwd(fn, argnums=2)(*primals)[:n]
+        qq, qqd, mq, _, _, _ = self.coords.transformed(x, xdot)
+        z = x - qq
+        qd0, qd1, qd2 = ref[0], ref[1], ref[2]
+        e, e1, s1, _, _ = tracking_errors(qq, qqd, qd0, qd1, qd2, g.gamma2)
+        kinv = lambda r: small_solve(kmat, r)  # noqa: E731
+        th_d = qd0 + kinv(ur)
+        th_d1 = qd1 + kinv(ur1)
         tt_, tt1 = th - th_d, thdot - th_d1
         s2 = tt1 + g.gamma2 * tt_
-        th_r2 = th_d2 - g.gamma2 * tt1
-        u = jmat @ th_r2 + kmat @ (th_d - xd) - g.gamma1 * s2
-        d = e - tt_
-        v_val = (0.5 * s1 @ mass @ s1 + 0.5 * s2 @ jmat @ s2
-                 + g.gamma1 * g.gamma2 * (e @ e + tt_ @ tt_) + 0.5 * d @ kmat @ d)
-        rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d,
-                   x_tilde=e, x_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
+        # The motor acceleration theta'' solves J theta'' = U - K (theta - X) with U of
+        # (19), whose theta_d'' = q_d'' + K^-1 (U_r''|theta''=0 + B theta''): linear in theta''.
+        c0 = (jmat @ (qd2 + kinv(ur2_rest) - g.gamma2 * tt1) + kmat @ (th_d - qd0)
+              - g.gamma1 * s2 - kmat @ z - kmat @ (th - x))
+        th_acc = small_solve(jmat - jmat @ kinv(b_th), c0)
+        th_d2 = qd2 + kinv(ur2_rest + b_th @ th_acc)
+        u = motor_law_19(jmat, kmat, qd0, th_d, th_d2, tt1, s2, z, g.gamma1, g.gamma2)
+        v_val = lyapunov_21(mq, jmat, kmat, s1, s2, e, tt_, g.gamma1, g.gamma2)
+        rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d, q=qq,
+                   q_tilde=e, q_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
         return u, v_val, rec
 
     def task_set(self, phase):
-        """B_k of the phase as a mask over the system's constraints (the set the
-        controller treats as active: empty in free motion and before a first impact)."""
-        none = jnp.zeros_like(self._system_mask(0))
-        first = self._system_mask(0)
-        if self.second is None:
-            both = second = first
-        else:
-            second = self._system_mask(1)
-            both = first | second
-        table = jnp.stack([none, none, first, first, first, both, second, none])
-        return table[phase]
+        """B_k of the phase as a mask over the system's constraints (the set under force
+        control: empty in free motion, the previous set before a first impact)."""
+        return self._system_mask(self._tab("active", phase)[: self.m])
 
     def lyapunov_value(self, t, q, v, cs, contact):
-        """V of (21) (link coordinates) at the current instant and phase."""
+        """V of (21) at the current instant and phase."""
         return self._terms(t, q, v, cs, contact)[1]
 
-    # ----- supervisor --------------------------------------------------------------------
+    # ----- supervisor ------------------------------------------------------------------
     def init(self, t0, q0, v0, system):
         n = self.n
-        z = jnp.asarray(0.0)
+        z = jnp.asarray(t0, jnp.float64)
+        end = (jnp.floor(z / self.period) + 1.0) * self.period if self.task.periodic else (
+            z + _NO_PERIOD_END)
         follow = _follow_path(n)
+        i0 = jnp.asarray(0, jnp.int32)
         return SupervisorState(
-            phase=jnp.asarray(PHASE.FREE, jnp.int32), transitions=jnp.asarray(0, jnp.int32),
-            tau0=z, tau1=z, v_tau0=z, target=z, q_frozen=jnp.zeros(n), t_impact=z, t_f=z,
-            persist=jnp.asarray(0, jnp.int32), t_d=z, t_end=z, v_prev=z, q_d=follow,
-            q_star=follow)
+            phase=i0, phase_start=z, transitions=i0, cycle_start=z, cycle_end=end, tau0=z,
+            tau1=z, v_tau0=jnp.zeros(()), target=jnp.zeros(()), t_impact=z, t_f=z, t_d=z,
+            t_end=z, persist=i0, v_prev=jnp.zeros(()), q_d=follow, q_star=follow)
+
+    def _exit_fires(self, t, cs, contact, qnc, qnc1):
+        """Whether the current phase ends at t, and the updated persistence counter."""
+        g = self.gains
+        m = self.m
+        ph = cs.phase
+        mode = self._tab("mode", ph)
+        ex = self._tab("exit", ph)
+        arg = self._tab("exit_arg", ph)
+        es = self._tab("exit_set", ph)[:m]
+        dwell = t - cs.phase_start
+        imp = self._task_values(contact.impulse)
+        force = self._task_values(contact.force)
+        qp, qp1 = qnc[:m], qnc1[:m]
+        approach = jnp.all(jnp.where(es, (qp <= g.nu1) & (qp1 < 0), True)) & (dwell >= arg)
+        reentry = jnp.all(jnp.where(es, (qp >= 0) & (qp1 > 0), True)) & (dwell >= arg)
+        if self.task.periodic:
+            k_start = jnp.floor(cs.phase_start / self.period) * self.period
+            timed = t >= k_start + arg
+        else:
+            timed = t >= arg
+        new = self._tab("new", ph)[:m]
+        both = self._tab("active", ph)[:m]
+        first_impact = jnp.any(new & (imp > 0))
+        on_all = jnp.all(jnp.where(both, force > 0, True))
+        persist = jnp.where(mode == MODE.POST, jnp.where(on_all, cs.persist + 1, 0),
+                            cs.persist).astype(jnp.int32)
+        fires = jnp.stack([
+            jnp.asarray(False), approach, timed, reentry, dwell >= arg, t >= cs.cycle_end,
+            first_impact, persist >= g.persist_steps, t >= cs.t_end])
+        return fires[ex], persist
 
     def _switch(self, t, cs: SupervisorState, contact) -> SupervisorState:
-        """Apply the phase transitions that are due at time t (at most one per step)."""
+        """Apply the phase change that is due at time t (at most one per step)."""
         g = self.gains
         n = self.n
-        two = self.second is not None
-        qnc, qnc1 = time_derivatives(self.q_nc, t, 1)
         t_ = jnp.asarray(t, jnp.float64)
-        # q_d and (where a new segment must join it smoothly) its first two derivatives now.
-        if g.smooth_start or two:
-            q_d_now, q_d_rate, q_d_acc = time_derivatives(
-                lambda tt: self.desired(tt, cs)[0], t_, 2)
-        else:
-            q_d_now = self.desired(t, cs)[0]
+        qnc, qnc1, qnc2 = time_derivatives(self.q_nc, t_, 2)
+        qd0, qd1, qd2 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 2)
+        fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
         ph = cs.phase
-        imp, force = contact.impulse, contact.force
-        i1 = self.first
-        i2 = self.second if two else self.first
-        m1 = self._mask(0)
-        m2 = self._mask(1) if two else m1
-        m12 = m1 | m2
+        mode = self._tab("mode", ph)
+        nxt = self._tab("next", ph)
+        nmode = self._tab("mode", nxt)
+        active_n = self._tab("active", nxt)
         zeros6 = jnp.zeros((n, 6))
+        everything = jnp.ones(n, bool)
+        base = eqx.tree_at(lambda s: (s.phase, s.phase_start, s.persist), cs,
+                           (nxt.astype(jnp.int32), t_, jnp.asarray(0, jnp.int32)))
+
+        # PRE: (22)-(24) on the new constraints, the other components frozen; a transition
+        # from free motion opens a new cycle.
+        new = self._tab("new", nxt)
+        depth = jnp.minimum(g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0)), g.max_depth)
+        if g.smooth_start:
+            end = jnp.where(new, -depth, qd0 + 0.5 * g.cubic_time * qd1)
+            star_p = quintic_coeffs(g.cubic_time, qd0, qd1, qd2, end, jnp.zeros(n), jnp.zeros(n))
+        else:
+            star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, jnp.full(n, -depth)),
+                               constant_coeffs(qd0))
+        star = cs.q_star.replace(everything, t_, g.cubic_time, star_p, zeros6)
+        from_free = mode == MODE.FREE
+        if self.task.periodic:
+            c_end = (jnp.floor(t_ / self.period) + 1.0) * self.period
+        else:
+            c_end = t_ + _NO_PERIOD_END
+        pre = eqx.tree_at(
+            lambda s: (s.transitions, s.tau0, s.tau1, s.v_tau0, s.target, s.q_d, s.q_star,
+                       s.cycle_start, s.cycle_end),
+            base, (cs.transitions + 1, t_, t_ + g.cubic_time, cs.v_prev, -depth, star, star,
+                   jnp.where(from_free, t_, cs.cycle_start),
+                   jnp.where(from_free, c_end, cs.cycle_end)))
+
+        # POST: q_d set on the surfaces at the first impact, the other components held.
+        held = jnp.where(active_n, 0.0, qd0)
+        post = eqx.tree_at(lambda s: (s.t_impact, s.q_d), base,
+                           (t_, cs.q_d.replace(everything, t_, 1.0, constant_coeffs(held),
+                                               zeros6)))
+
+        # CONSTRAINED: on the set, q_d = 0; after a transition the other components join
+        # the path (a quintic in the error q_d - q_nc to zero over blend_time); after a
+        # release, the released components follow the path (their polynomial ended on it).
+        err = quintic_coeffs(g.blend_time, qd0 - qnc, qd1 - qnc1, qd2 - qnc2, jnp.zeros(n),
+                             jnp.zeros(n), jnp.zeros(n))
+        released_now = self._tab("released", ph) & (mode == MODE.RELEASE)
+        blend = cs.q_d.replace(~active_n & (mode == MODE.POST), t_, g.blend_time, err,
+                               constant_coeffs(jnp.ones(n)))
+        blend = _on_path(blend, released_now, t_)
+        blend = blend.replace(active_n, t_, 1.0, 0.0, 0.0)
+        constrained = eqx.tree_at(lambda s: (s.t_f, s.q_d, s.q_star), base,
+                                  (jnp.where(mode == MODE.POST, t_, cs.t_f), blend, blend))
+
+        # RELEASE: (34) on the released components, from (0, 0, a) at t_d to the path's
+        # (value, rate, acceleration) at t_d + epsilon.
+        rel = self._tab("released", nxt)
+        dur = self._tab("release_duration", nxt)
+        eps = jnp.maximum(jnp.where(dur > 0, dur, cs.cycle_end - t_), 1e-3)
+        p1, v1, a1 = time_derivatives(self.q_nc, t_ + eps, 2)
+        zero = jnp.zeros(n)
+        rise = quintic_coeffs(eps, zero, zero, jnp.full(n, g.detach_acceleration), p1, v1, a1)
+        leave = cs.q_d.replace(rel, t_, eps, rise, zeros6)
+        release = eqx.tree_at(lambda s: (s.t_d, s.t_end, s.q_d, s.q_star), base,
+                              (t_, t_ + eps, leave, leave))
+
+        # FREE: after a take-off the released components follow the path.
+        free_seg = _on_path(cs.q_d, released_now, t_)
+        free = eqx.tree_at(lambda s: (s.q_d, s.q_star), base, (free_seg, free_seg))
 
         def pick(cond, a, b):
-            return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
+            return jax.tree_util.tree_map(lambda u, w: jnp.where(cond, u, w), a, b)
 
-        # FREE -> T1_PRE (25), FLOOR -> T2_PRE: the path comes within nu1 of the next surface.
-        go_t1 = (ph == PHASE.FREE) & (qnc[0] <= g.nu1) & (qnc1[0] < 0)
-        go_t2 = two & (ph == PHASE.FLOOR) & (qnc[1] <= g.nu1) & (qnc1[1] < 0) & (
-            t >= cs.t_f + g.blend_time)
-        new_set = jnp.where(go_t1, m1, m2)
-        depth = jnp.minimum(g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0)), g.max_depth)
-        target = -depth
-        # (22)-(24): cubic on the new constraint coordinates, everything else frozen.
-        if g.smooth_start:
-            end = jnp.where(new_set, target, q_d_now + 0.5 * g.cubic_time * q_d_rate)
-            zero = jnp.zeros(n)
-            star_p = quintic_coeffs(g.cubic_time, q_d_now, q_d_rate, q_d_acc, end, zero, zero)
-        else:
-            star_p = jnp.where(new_set[:, None], cubic22_coeffs(q_d_now, jnp.full(n, target)),
-                               constant_coeffs(q_d_now))
-        star = Segment(t_, g.cubic_time, star_p, zeros6)
-        trans = eqx.tree_at(
-            lambda s: (s.phase, s.transitions, s.tau0, s.tau1, s.v_tau0, s.target, s.q_frozen,
-                       s.persist, s.q_d, s.q_star),
-            cs, (cs.phase + 1, cs.transitions + 1, t_, t_ + g.cubic_time, cs.v_prev, target,
-                 q_d_now, jnp.asarray(0, jnp.int32), star, star))
-        new = pick(go_t1 | go_t2, trans, cs)
-
-        # T*_PRE -> T*_POST: first impact; q_d is reset onto the surface(s).
-        go_post1 = (ph == PHASE.T1_PRE) & (imp[i1] > 0)
-        go_post2 = (ph == PHASE.T2_PRE) & (imp[i2] > 0)
-        on_set = jnp.where(go_post1, m1, m12)
-        # The other components keep their value at the impact (frozen since tau0 with
-        # (22); still moving with smooth_start): q_d is continuous there.
-        held = jnp.where(on_set, 0.0, q_d_now)
-        reset = Segment(t_, jnp.asarray(1.0), constant_coeffs(held), zeros6)
-        post = eqx.tree_at(lambda s: (s.phase, s.t_impact, s.persist, s.q_d, s.q_frozen), cs,
-                           (cs.phase + 1, t_, jnp.asarray(0, jnp.int32), reset, held))
-        new = pick(go_post1 | go_post2, post, new)
-
-        # Persistent contact ends a transition (t_f).
-        on1 = force[i1] > 0
-        on12 = on1 & (force[i2] > 0)
-        persist = jnp.where(ph == PHASE.T1_POST, jnp.where(on1, cs.persist + 1, 0),
-                            jnp.where(ph == PHASE.T2_POST, jnp.where(on12, cs.persist + 1, 0),
-                                      cs.persist)).astype(jnp.int32)
-        new = eqx.tree_at(lambda s: s.persist, new, jnp.where(go_post1 | go_post2, new.persist,
-                                                              persist))
-        end1 = (ph == PHASE.T1_POST) & (persist >= g.persist_steps)
-        end2 = two & (ph == PHASE.T2_POST) & (persist >= g.persist_steps)
-        # Constrained on the first surface: the tangential components blend from their
-        # frozen values into the projection of q_nc (smoothstep over blend_time).
-        frozen = jnp.where(m1, 0.0, cs.q_frozen)
-        blend_p = jnp.where(m1[:, None], 0.0, frozen[:, None] * (
-            constant_coeffs(jnp.ones(n)) - jnp.asarray(SMOOTHSTEP)))
-        blend_w = jnp.where(m1[:, None], 0.0, jnp.broadcast_to(jnp.asarray(SMOOTHSTEP), (n, 6)))
-        blend = Segment(t_, g.blend_time, blend_p, blend_w)
-        floor_state = eqx.tree_at(lambda s: (s.phase, s.t_f, s.q_frozen, s.q_d, s.q_star), cs,
-                                  (jnp.asarray(PHASE.FLOOR, jnp.int32), t_, frozen, blend, blend))
-        new = pick(end1, floor_state, new)
-        if two:
-            # End of the corner transition: detach the first surface at once (t_d = t_f) and
-            # rise along the second one, (34), to the path's value at the period boundary,
-            # where the desired force on the second surface reaches zero.
-            k_end = (jnp.floor(t_ / self.path.period) + 1.0) * self.path.period
-            top = jnp.where(m2, 0.0, self.q_nc(k_end))
-            zero = jnp.zeros(n)
-            rise_p = quintic_coeffs(k_end - t_, zero, zero,
-                                    jnp.where(m1, g.detach_acceleration, 0.0), top, zero, zero)
-            rise = Segment(t_, k_end - t_, jnp.where(m2[:, None], 0.0, rise_p), zeros6)
-            wall_state = eqx.tree_at(lambda s: (s.phase, s.t_f, s.t_d, s.t_end, s.q_d, s.q_star),
-                                     cs, (jnp.asarray(PHASE.WALL, jnp.int32), t_, t_, k_end,
-                                          rise, rise))
-            new = pick(end2, wall_state, new)
-            # Take-off at k P: a quintic from the wall to q_nc(k P + takeoff_time).
-            go_takeoff = (ph == PHASE.WALL) & (t >= cs.t_end)
-            p0, v0 = q_d_now, q_d_rate
-            a0 = jnp.where(m2, g.takeoff_acceleration, q_d_acc)
-            t1 = t_ + g.takeoff_time
-            p1, v1, a1 = time_derivatives(self.q_nc, t1, 2)
-            away = Segment(t_, g.takeoff_time, quintic_coeffs(g.takeoff_time, p0, v0, a0, p1, v1,
-                                                              a1), zeros6)
-            takeoff_state = eqx.tree_at(lambda s: (s.phase, s.t_end, s.q_d, s.q_star), cs,
-                                        (jnp.asarray(PHASE.TAKEOFF, jnp.int32), t_, away, away))
-            new = pick(go_takeoff, takeoff_state, new)
-            go_free = (ph == PHASE.TAKEOFF) & (t >= cs.t_end + g.takeoff_time)
-            follow = _follow_path(n)
-            free_state = eqx.tree_at(lambda s: (s.phase, s.q_d, s.q_star), cs,
-                                     (jnp.asarray(PHASE.FREE, jnp.int32), follow, follow))
-            new = pick(go_free, free_state, new)
-        return new
+        entered = free
+        for kind, state in ((MODE.PRE, pre), (MODE.POST, post), (MODE.CONSTRAINED, constrained),
+                            (MODE.RELEASE, release)):
+            entered = pick(nmode == kind, state, entered)
+        stay = eqx.tree_at(lambda s: s.persist, cs, persist)
+        return pick(fire, entered, stay)
 
     def __call__(self, t, q, v, cs, contact):
         cs = self._switch(t, cs, contact)
-        if not self.flexible and self.rigid_feedback == "motors":
-            # The rigid model has one set of angles: read them on the motors.
-            n = self.n
-            q = jnp.concatenate([q[n:], q[n:]])
-            v = jnp.concatenate([v[n:], v[n:]])
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
         q_d, q_star = self.desired(t, cs)
-        record = dict(phase=cs.phase, B=self.task_set(cs.phase), V=v_val, q_d=q_d, q_star=q_star,
-                      t_impact=cs.t_impact, t_f=cs.t_f, t_d=cs.t_d,
-                      p_d=self.coords.to_point(q_d), p_star=self.coords.to_point(q_star),
-                      transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
-                      **rec)
+        target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]
+        record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),
+                      B_target=self._system_mask(target_set),
+                      V=v_val, q_d=q_d, q_star=q_star, t_impact=cs.t_impact, t_f=cs.t_f,
+                      t_d=cs.t_d, transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
+                      **rec, **self._points(q, q_d, q_star))
         return u, cs, record
+
+    def _points(self, q, q_d, q_star):
+        """p_d, p_star: the end-effector points of X_d = psi(q_d), X_d* = psi(q_d*)
+        (Newton from the current links), when the model has an end-effector."""
+        rigid = self.system.model.rigid
+        if not hasattr(rigid, "end_effector"):
+            return {}
+        x = q[: self.n]
+        xd = self.coords.to_links(q_d, x)
+        xs = self.coords.to_links(q_star, xd)
+        return dict(p_d=rigid.end_effector(xd), p_star=rigid.end_effector(xs), x_d=xd)
+
+    # ----- checks before a run ---------------------------------------------------------
+    def check_path(self, x0, t_end: float, samples: int = 400) -> None:
+        """Refuse a task whose desired motion, projected on the admissible domain, has no
+        configuration (psi has no solution) or meets a singular point of Q.
+
+        Newton's method follows the path from ``x0`` (the initial link angles) sample by
+        sample; ``ConfigError`` names the time and the point.
+        """
+        t = np.linspace(0.0, float(t_end), samples)
+        m = self.m
+        coords = self.coords
+
+        @jax.jit
+        def follow(x_start, ts):
+            def body(xp, tt):
+                qq = self.q_nc(tt)
+                qq = qq.at[:m].set(jnp.maximum(qq[:m], 0.0))
+                xn = coords.to_links(qq, xp)
+                return xn, (qq, xn, coords.inverse_residual(qq, xn))
+            return jax.lax.scan(body, x_start, ts)[1]
+
+        x_init = jnp.asarray(x0, jnp.float64)
+        q0 = np.asarray(coords(x_init))
+        qs, xs, res = (np.asarray(a) for a in follow(x_init, jnp.asarray(t)))
+        if not np.all(np.isfinite(qs)):
+            k = int(np.argmax(~np.all(np.isfinite(qs), axis=1)))
+            raise ConfigError(f"the desired motion q_nc is not finite at t = {t[k]:.4g} s")
+        bad = ~(res <= 1e-8)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise ConfigError(
+                f"the desired motion (projected on the constraints) is unreachable at "
+                f"t = {t[k]:.4g} s: no configuration X with Q(X) = "
+                f"{np.array2string(qs[k], precision=4)} near the previous one (residual "
+                f"{res[k]:.2g}); the task starts from q = {np.array2string(q0, precision=4)}")
+        coords.check_invertible(xs, t, "the desired motion")

@@ -131,7 +131,7 @@ class Run:
         if not hasattr(self, "_transitions"):
             from ..analysis import transitions
 
-            self._transitions = transitions(self.traj, 0, self.second, self.period)
+            self._transitions = transitions(self.traj, self.period)
         return self._transitions
 
     def floor_transitions(self) -> list[dict]:

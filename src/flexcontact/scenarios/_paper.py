@@ -2,50 +2,56 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, check_int, check_positive
-from ..control import Circle, Gains, SwitchingController
+from .._checks import check_int, check_positive
+from ..control import Circle, Gains, Leave, Reach, SwitchingController, Task
 from ..integrate import MoreauJean
 from ..model import ContactSystem, floor, paper_flexible_arm, wall
 from ._base import Scenario, register, spec
 
 
+def paper_gains(p: dict) -> Gains:
+    return Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
+                 contact_force=p["contact_force"], cubic_time=p["cubic_time"],
+                 smooth_start=p["smooth_start"])
+
+
 def build_paper_two_constraint(name: str, p: dict) -> Scenario:
+    """Section 8.1: floor y >= 0 (task coordinate q_1 = y) and wall x <= wall_x
+    (q_2 = wall_x - x); B = {}, {1}, {1, 2}, {2} in every round of one period."""
     check_positive("period", p["period"])
     rounds = check_int("rounds", p["rounds"])
     model = paper_flexible_arm(stiffness=p["K"], motor_inertia=(p["J"], p["J"]), gravity=p["g"])
     arm = model.rigid
     system = ContactSystem(
-        model, [floor(arm, name="floor y >= 0"), wall(arm, p["wall_x"], name="wall x <= "
-                                                                               f"{p['wall_x']:g}")],
+        model, [floor(arm, name="floor y >= 0"),
+                wall(arm, p["wall_x"], name=f"wall x <= {p['wall_x']:g}")],
         restitution=p["e"])
-    gains = Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
-                  contact_force=p["contact_force"], cubic_time=p["cubic_time"],
-                  smooth_start=p["smooth_start"])
-    path = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
-    ctrl = SwitchingController(system, path, gains, first=0, second=1, flexible=not p["rigid"],
-                               rigid_feedback=p["rigid_feedback"])
-    check_reachable(ctrl, p["period"])
+    gains = paper_gains(p)
+    circle = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
+    events = [Reach([0]), Reach([1], earliest=float(gains.blend_time)),
+              Leave([0], when="now", duration="cycle_end"),
+              Leave([1], when="cycle_end", duration=p["takeoff_time"])]
+    ctrl = _controller(system, circle, events, p, gains)
     x0 = np.asarray(p["X0"], dtype=float)
+    ctrl.check_path(x0, p["period"])
     q0 = jnp.asarray(np.concatenate([x0, x0]))
     return Scenario(name, spec(name).description, p, system, q0, jnp.zeros(4),
                     MoreauJean(h=p["h"], theta=p["theta"]), rounds * p["period"], ctrl,
                     extras={"rounds": rounds, "period": p["period"]})
 
 
-def check_reachable(ctrl: SwitchingController, period: float, samples: int = 400) -> None:
-    """The desired path, projected on the admissible domain, must stay reachable."""
-    t = np.linspace(0.0, period, samples)
-    pts = jax.vmap(ctrl.path)(jnp.asarray(t))
-    q = np.array(jax.vmap(ctrl.coords.from_point)(pts))
-    q[:, : ctrl.coords.m] = np.maximum(q[:, : ctrl.coords.m], 0.0)
-    proj = np.asarray(jax.vmap(ctrl.coords.to_point)(jnp.asarray(q)))
-    ctrl.coords.check_path(proj, t, "the desired path (projected on the constraints)")
-    if not np.all(np.isfinite(proj)):
-        raise ConfigError("the desired path is not finite")
+def _controller(system, circle, events, p, gains) -> SwitchingController:
+    """The report's controller for a task on the arm's tip with the given events."""
+    from ..control import TaskCoordinates
+
+    indices = list(range(len(system.constraints)))
+    coords = TaskCoordinates(system.model.rigid, system.constraints)
+    task = Task(coords.tip_path(circle), events, period=p["period"])
+    return SwitchingController(system, task, gains, indices, flexible=not p["rigid"],
+                               rigid_feedback=p["rigid_feedback"])
 
 
 @register("paper-8.1")
@@ -67,10 +73,9 @@ def run_closed_loop(sc: Scenario, out, progress: bool = True) -> dict:
     t_start = time.perf_counter()
     traj = simulate(sc, progress=progress)
     wall = time.perf_counter() - t_start
-    ctrl = sc.controller
     period = sc.extras["period"]
     arm = sc.system.model.rigid
-    summary = closed_loop_summary(traj, arm, ctrl.first, ctrl.second, period)
+    summary = closed_loop_summary(traj, arm, period)
     summary["wall_time_s"] = wall
     out.mkdir(parents=True, exist_ok=True)
     traj.save(out / "trajectory.h5")

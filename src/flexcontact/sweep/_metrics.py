@@ -35,7 +35,7 @@ _tip_batch = eqx.filter_jit(eqx.filter_vmap(_tip))
 
 def is_closed_loop(sc) -> bool:
     ctrl = sc.controller
-    return ctrl is not None and all(hasattr(ctrl, a) for a in ("first", "second", "coords"))
+    return ctrl is not None and all(hasattr(ctrl, a) for a in ("task", "coords"))
 
 
 def _float(x) -> float:
@@ -102,24 +102,23 @@ def _row(traj, sc, tip, rounds_fn, transitions_fn, basic_fn) -> dict:
     }
     if tip is None:
         return row
-    ctrl = sc.controller
     period = float(sc.extras.get("period", sc.params.get("period", 10.0)))
-    trs = transitions_fn(traj, ctrl.first, ctrl.second, period)
+    trs = transitions_fn(traj, period)
     rds = rounds_fn(traj, tip, period)
     u = np.asarray(traj.u)
     err = np.linalg.norm(tip - np.asarray(traj.records["p_d"]), axis=1)
     h_all = [tr["H"] for tr in trs]
     row.update({
         "n_transitions": len(trs),
-        # as closed_loop_summary: V(tau_0) of the transitions onto the first constraint set
-        "V_tau0": [tr["V_tau0"] for tr in trs if tr["constraints"] == [ctrl.first + 1]],
+        # as closed_loop_summary: V(tau_0) of the transitions that start from free motion
+        "V_tau0": [tr["V_tau0"] for tr in trs if tr["from_free"]],
         "H": float(max(h_all)) if h_all else 0.0,
         "transition_duration_max": float(max((_float(tr["duration"]) for tr in trs),
                                              default=math.nan)),
         "rms_tracking_error": float(np.sqrt(np.mean(err**2))),
         "max_torque": float(np.max(np.abs(u))) if u.size else 0.0,
         "tr_round": [tr["round"] for tr in trs],
-        "tr_constraint": [tr["constraints"][0] for tr in trs],
+        "tr_constraint": [tr["constraints"][0] if tr["constraints"] else 0 for tr in trs],
         "tr_tau0": [tr["tau0"] for tr in trs],
         "tr_V_tau0": [tr["V_tau0"] for tr in trs],
         "tr_first_impact": [_float(tr["first_impact"]) for tr in trs],
