@@ -7,13 +7,15 @@ import pytest
 import flexcontact as fc
 from flexcontact.analysis import closed_loop_summary, impact_events
 from flexcontact.control import (
-    PHASE,
+    MODE,
     TaskCoordinates,
-    closed_loop_force_term,
+    closed_loop_force_26,
     constraint_terms,
-    desired_contact_force,
+    desired_force_27,
+    desired_force_30,
     detachment_contact_force,
     lcp_29,
+    lyapunov_rate_theorem_2b,
 )
 
 H = 1e-3
@@ -25,7 +27,7 @@ def free_run():
     sc = fc.scenarios.load("paper-8.1", rounds=1)
     traj = fc.simulate(sc, t_final=2.0)
     assert traj.first_failure() is None
-    assert np.all(traj.records["phase"] == PHASE.FREE)
+    assert np.all(traj.records["mode"] == MODE.FREE)
     return sc, traj
 
 
@@ -37,15 +39,12 @@ def two_rounds():
 
 
 def theorem_2b_rate(rec, sc):
-    """dV/dt of the proof of Theorem 2 (b), from the error signals."""
+    """dV/dt of the proof of Theorem 2 (b), from the recorded error signals."""
     g = sc.controller.gains
-    g1, g2 = float(g.gamma1), float(g.gamma2)
     k = np.asarray(sc.system.model.stiffness)
-    e, e1 = rec["x_tilde"], rec["x_tilde_dot"]
-    th, th1 = rec["theta_tilde"], rec["theta_tilde_dot"]
-    d = e - th
-    return (-g1 * np.sum(e1**2, 1) - g1 * g2**2 * np.sum(e**2, 1) - g1 * np.sum(th1**2, 1)
-            - g1 * g2**2 * np.sum(th**2, 1) - g2 * np.einsum("ki,ij,kj->k", d, k, d))
+    return np.asarray(lyapunov_rate_theorem_2b(rec["q_tilde"], rec["q_tilde_dot"],
+                                               rec["theta_tilde"], rec["theta_tilde_dot"], k,
+                                               float(g.gamma1), float(g.gamma2)))
 
 
 def test_free_motion_lyapunov_rate_matches_theorem_2b(free_run):
@@ -65,9 +64,10 @@ def test_free_motion_lyapunov_decays_at_least_at_theorem_rate(free_run):
     sc, traj = free_run
     g = sc.controller.gains
     g1, g2 = float(g.gamma1), float(g.gamma2)
-    rigid = sc.system.model.rigid
-    lam_max = max(np.linalg.eigvalsh(np.asarray(rigid.mass_matrix(jnp.asarray(q[:2]))))[-1]
-                  for q in traj.q[::50])
+    coords = sc.controller.coords
+    lam_max = max(np.linalg.eigvalsh(np.asarray(coords.transformed(
+        jnp.asarray(q[:2]), jnp.asarray(v[:2]))[2]))[-1] for q, v in zip(traj.q[::50],
+                                                                       traj.v[::50], strict=True))
     lam_max = max(lam_max, float(np.max(np.asarray(sc.system.model.motor_inertia))))
     gamma_inv = max(lam_max * (1 + 2 * g2) / (2 * g1),
                     (lam_max * (g2 + 2) + 2 * g1) / (2 * g1 * g2), 1 / (2 * g2))
@@ -89,42 +89,74 @@ def test_theta_d_derivatives_match_finite_differences(free_run):
     assert t[-1] > 1.9
 
 
+def _corner_coords():
+    system = fc.scenarios.load("paper-8.1").system
+    return system, TaskCoordinates(system.model.rigid, system.constraints)
+
+
 def _constrained_state():
     sc = fc.scenarios.load("paper-8.1")
-    system = sc.system
+    system, coords = _corner_coords()
     rigid = system.model.rigid
-    coords = TaskCoordinates(rigid, system.constraints)
-    x = coords.to_links(jnp.array([0.0, 0.3]))  # on the floor, 0.3 m from the wall
+    x = coords.to_links(jnp.array([0.0, 0.3]), jnp.array([1.0, -1.5]))  # on the floor
     rng = np.random.default_rng(5)
     xdot = jnp.asarray(rng.normal(size=2) * 0.3)
     return sc, system, rigid, x, xdot, rng
 
 
-def test_desired_contact_force_gives_nu_in_lcp_29():
-    """(27)/(30): the LCP (29) has the solution lambda_p = nu_p (31)."""
-    sc, system, rigid, x, xdot, rng = _constrained_state()
-    w, fdot = constraint_terms(system, x, xdot)
-    mass = rigid.mass_matrix(x)
+def _lcp_29_task(mq, force, lam_d, kf, idx):
+    """(29) in task coordinates: 0 <= D_p M^-1 [-F - (1 + Kf) D_p^T lambda_d]
+    + (1 + Kf) D_p M^-1 D_p^T lambda  _|_  lambda >= 0 (NumPy)."""
+    minv = np.linalg.inv(np.asarray(mq))
+    n = minv.shape[0]
+    d_t = np.eye(n)[:, idx]
+    vec = d_t.T @ minv @ (-np.asarray(force) - (1 + kf) * d_t @ np.asarray(lam_d)[idx])
+    return (1 + kf) * d_t.T @ minv @ d_t, vec
+
+
+def test_desired_force_30_gives_nu_in_lcp_29_task_coordinates():
+    """(30) in task coordinates: the LCP (29) has the solution lambda_p = nu_p (31)."""
+    _, system, rigid, x, xdot, rng = _constrained_state()
+    _, coords = _corner_coords()
+    _, _, mq, cq, _, _ = coords.transformed(x, xdot)
     kmat = system.model.stiffness
     for mask, nu in [(jnp.array([True, False]), jnp.array([2.0, 0.0])),
                      (jnp.array([True, True]), jnp.array([1.5, 3.0]))]:
-        f_term = closed_loop_force_term(mass, jnp.asarray(rng.normal(size=2)),
-                                        rigid.coriolis_matrix(x, xdot),
-                                        jnp.asarray(rng.normal(size=2) * 0.1),
-                                        jnp.asarray(rng.normal(size=2) * 1e-3),
-                                        jnp.asarray(rng.normal(size=2) * 1e-3), kmat, 10.0)
-        lam_d = desired_contact_force(mass, w, fdot, f_term, nu, 0.5, mask)
-        mat, vec = lcp_29(mass, w, fdot, f_term, lam_d, 0.5)
+        f26 = closed_loop_force_26(mq, jnp.asarray(rng.normal(size=2)), cq,
+                                   jnp.asarray(rng.normal(size=2) * 0.1),
+                                   jnp.asarray(rng.normal(size=2) * 1e-3),
+                                   jnp.asarray(rng.normal(size=2) * 1e-3), kmat, 10.0)
+        lam_d = desired_force_30(mq, f26, nu, 0.5, mask)
         idx = np.nonzero(np.asarray(mask))[0]
-        sol = fc.lcp.solve(np.asarray(mat)[np.ix_(idx, idx)], np.asarray(vec)[idx])
+        mat, vec = _lcp_29_task(mq, f26, lam_d, 0.5, idx)
+        sol = fc.lcp.solve(mat, vec)
         assert int(sol.status) == 0
         np.testing.assert_allclose(sol.z, np.asarray(nu)[idx], rtol=1e-9)
+
+
+def test_desired_force_27_is_30_under_its_premises():
+    """(27) = (30) when (s1)_p = 0, (q_r'')_p = 0, q~_p = 0 and theta~ acts on the rows p."""
+    _, system, rigid, x, xdot, rng = _constrained_state()
+    _, coords = _corner_coords()
+    _, _, mq, cq, _, _ = coords.transformed(x, xdot)
+    kmat = system.model.stiffness
+    mask = jnp.array([True, False])
+    s1 = jnp.array([0.0, 0.05])
+    qr2 = jnp.array([0.0, 0.7])
+    th = jnp.array([2e-3, 0.0])
+    f26 = closed_loop_force_26(mq, qr2, cq, s1, jnp.zeros(2), th, kmat, 10.0)
+    nu = jnp.array([2.0, 0.0])
+    want = desired_force_30(mq, f26 + mq @ qr2, nu, 0.5, mask)  # (q_r'')_p = 0 drops M q_r''
+    got = desired_force_27(mq, cq, s1, th, kmat, nu, 0.5, mask, 10.0)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # the constrained row's tangential coupling is what (27) subtracts
+    assert abs(float(got[0]) - 2.0 - 2000 * 2e-3 / 1.5) > 1e-6
 
 
 def test_detachment_force_33_gives_zero_and_c2():
     """(33) at t = t_d: the LCP (35) is solved by lambda = (0, C2)."""
     sc, system, rigid, x, xdot, rng = _constrained_state()
-    x = TaskCoordinates(rigid, system.constraints).to_links(jnp.array([0.0, 0.0]))  # corner
+    x = _corner_coords()[1].to_links(jnp.array([0.0, 0.0]), x)  # the corner
     w, fdot = constraint_terms(system, x, xdot * 0.1)
     mass = rigid.mass_matrix(x)
     f_term = jnp.asarray(rng.normal(size=2))
@@ -142,46 +174,119 @@ def test_detachment_force_33_gives_zero_and_c2():
 
 
 def test_transformed_dynamics_13():
-    """M(q) = Pi^T M(X) Pi, and the transformed model keeps Property 1."""
-    arm = fc.model.paper_arm()
-    sys = fc.scenarios.load("paper-8.1").system
-    coords = TaskCoordinates(arm, sys.constraints)
-    tm = coords.transformed_model(arm)
-    q = jnp.array([0.12, 0.25])
-    pi = np.asarray(coords.jacobian_inverse(q))
-    x = coords.to_links(q)
-    np.testing.assert_allclose(tm.mass_matrix(q), pi.T @ np.asarray(arm.mass_matrix(x)) @ pi,
+    """M(q) = Pi^T M(X) Pi, C(q, q') of (13) keeps Property 1 (dM/dt = C + C^T), and the
+    task coordinates of paper-8.1 are the constraint values (y, 0.7 - x)."""
+    system, coords = _corner_coords()
+    arm = system.model.rigid
+    x = jnp.array([1.2, -1.4])
+    xdot = jnp.array([0.3, -0.2])
+    q, qdot, mq, cq, gq, pi = coords.transformed(x, xdot)
+    np.testing.assert_allclose(np.asarray(pi), np.linalg.inv(np.asarray(coords.jacobian(x))),
                                rtol=1e-12)
-    np.testing.assert_allclose(coords.from_links(x), q, atol=1e-12)
-    # q_1 = y and q_2 = 0.7 - x are the constraint values.
-    np.testing.assert_allclose(sys.gap(jnp.concatenate([x, x])), q, atol=1e-12)
-    v = jnp.array([0.3, -0.2])
+    np.testing.assert_allclose(mq, np.asarray(pi).T @ np.asarray(arm.mass_matrix(x)) @ pi,
+                               rtol=1e-12)
+    np.testing.assert_allclose(system.gap(jnp.concatenate([x, x])), q, atol=1e-12)
+    np.testing.assert_allclose(gq, np.asarray(pi).T @ np.asarray(arm.gravity_force(x)),
+                               rtol=1e-12)
     eps = 1e-6
-    mdot = (np.asarray(tm.mass_matrix(q + eps * v)) - np.asarray(tm.mass_matrix(q - eps * v))) / (
-        2 * eps)
-    c = np.asarray(tm.coriolis_matrix(q, v))
+    mq_at = lambda xx: np.asarray(coords.transformed(xx, xdot)[2])  # noqa: E731
+    mdot = (mq_at(x + eps * xdot) - mq_at(x - eps * xdot)) / (2 * eps)
+    c = np.asarray(cq)
     np.testing.assert_allclose(mdot, c + c.T, atol=1e-7)
+    # Kinetic energy is invariant: q'^T M(q) q' = X'^T M(X) X'.
+    assert float(qdot @ mq @ qdot) == pytest.approx(float(xdot @ arm.mass_matrix(x) @ xdot),
+                                                    rel=1e-12)
+
+
+def _three_link():
+    arm = fc.model.PlanarArm([0.4, 0.35, 0.25], [1.0, 0.8, 0.5], inertias=[0.02, 0.015, 0.01],
+                             gravity=9.81)
+    return arm, TaskCoordinates(arm, [fc.model.floor(arm)])
+
+
+def _obstacle():
+    arm = fc.model.paper_arm()
+
+    def gap(x, p):
+        tip = arm.end_effector(x)
+        return jnp.linalg.norm(tip - p["c"]) - p["r"]
+
+    obstacle = fc.model.FunctionConstraint(gap, 1, {"c": jnp.array([0.6, 0.0]), "r": 0.15})
+
+    def angle(x):
+        d = arm.end_effector(x) - jnp.array([0.6, 0.0])
+        return jnp.reshape(jnp.arctan2(d[1], d[0]), (1,))
+
+    return arm, TaskCoordinates(arm, [obstacle], complement=angle)
+
+
+@pytest.mark.parametrize("make", [_three_link, _obstacle])
+def test_psi_inverts_q_and_its_derivatives_match_finite_differences(make):
+    """psi(Q(X)) = X by Newton from a nearby start, and the time derivatives of
+    X(t) = psi(q(t)) by implicit differentiation against finite differences."""
+    arm, coords = make()
+    n = arm.ndof
+    x_true = jnp.asarray([0.9, -1.1, 0.6][:n])
+    q = coords(x_true)
+    x = coords.to_links(q, x_true + 0.05)
+    np.testing.assert_allclose(x, x_true, atol=1e-10)
+    assert float(coords.inverse_residual(q, x)) < 1e-11
+    rng = np.random.default_rng(0)
+    qd = [jnp.asarray(rng.normal(size=n) * s) for s in (0.3, 0.5, 0.7)]
+
+    def q_of(t):
+        return q + qd[0] * t + qd[1] * t**2 / 2 + qd[2] * t**3 / 6
+
+    def x_of(t):
+        return np.asarray(coords.to_links(q_of(t), x_true))
+
+    d1, d2, d3 = (np.asarray(a) for a in coords.inverse_series(x, qd))
+    h = 1e-3
+    xs = [x_of(k * h) for k in (-2, -1, 0, 1, 2)]
+    fd1 = (xs[3] - xs[1]) / (2 * h)
+    fd2 = (xs[3] - 2 * xs[2] + xs[1]) / h**2
+    fd3 = (xs[4] - 2 * xs[3] + 2 * xs[1] - xs[0]) / (2 * h**3)
+    np.testing.assert_allclose(d1, fd1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(d2, fd2, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(d3, fd3, rtol=2e-3, atol=2e-3)
+
+
+def test_bad_task_coordinates_refused():
+    arm = fc.model.paper_arm()
+    fl = fc.model.floor(arm)
+    with pytest.raises(fc.ConfigError, match="constraints: the task has 3 constraints"):
+        TaskCoordinates(arm, [fl, fc.model.wall(arm), fc.model.floor(arm, 0.1)])
+    with pytest.raises(fc.ConfigError, match="complement: must return shape"):
+        TaskCoordinates(arm, [fl], complement=lambda x: x)
+    with pytest.raises(fc.ConfigError, match="complement: the task has m = 1"):
+        TaskCoordinates(arm, [fc.model.FunctionConstraint(lambda x, p: x[0], 1)])
+    # Two parallel floors: dependent gradients, singular everywhere.
+    coords = TaskCoordinates(arm, [fl, fc.model.floor(arm, 0.2)])
+    with pytest.raises(fc.ConfigError, match="singular at t = 0"):
+        coords.check_invertible(np.array([[1.0, -1.0]]), np.array([0.0]), "the test")
 
 
 def test_paper_phases_in_order_every_round(two_rounds):
     sc, traj = two_rounds
     assert traj.first_failure() is None, traj.failure_message()
+    mode = traj.records["mode"]
     phase = traj.records["phase"]
     t = traj.t
-    expected = [PHASE.FREE, PHASE.T1_PRE, PHASE.T1_POST, PHASE.FLOOR, PHASE.T2_PRE,
-                PHASE.T2_POST, PHASE.WALL, PHASE.TAKEOFF]
+    labels = sc.controller.phase_labels()
+    assert labels[1].startswith("transition to {floor") and "wall" in labels[4]
+    expected = list(range(len(labels)))
     for r in range(2):
         sel = (t >= 10 * r + (0.5 if r else 0.0)) & (t < 10 * r + 10.5)  # after the take-off
         seq = [int(p) for i, p in enumerate(phase[sel]) if i == 0 or p != phase[sel][i - 1]]
-        assert seq[: len(expected)] == [int(p) for p in expected], seq
+        assert seq[: len(expected)] == expected, seq
     b = traj.records["B"]
-    assert np.all(b[phase == PHASE.FLOOR] == [True, False])
-    assert np.all(b[phase == PHASE.T2_POST] == [True, True])
-    assert np.all(b[phase == PHASE.WALL] == [False, True])
-    assert not np.any(b[phase == PHASE.FREE])
+    assert np.all(b[phase == 3] == [True, False])  # constrained on the floor
+    assert np.all(b[phase == 5] == [True, True])   # corner, after its first impact
+    assert np.all(b[phase == 7] == [False, True])  # floor released, on the wall
+    assert not np.any(b[mode == MODE.FREE])
     # Switching instants are recorded: t_f follows the first impact of each transition.
-    assert np.all(traj.records["t_f"][phase == PHASE.FLOOR] >= traj.records["t_impact"][
-        phase == PHASE.FLOOR])
+    sel = mode == MODE.CONSTRAINED
+    assert np.all(traj.records["t_f"][sel] >= traj.records["t_impact"][sel])
 
 
 def test_paper_penetration_and_numbers(two_rounds):
@@ -191,7 +296,7 @@ def test_paper_penetration_and_numbers(two_rounds):
     speeds = [abs(ev["approach_velocity"]) for ev in events]
     assert speeds
     assert float(-np.min(traj.gaps)) <= 3 * H * max(speeds)
-    summary = closed_loop_summary(traj, arm, 0, 1, 10.0)
+    summary = closed_loop_summary(traj, arm, 10.0)
     v_tau0 = summary["V_tau0"]
     assert len(v_tau0) == 2 and v_tau0[1] < 1e-3 * v_tau0[0]
     r1, r2 = summary["rounds"]
@@ -208,7 +313,7 @@ def test_paper_penetration_and_numbers(two_rounds):
         (dict(gamma2=-1.0), "gamma2"),
         (dict(kf=0.0), "kf"),
         (dict(nu=-1.0), "nu"),
-        (dict(wall_x=1.3), "workspace"),
+        (dict(wall_x=1.3), "unreachable"),
         (dict(K=-10.0), "stiffness"),
         (dict(e=1.2), "restitution"),
     ],
@@ -219,14 +324,17 @@ def test_bad_controller_input(kw, field):
 
 
 def test_task_constraint_the_model_lacks():
-    sc = fc.scenarios.load("bouncing-ball")
-    from flexcontact.control import Circle, Gains, SwitchingController
+    from flexcontact.control import Gains, Reach, SwitchingController, Task
 
+    task = Task(lambda t: jnp.zeros(2), [Reach([0])])
+    sc = fc.scenarios.load("bouncing-ball")
     with pytest.raises(fc.ConfigError, match="FlexibleJointModel"):
-        SwitchingController(sc.system, Circle(), Gains())
+        SwitchingController(sc.system, task, Gains(), [0])
     arm_sc = fc.scenarios.load("flexible-arm-floor")
-    with pytest.raises(fc.ConfigError, match="does not exist"):
-        SwitchingController(arm_sc.system, Circle(), Gains(), first=0, second=1)
+    with pytest.raises(fc.ConfigError, match="constraints: 1 is not a constraint"):
+        SwitchingController(arm_sc.system, task, Gains(), [0, 1])
+    with pytest.raises(fc.ConfigError, match=r"events\[0\].constraints: index 3"):
+        SwitchingController(arm_sc.system, Task(task.q_nc, [Reach([3])]), Gains(), [0])
 
 
 def _switch_instant(sc):
@@ -248,7 +356,7 @@ def test_transition_start_of_22(smooth):
     t = _switch_instant(sc)
     ci = ContactInfo(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool), jnp.ones(1))
     cs1 = ctrl._switch(t, cs0, ci)
-    assert int(cs1.phase) == PHASE.T1_PRE
+    assert int(cs1.phase) == 1 and dict(ctrl.tables)["mode"][1] == MODE.PRE
     before = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs0)[0], t, 2)]
     after = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t, 2)]
     np.testing.assert_allclose(after[0], before[0], atol=1e-9)  # position is continuous

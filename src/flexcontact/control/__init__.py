@@ -10,6 +10,7 @@ from ._forces import (
 )
 from ._law import (
     closed_loop_force_26,
+    desired_force_27,
     desired_force_30,
     force_terms_20,
     lyapunov_21,
@@ -52,6 +53,7 @@ __all__ = [
     "closed_loop_force_term",
     "constraint_terms",
     "desired_contact_force",
+    "desired_force_27",
     "desired_force_30",
     "detachment_contact_force",
     "force_terms_20",

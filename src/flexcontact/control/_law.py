@@ -67,6 +67,21 @@ def desired_force_30(mq, force_26, nu, kf, mask):
     return jnp.where(mask, nu - small_solve(a, rhs) / (1.0 + kf), 0.0)
 
 
+def desired_force_27(mq, cq, s1, theta_tilde, stiffness, nu, kf, mask, gamma1):
+    """Equation (27) of RR-6739: lambda_d,p = nu_p + K_p theta~_p / (1 + Kf) - M_bar_pp
+    ([M^-1]_pp C_p,n-p + [M^-1]_p,n-p C_n-p,n-p + gamma1 [M^-1]_p,n-p) (s1)_n-p / (1 + Kf).
+
+    (30) with the premises of a constrained phase, (s1)_p = 0 and (q_r'')_p = 0, and the
+    spring term kept on the constrained rows only, as the report writes it. ``mask``
+    selects p among the task constraints (the first entries of q).
+    """
+    n, m = mq.shape[0], mask.shape[0]
+    on = jnp.concatenate([mask, jnp.zeros(n - m, bool)])
+    s1_free = jnp.where(on, 0.0, s1)
+    spring = jnp.where(on, stiffness @ jnp.where(on, theta_tilde, 0.0), 0.0)
+    return desired_force_30(mq, cq @ s1_free + gamma1 * s1_free - spring, nu, kf, mask)
+
+
 def motor_law_19(jmat, stiffness, qd, theta_d, theta_d2, theta_tilde1, s2, z, gamma1, gamma2):
     """Equation (19) of RR-6739: U = J theta_r'' + K (theta_d - q_d) - gamma1 s2 - K Z(psi),
     theta_r'' = theta_d'' - gamma2 theta~'."""

@@ -24,6 +24,7 @@ from ._coordinates import TaskCoordinates
 from ._forces import constraint_terms, state_contact_force
 from ._law import (
     closed_loop_force_26,
+    desired_force_27,
     desired_force_30,
     force_terms_20,
     lyapunov_21,
@@ -39,6 +40,7 @@ from ._reference import (
     quintic_coeffs,
     segment_value,
     time_derivatives,
+    unit_clip,
 )
 from ._task import MODE, Task
 
@@ -170,6 +172,8 @@ class SwitchingController(Controller):
         rigid_feedback: what the rigid-joint controller measures: "motors" (theta,
             theta': collocated, the default) or "links" (X, X'). Ignored when flexible.
         coordinate_names: names of the task coordinates (records, plots).
+        force_law: "27" (the report's (27), default) or "30" ((30) with the whole F of (26),
+            including the terms that vanish on the constraint; measured in docs/theory.md).
     """
 
     system: object
@@ -179,13 +183,16 @@ class SwitchingController(Controller):
     sys_index: tuple[int, ...] = eqx.field(static=True)
     flexible: bool = eqx.field(static=True)
     rigid_feedback: str = eqx.field(static=True)
+    force_law: str = eqx.field(static=True)
     tables: tuple = eqx.field(static=True)
     labels: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(self, system, task: Task, gains: Gains, constraints, complement=None,
                  flexible: bool = True, rigid_feedback: str = "motors",
-                 coordinate_names=None):
+                 coordinate_names=None, force_law: str = "27"):
         model = system.model
+        if force_law not in ("27", "30"):
+            raise ConfigError(f"force_law = {force_law!r}: expected '27' or '30'")
         if not hasattr(model, "rigid"):
             raise ConfigError("the switching controller needs a FlexibleJointModel "
                               f"(links + motors); got {type(model).__name__}")
@@ -216,6 +223,7 @@ class SwitchingController(Controller):
         self.sys_index = tuple(int(offsets[i]) for i in constraints)
         self.flexible = bool(flexible)
         self.rigid_feedback = rigid_feedback
+        self.force_law = force_law
         names = task.names or tuple(system.constraint_names()[offsets[i]] for i in constraints)
         program = task.program(self.coords.n, self.coords.m, names)
         self.labels = tuple(ph.label for ph in program)
@@ -275,15 +283,20 @@ class SwitchingController(Controller):
         g = self.gains
         mode = self._tab("mode", cs.phase)
         active = self._tab("active", cs.phase)[: self.m]
-        gap = self._task_values(contact.gap)
-        touching = self._task_values(contact.active) | (gap <= 0.0)
-        force_mask = active & touching & (mode != MODE.POST)
+        # The desired force acts on the phase's whole set, touching or not: a contact that
+        # opened in a transient is pressed back (with the touching constraints only, a
+        # tip that lifted off hovered at the rate gamma2 above the surface).
+        # During a transition the constraints being reached get no force feedback (U_t after
+        # the first impact, (20)); those already active before it (a corner) keep U_c.
+        force_mask = active & ~self._tab("new", cs.phase)[: self.m]
         ramp = self._tab("ramp", cs.phase)[: self.m]
-        span = jnp.maximum(cs.cycle_end - cs.phase_start, 1e-9)
+        span = cs.cycle_end - cs.phase_start
         lam_meas = jnp.where(force_mask, self._task_values(contact.force), 0.0)
 
         def nu_level(tt):
-            frac = jnp.clip((cs.cycle_end - tt) / span, 0.0, 1.0)
+            # A ramp over a phase of (nearly) zero length is already at zero.
+            frac = jnp.where(span > 1e-6, unit_clip((cs.cycle_end - tt) / jnp.maximum(span, 1e-6)),
+                             0.0)
             return g.contact_force * jnp.where(ramp, frac, 1.0)
 
         return mode, force_mask, lam_meas, nu_level
@@ -305,10 +318,15 @@ class SwitchingController(Controller):
             e, _, s1, qr1, qr2 = tracking_errors(q, qdot, qd0, qd1, qd2, g.gamma2)
             sbar = (qdot - qs1) + g.gamma2 * (q - qs0)
             u_nc = rigid_law_20(mq, cq, gq, p1, qr1, qr2, jnp.where(post, sbar, s1), g.gamma1)
-            # (27)/(30), the algebraic loop broken with theta~ = 0 (docs/theory.md); a
-            # unilateral contact can only push.
-            f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g.gamma1)
-            lam_d = jnp.maximum(desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask), 0.0)
+            # (27), the algebraic loop through theta~ broken with theta~ = 0 (docs/theory.md);
+            # a unilateral contact can only push. force_law = "30": (30) with the full F.
+            if self.force_law == "27":
+                lam_d = desired_force_27(mq, cq, s1, jnp.zeros(self.n), kmat, nu_level(tt), g.kf,
+                                         force_mask, g.gamma1)
+            else:
+                f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g.gamma1)
+                lam_d = desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask)
+            lam_d = jnp.maximum(lam_d, 0.0)
             u_r = u_nc + force_terms_20(lam_d, lam_meas, g.kf, self.n)
             return jnp.concatenate([u_r, lam_d])
 

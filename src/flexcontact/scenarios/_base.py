@@ -9,6 +9,7 @@ stepper, the run length and the controller.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from collections.abc import Callable
 from importlib import resources
@@ -78,29 +79,50 @@ def spec(name: str) -> ScenarioSpec:
     return _REGISTRY[name]
 
 
+#: Largest magnitude of a number parameter (a gravity of 1e300 gives an infinite energy).
+MAX_MAGNITUDE = 1e12
+#: Largest magnitude of an integer parameter (e.g. ``rounds``).
+MAX_INTEGER = 1_000_000
+#: Longest string parameter.
+MAX_STRING = 200
+
+
 def _coerce(name: str, key: str, default: Any, value: Any) -> Any:
-    """Check/convert an override to the type of the default."""
+    """Check/convert an override to the type of the default.
+
+    Numbers must be finite and at most ``MAX_MAGNITUDE`` in magnitude, integers at most
+    ``MAX_INTEGER``, strings at most ``MAX_STRING`` characters long.
+    """
     if isinstance(value, str) and not isinstance(default, str):
         value = _parse_literal(value)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if isinstance(default, bool):
         if isinstance(value, bool):
             return value
     elif isinstance(default, int):
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and float(value) == int(
-                value):
-            return int(value)
+        if number and math.isfinite(value) and float(value) == int(value):
+            if abs(value) <= MAX_INTEGER:
+                return int(value)
+            raise ConfigError(f"scenario {name!r}: parameter {key!r} must be an integer of "
+                              f"magnitude at most {MAX_INTEGER:,}; got {value!r}")
     elif isinstance(default, float):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if number and math.isfinite(value) and abs(value) <= MAX_MAGNITUDE:
             return float(value)
+        if number:
+            raise ConfigError(f"scenario {name!r}: parameter {key!r} must be a finite number "
+                              f"of magnitude at most {MAX_MAGNITUDE:g}; got {value!r}")
     elif isinstance(default, list):
         if isinstance(value, (list, tuple)) and len(value) == len(default):
             return [_coerce(name, f"{key}[{i}]", d, v) for i, (d, v) in
                     enumerate(zip(default, value, strict=True))]
     elif isinstance(default, str):
         if isinstance(value, str):
-            return value
+            if len(value) <= MAX_STRING:
+                return value
+            raise ConfigError(f"scenario {name!r}: parameter {key!r} must be a string of at "
+                              f"most {MAX_STRING} characters; got {len(value):,} characters")
     raise ConfigError(
-        f"scenario {name!r}: parameter {key!r} must be {_kind(default)}; got {value!r}")
+        f"scenario {name!r}: parameter {key!r} must be {_kind(default)}; got {value!r:.200}")
 
 
 def _kind(default: Any) -> str:
@@ -109,7 +131,7 @@ def _kind(default: Any) -> str:
     if isinstance(default, int):
         return "an integer"
     if isinstance(default, float):
-        return "a number"
+        return "a finite number"
     if isinstance(default, list):
         return f"a list of {len(default)} numbers"
     return "a string"
@@ -136,9 +158,30 @@ def resolve_params(name: str, overrides: dict) -> dict:
 
 
 def load(name: str, **overrides) -> Scenario:
-    """Build scenario ``name`` with keyword overrides of its parameters."""
+    """Build scenario ``name`` with keyword overrides of its parameters.
+
+    The run must have at most ``flexcontact.integrate.MAX_STEPS`` steps (checked before
+    building when the scenario has ``t_final`` and ``h``, and on the built scenario).
+    """
     params = resolve_params(name, overrides)
-    return spec(name).builder(params)
+    if "t_final" in params and "h" in params:
+        _check_length(name, params["t_final"], params["h"])
+    sc = spec(name).builder(params)
+    _check_length(name, sc.t_final, sc.stepper.h)
+    return sc
+
+
+def _check_length(name: str, t_final, h) -> None:
+    from ..integrate import MAX_STEPS
+
+    try:
+        ratio = float(t_final) / float(h)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return  # not numbers or h = 0: the builder's own checks name the field
+    if ratio > MAX_STEPS or not math.isfinite(ratio):
+        raise ConfigError(f"scenario {name!r}: the run of t_final = {float(t_final):g} s is "
+                          f"{ratio:.3g} steps of h = {float(h):g} s; at most {MAX_STEPS:,} "
+                          f"steps are allowed: shorten the run or raise h")
 
 
 def parse_set_options(items: list[str]) -> dict:

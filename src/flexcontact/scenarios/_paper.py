@@ -15,7 +15,7 @@ from ._base import Scenario, register, spec
 def paper_gains(p: dict) -> Gains:
     return Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
                  contact_force=p["contact_force"], cubic_time=p["cubic_time"],
-                 smooth_start=p["smooth_start"])
+                 smooth_start=p["smooth_start"], persist_steps=p["persist_steps"])
 
 
 def build_paper_two_constraint(name: str, p: dict) -> Scenario:
