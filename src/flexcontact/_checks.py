@@ -35,19 +35,26 @@ def _fmt(value: Any) -> str:
 
 def as_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
     """Convert to a float64 NumPy array and check its shape."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name} must be numeric; got {value!r}") from exc
+    arr = _floats(name, value)
     if shape is not None and arr.shape != tuple(shape):
         raise ConfigError(f"{name} must have shape {tuple(shape)}; got shape {arr.shape}")
     return arr
 
 
+def _floats(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array, or ``ConfigError`` naming ``name`` (strings, None...)."""
+    if isinstance(value, (str, bytes)):
+        raise ConfigError(f"{name} must be a number; got {value!r:.200}")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ConfigError(f"{name} must be numeric; got {value!r:.200}") from exc
+
+
 def check_finite(name: str, value: Any) -> None:
     if not is_concrete(value):
         return
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _floats(name, value)
     if not np.all(np.isfinite(arr)):
         raise ConfigError(f"{name} must be finite; got {_fmt(arr)}")
 
@@ -56,7 +63,7 @@ def check_positive(name: str, value: Any, *, strict: bool = True) -> None:
     """All entries > 0 (``strict``) or >= 0."""
     if not is_concrete(value):
         return
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _floats(name, value)
     check_finite(name, arr)
     bad = arr <= 0 if strict else arr < 0
     if np.any(bad):
@@ -68,7 +75,7 @@ def check_interval(name: str, value: Any, lo: float, hi: float, *, lo_open: bool
                    hi_open: bool = False) -> None:
     if not is_concrete(value):
         return
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _floats(name, value)
     check_finite(name, arr)
     below = arr <= lo if lo_open else arr < lo
     above = arr >= hi if hi_open else arr > hi
@@ -82,7 +89,7 @@ def check_spd(name: str, value: Any, *, rtol: float = 1e-9) -> None:
     """Symmetric positive definite matrix."""
     if not is_concrete(value):
         return
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _floats(name, value)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
         raise ConfigError(f"{name} must be a square matrix; got shape {arr.shape}")
     check_finite(name, arr)
@@ -96,12 +103,20 @@ def check_spd(name: str, value: Any, *, rtol: float = 1e-9) -> None:
         )
 
 
-def check_int(name: str, value: Any, *, minimum: int = 1) -> int:
+def check_int(name: str, value: Any, *, minimum: int = 1, maximum: int | None = None) -> int:
+    allowed = (f"an integer >= {minimum}" if maximum is None
+               else f"an integer in [{minimum}, {maximum:,}]")
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ConfigError(f"{name} must be an integer >= {minimum}; got {value!r}")
-    if value < minimum:
-        raise ConfigError(f"{name} must be an integer >= {minimum}; got {value!r}")
+        raise ConfigError(f"{name} must be {allowed}; got {value!r:.200}")
+    if value < minimum or (maximum is not None and value > maximum):
+        raise ConfigError(f"{name} must be {allowed}; got {value!r}")
     return int(value)
+
+
+def check_scalar(name: str, value: Any) -> None:
+    """A single number (not an array): a vector ``h`` would silently batch the run."""
+    if is_concrete(value) and np.ndim(_floats(name, value)) != 0:
+        raise ConfigError(f"{name} must be a single number; got {_fmt(value)}")
 
 
 def check_output_dir(name: str, path: Any) -> Path:

@@ -26,9 +26,13 @@ def _main() -> None:
     Compiled programs are kept in ~/.cache/flexcontact/jax between commands
     (FLEXCONTACT_JAX_CACHE=DIR picks another folder, =none turns the cache off).
     """
+    from ._checks import ConfigError
     from .compilation_cache import enable
 
-    enable()
+    try:
+        enable()
+    except ConfigError as exc:
+        _fail(str(exc))
 
 
 def _fail(message: str) -> None:

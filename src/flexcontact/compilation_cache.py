@@ -29,6 +29,7 @@ def enable(cache_dir: str | None = None) -> str | None:
 
     Returns the folder in use, or None when disabled (``cache_dir`` or the environment
     variable is "none"). A cache already configured in this process is kept.
+    Raises ``ConfigError`` when the folder cannot be created or written.
     """
     import jax
 
@@ -37,7 +38,22 @@ def enable(cache_dir: str | None = None) -> str | None:
         return None
     if jax.config.jax_compilation_cache_dir:
         return jax.config.jax_compilation_cache_dir
-    os.makedirs(cache_dir, exist_ok=True)
+    prepare(cache_dir)
     jax.config.update("jax_compilation_cache_dir", cache_dir)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     return cache_dir
+
+
+def prepare(cache_dir: str) -> None:
+    """Create the cache folder; ``ConfigError`` when it cannot be created or written."""
+    from ._checks import ConfigError
+
+    try:
+        os.makedirs(cache_dir, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"compilation cache folder {cache_dir!r} cannot be created "
+                          f"({exc.strerror or exc}); set {ENV_CACHE} (or --jax-cache) to a "
+                          f"writable folder or to 'none'") from None
+    if not os.access(cache_dir, os.W_OK | os.X_OK):
+        raise ConfigError(f"compilation cache folder {cache_dir!r} is not writable; set "
+                          f"{ENV_CACHE} (or --jax-cache) to a writable folder or to 'none'")

@@ -13,10 +13,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, as_array, check_int, check_positive, check_spd
+from .._checks import (
+    ConfigError,
+    as_array,
+    check_finite,
+    check_int,
+    check_positive,
+    check_scalar,
+    check_spd,
+)
 from ._controller import ContactInfo, Controller, ZeroInput
 from ._stepper import MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
+
+#: Longest run simulate() and simulate_batch() accept, in steps (1e8: about 80 GB of saved
+#: states for paper-8.1 with save_every = 1, and hours of computing).
+MAX_STEPS = 100_000_000
 
 #: Tolerance on the initial gaps: an initial state may touch a constraint, not cross it.
 INITIAL_GAP_TOLERANCE = 1e-9
@@ -129,10 +141,16 @@ def _check_initial_state(system, q0, v0):
     init = jax.tree_util.tree_map(
         np.asarray, _initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0)))
     check_spd("mass matrix M(q0) at the initial state", init["mass"])
+    if not np.isfinite(init["ke"]):
+        raise ConfigError(f"the kinetic energy at the initial state (q0, v0) must be finite; "
+                          f"got {float(init['ke'])} (v0 = {v0})")
     if system.n_constraints:
         gaps = init["gap"]
         names = system.constraint_names()
         for i, g in enumerate(gaps):
+            if not np.isfinite(g):
+                raise ConfigError(f"the gap of constraint {i + 1} ({names[i]}) at the initial "
+                                  f"state must be finite; got F = {g}")
             if not g >= -INITIAL_GAP_TOLERANCE:
                 raise ConfigError(
                     f"initial state violates constraint {i + 1} ({names[i]}): F = {g:.6g}; "
@@ -141,19 +159,34 @@ def _check_initial_state(system, q0, v0):
 
 
 def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: int = 1) -> int:
-    save_every = check_int("save_every", save_every)
+    """The number of steps of a run (``n_steps``, or ``t_final / h`` rounded), checked:
+    at least one, at most ``MAX_STEPS``, a multiple of ``save_every``."""
+    save_every = check_int("save_every", save_every, maximum=MAX_STEPS)
+    h = float(stepper.h)
     if n_steps is None:
         if t_final is None:
             raise ConfigError("give t_final (s) or n_steps")
+        check_scalar("t_final", t_final)
         check_positive("t_final", t_final)
-        n_steps = int(round(float(t_final) / float(stepper.h)))
+        ratio = float(t_final) / h
+        if not ratio <= MAX_STEPS:  # also inf (t_final / h overflows)
+            raise ConfigError(f"t_final = {float(t_final):g} s is {ratio:.3g} steps of h = {h:g} "
+                              f"s; at most {MAX_STEPS:,} steps are allowed (MAX_STEPS): "
+                              f"shorten the run or raise h")
+        n_steps = int(round(ratio))
         if n_steps < 1:
-            raise ConfigError(
-                f"t_final = {t_final} is shorter than one step h = {float(stepper.h)}")
-    n_steps = check_int("n_steps", n_steps)
+            raise ConfigError(f"t_final = {t_final} is shorter than one step h = {h}")
+    n_steps = check_int("n_steps", n_steps, maximum=MAX_STEPS)
     if n_steps % save_every:
         raise ConfigError(f"n_steps = {n_steps} must be a multiple of save_every = {save_every}")
     return n_steps
+
+
+def _check_t0(t0, n_steps: int, h: float) -> None:
+    check_scalar("t0", t0)
+    check_finite("t0", t0)
+    if not math.isfinite(float(t0) + n_steps * h):
+        raise ConfigError(f"t0 = {float(t0):g} s: the final time t0 + n_steps h is not finite")
 
 
 def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_final=None,
@@ -166,7 +199,9 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         target: a ``flexcontact.scenarios.Scenario`` or a ``ContactSystem``.
         q0, v0: initial positions and velocities, ``(ndof,)`` (from the scenario if omitted).
         stepper: ``MoreauJean`` parameters (default h = 1e-3, theta = 0.500001).
-        t_final / n_steps: length of the run (s / number of steps).
+        t_final / n_steps: length of the run (s / number of steps, at most ``MAX_STEPS``
+            = 1e8 steps).
+        t0: time at the start (finite).
         controller: the input hook (default: no input).
         save_every: keep one point every ``save_every`` steps.
         progress: show a progress bar (default: when more than 20,000 steps).
@@ -192,8 +227,9 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     controller = ZeroInput() if controller is None else controller
     if q0 is None or v0 is None:
         raise ConfigError("give the initial state q0 and v0")
-    q0, v0, init = _check_initial_state(system, q0, v0)
     n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
+    _check_t0(t0, n_steps, float(stepper.h))
+    q0, v0, init = _check_initial_state(system, q0, v0)
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
@@ -318,9 +354,10 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         (final carry, dict of saved arrays with leading axes ``(B, n_saved)``).
     """
     stepper = MoreauJean() if stepper is None else stepper
-    n_steps = check_int("n_steps", n_steps)
+    n_steps = check_int("n_steps", n_steps, maximum=MAX_STEPS)
     save_every = n_steps if save_every is None else save_every
     n_steps = resolve_steps(stepper, None, n_steps, save_every)
+    _check_t0(t0, n_steps, float(stepper.h))
     q0 = jnp.asarray(q0, jnp.float64)
     v0 = jnp.asarray(v0, jnp.float64)
     # ``systems.ndof`` may read the shape of a batched leaf (e.g. the link lengths of

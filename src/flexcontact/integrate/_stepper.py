@@ -44,7 +44,7 @@ from jax import lax
 from jax.extend import core as jcore
 
 from .. import lcp as _lcp
-from .._checks import ConfigError, check_int, check_interval, check_positive
+from .._checks import ConfigError, check_int, check_interval, check_positive, check_scalar
 from ..lcp._enumeration import UNROLL_MAX_SIZE
 from ..lcp._principal import UNROLL_MAX_ORDER, unrolled_solve
 
@@ -56,6 +56,10 @@ class STEP_STATUS(enum.IntEnum):
     LCP_FAILED = 1
     NEWTON_NOT_CONVERGED = 2
     NONFINITE = 3
+
+
+#: Cap on ``MoreauJean.newton_max_iter`` (the default is 20).
+MAX_NEWTON_ITER = 10_000
 
 
 class MoreauJean(eqx.Module):
@@ -79,12 +83,15 @@ class MoreauJean(eqx.Module):
 
     def __init__(self, h=1e-3, theta=0.500001, newton_tol=1e-8, newton_max_iter=20,
                  gamma=0.5, lcp_method="enumeration"):
+        for name, value in (("h", h), ("theta", theta), ("newton_tol", newton_tol),
+                            ("gamma", gamma)):
+            check_scalar(name, value)
         check_positive("h", h)
         check_interval("theta", theta, 0.0, 1.0, lo_open=True)
         check_positive("newton_tol", newton_tol)
         check_interval("gamma", gamma, 0.0, 1.0)
-        check_int("newton_max_iter", newton_max_iter, minimum=1)
-        if lcp_method not in _lcp.METHODS:
+        check_int("newton_max_iter", newton_max_iter, minimum=1, maximum=MAX_NEWTON_ITER)
+        if not isinstance(lcp_method, str) or lcp_method not in _lcp.METHODS:
             raise ConfigError(f"lcp_method must be one of {_lcp.METHODS}; got {lcp_method!r}")
         self.h = jnp.asarray(h, dtype=jnp.float64)
         self.theta = jnp.asarray(theta, dtype=jnp.float64)

@@ -24,6 +24,7 @@ LCP; units of z and w) and SOLVED requires both
 from __future__ import annotations
 
 from .. import _x64  # noqa: F401
+from .._checks import ConfigError
 from ._enumeration import MAX_ENUMERATION_SIZE, enumeration
 from ._lemke import lemke
 from ._pgs import pgs
@@ -71,12 +72,12 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
         ``residual`` and ``iterations``.
 
     Raises:
-        ValueError: for an unknown method, bad shapes, ``tol <= 0``, a bad
+        ConfigError (a ValueError): for an unknown method, bad shapes, ``tol <= 0``, a bad
             ``max_iter``, or m > 12 with "enumeration". Raised while tracing, before
             anything is compiled.
     """
     if method is None:
         method = DEFAULT_METHOD
     if not isinstance(method, str) or method not in _SOLVERS:
-        raise ValueError(f"method must be None or one of {METHODS}; got method={method!r}")
+        raise ConfigError(f"method must be None or one of {METHODS}; got method={method!r}")
     return _SOLVERS[method](M, q, tol=tol, max_iter=max_iter)

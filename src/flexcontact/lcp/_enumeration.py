@@ -11,6 +11,7 @@ import numpy as np
 from jax import Array
 
 from .. import _x64  # noqa: F401
+from .._checks import ConfigError
 from ._principal import principal_solve, principal_solves_unrolled
 from ._solution import (
     STATUS,
@@ -111,12 +112,12 @@ def enumeration(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCP
         is the candidate with the smallest residual (at worst z = 0).
 
     Raises:
-        ValueError: on bad shapes, ``m > 12``, ``tol <= 0`` or a bad ``max_iter``.
+        ConfigError (a ValueError): on bad shapes, ``m > 12``, ``tol <= 0`` or a bad ``max_iter``.
     """
     M, q = as_problem(M, q)
     m = q.shape[0]
     if m > MAX_ENUMERATION_SIZE:
-        raise ValueError(
+        raise ConfigError(
             f"method 'enumeration' costs 2**m linear solves and allows m <= "
             f"{MAX_ENUMERATION_SIZE}; got m={m} (M.shape={tuple(M.shape)}); use 'lemke'"
         )

@@ -176,7 +176,7 @@ def lemke(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSoluti
         LCPSolution; ``iterations`` is the number of pivots.
 
     Raises:
-        ValueError: on bad shapes, ``tol <= 0`` or a bad ``max_iter``.
+        ConfigError (a ValueError): on bad shapes, ``tol <= 0`` or a bad ``max_iter``.
     """
     M, q = as_problem(M, q)
     tol = check_tol(tol)

@@ -88,7 +88,7 @@ def pgs(M, q, *, tol: float = 1e-12, max_iter: int | None = None) -> LCPSolution
         LCPSolution; ``iterations`` is the number of sweeps.
 
     Raises:
-        ValueError: on bad shapes, ``tol <= 0`` or a bad ``max_iter``.
+        ConfigError (a ValueError): on bad shapes, ``tol <= 0`` or a bad ``max_iter``.
     """
     M, q = as_problem(M, q)
     tol = check_tol(tol)

@@ -14,9 +14,11 @@ import numbers
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from .. import _x64  # noqa: F401  (float64 even when this module is imported directly)
+from .._checks import ConfigError, is_concrete
 
 
 class STATUS(enum.IntEnum):
@@ -71,17 +73,33 @@ def as_problem(M, q) -> tuple[Array, Array]:
     Only shapes are inspected, so this works on tracers inside ``jit``/``vmap``.
 
     Raises:
-        ValueError: if shapes are not (m, m) and (m,) with m >= 1.
+        ConfigError (a ValueError): if ``M`` or ``q`` is not numeric, or the shapes are
+            not (m, m) and (m,) with m >= 1.
     """
-    M = jnp.asarray(M, dtype=jnp.float64)
-    q = jnp.asarray(q, dtype=jnp.float64)
+    M = _as_float_array("M", M)
+    q = _as_float_array("q", q)
     m = q.shape[0] if q.ndim == 1 else None
     if q.ndim != 1 or M.shape != (m, m) or m < 1:
-        raise ValueError(
+        raise ConfigError(
             "M must be a square matrix of shape (m, m) matching q of shape (m,) with "
             f"m >= 1; got M.shape={tuple(M.shape)}, q.shape={tuple(q.shape)}"
         )
     return M, q
+
+
+def _as_float_array(name: str, value) -> Array:
+    """``value`` as a float64 JAX array; ``ConfigError`` naming ``name`` if it is not numeric.
+
+    Tracers pass through (their dtype is known); anything else goes through NumPy so a
+    string or a ragged list fails here and not inside JAX.
+    """
+    if not is_concrete(value):
+        return jnp.asarray(value, dtype=jnp.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError(f"{name} must be a numeric array; got {value!r:.200}") from None
+    return jnp.asarray(arr)
 
 
 def check_tol(tol) -> float:
@@ -95,11 +113,11 @@ def check_tol(tol) -> float:
             raise TypeError
         value = float(tol)
     except (TypeError, ValueError) as err:
-        raise ValueError(
+        raise ConfigError(
             f"tol must be a concrete positive finite number (not a traced array); got tol={tol!r}"
         ) from err
     if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"tol must be a positive finite number; got tol={tol!r}")
+        raise ConfigError(f"tol must be a positive finite number; got tol={tol!r}")
     return value
 
 
@@ -108,12 +126,12 @@ def check_max_iter(max_iter, default: int) -> int:
     if max_iter is None:
         return int(default)
     if isinstance(max_iter, bool) or not isinstance(max_iter, numbers.Integral):
-        raise ValueError(
+        raise ConfigError(
             f"max_iter must be None or a positive integer; got max_iter={max_iter!r} "
             f"of type {type(max_iter).__name__}"
         )
     if not 1 <= int(max_iter) <= 2**31 - 1:
-        raise ValueError(
+        raise ConfigError(
             f"max_iter must be None or an integer in [1, 2**31 - 1]; got max_iter={max_iter!r}"
         )
     return int(max_iter)

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, as_array, check_positive, is_concrete
+from .._checks import ConfigError, as_array, check_int, check_positive, is_concrete
 from ._flexible import FlexibleJointModel
 from ._lagrangian import RigidModel
 
@@ -161,8 +161,7 @@ class PointMass(RigidModel):
     def __init__(self, mass=1.0, gravity=9.81, dim: int = 2):
         check_positive("mass", mass)
         check_positive("gravity", gravity, strict=False)
-        if dim < 2:
-            raise ConfigError(f"dim must be >= 2; got {dim}")
+        dim = check_int("dim", dim, minimum=2)
         self.mass = jnp.asarray(mass, dtype=jnp.float64)
         self.gravity = jnp.asarray(gravity, dtype=jnp.float64)
         self.dim = dim

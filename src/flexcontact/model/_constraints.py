@@ -121,12 +121,18 @@ class ContactSystem(eqx.Module):
 
     def __init__(self, model: MechanicalModel, constraints: Sequence[Constraint] = (),
                  restitution=0.0):
+        if not isinstance(model, MechanicalModel):
+            raise ConfigError(f"model must be a flexcontact MechanicalModel; got {model!r:.200}")
         self.model = model
         self.constraints = tuple(constraints)
         for i, c in enumerate(self.constraints):
             if not isinstance(c, Constraint):
                 raise ConfigError(f"constraints[{i}] must be a flexcontact Constraint; got {c!r}")
+            if is_concrete(c):
+                _check_constraint(i, c, model.n_configuration)
         m = sum(c.size for c in self.constraints)
+        if is_concrete(restitution):
+            restitution = as_array("restitution e", restitution)
         e = jnp.asarray(restitution, dtype=jnp.float64)
         if e.ndim == 0:
             e = jnp.full((m,), e)
@@ -163,3 +169,17 @@ class ContactSystem(eqx.Module):
         if not self.constraints:
             return jnp.zeros((0, self.ndof))
         return jax.jacfwd(self.gap)(q)
+
+
+def _check_constraint(i: int, c: Constraint, n: int) -> None:
+    """Trace constraint ``c`` once at a test configuration of shape (n,) (shapes only,
+    nothing computed or compiled): it must give ``c.size`` gaps."""
+    name = f"constraints[{i}] ({c.describe()})"
+    try:
+        out = jax.eval_shape(c, jax.ShapeDtypeStruct((n,), jnp.float64))
+    except Exception as exc:  # noqa: BLE001  (any failure of the user's function)
+        raise ConfigError(f"{name} fails at a test configuration X of shape ({n},): "
+                          f"{type(exc).__name__}: {exc}") from exc
+    if getattr(out, "shape", None) != (c.size,):
+        raise ConfigError(f"{name} must return {c.size} gap value(s) for X of shape ({n},); "
+                          f"got {out!r:.200}")

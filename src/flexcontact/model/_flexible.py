@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .._checks import ConfigError, check_spd, is_concrete
+from .._checks import ConfigError, as_array, check_spd, is_concrete
 from ._lagrangian import MechanicalModel, RigidModel
 
 
@@ -34,6 +34,9 @@ class FlexibleJointModel(MechanicalModel):
     motor_inertia: jax.Array
 
     def __init__(self, rigid: RigidModel, stiffness, motor_inertia):
+        if not isinstance(rigid, RigidModel):
+            raise ConfigError(f"rigid must be a rigid link model (a RigidModel such as "
+                              f"LagrangianModel or PlanarArm); got {rigid!r:.200}")
         n = rigid.ndof
         self.rigid = rigid
         self.stiffness = _as_matrix("stiffness K", stiffness, n)
@@ -92,7 +95,7 @@ class FlexibleJointModel(MechanicalModel):
 
 
 def _as_matrix(name: str, value, n: int) -> jax.Array:
-    arr = jnp.asarray(value, dtype=jnp.float64)
+    arr = jnp.asarray(as_array(name, value) if is_concrete(value) else value, dtype=jnp.float64)
     if arr.ndim == 1:
         if arr.shape != (n,):
             _raise_shape(name, arr.shape, n)

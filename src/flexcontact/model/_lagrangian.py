@@ -22,6 +22,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._checks import ConfigError, check_int, is_concrete
+
 
 class MechanicalModel(eqx.Module):
     """Abstract mechanical model with ``ndof`` generalized coordinates.
@@ -134,6 +136,16 @@ class LagrangianModel(RigidModel):
     n: int = eqx.field(static=True)
     params: Any = None
 
+    def __check_init__(self):
+        check_int("LagrangianModel n (number of coordinates)", self.n)
+        for field, fn in (("mass_fn", self.mass_fn), ("potential_fn", self.potential_fn)):
+            if not callable(fn):
+                raise ConfigError(f"LagrangianModel {field} must be a function of (q, params); "
+                                  f"got {fn!r:.200}")
+        if is_concrete(self.params):
+            _check_returns(self.mass_fn, "mass function", self.n, self.params, (self.n, self.n))
+            _check_returns(self.potential_fn, "potential function", self.n, self.params, ())
+
     @property
     def ndof(self) -> int:
         return self.n
@@ -143,3 +155,21 @@ class LagrangianModel(RigidModel):
 
     def potential_energy(self, q):
         return self.potential_fn(q, self.params)
+
+
+def _check_returns(fn, what: str, n: int, params, shape: tuple) -> None:
+    """Trace ``fn(q, params)`` once at a test point q of shape (n,) (shapes only, nothing is
+    computed or compiled) and check that it returns a float array of ``shape``."""
+    name = f"{what} {getattr(fn, '__qualname__', repr(fn))}"
+    allowed = "a scalar" if shape == () else f"an array of shape {shape}"
+    try:
+        out = jax.eval_shape(fn, jax.ShapeDtypeStruct((n,), jnp.float64), params)
+    except Exception as exc:  # noqa: BLE001  (any failure of the user's function)
+        raise ConfigError(f"LagrangianModel: the {name} fails at a test point q of shape "
+                          f"({n},): {type(exc).__name__}: {exc}") from exc
+    if not isinstance(out, jax.ShapeDtypeStruct):
+        raise ConfigError(f"LagrangianModel: the {name} must return {allowed} (n = {n}); "
+                          f"got {out!r:.200}")
+    if tuple(out.shape) != shape:
+        raise ConfigError(f"LagrangianModel: the {name} must return {allowed} (n = {n}); "
+                          f"got shape {tuple(out.shape)}")

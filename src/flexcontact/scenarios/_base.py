@@ -131,7 +131,7 @@ def _kind(default: Any) -> str:
     if isinstance(default, int):
         return "an integer"
     if isinstance(default, float):
-        return "a finite number"
+        return "a number"
     if isinstance(default, list):
         return f"a list of {len(default)} numbers"
     return "a string"

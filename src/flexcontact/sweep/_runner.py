@@ -23,6 +23,7 @@ from pathlib import Path
 
 from .._checks import ConfigError
 from ..compilation_cache import default_cache_dir
+from ..compilation_cache import prepare as prepare_cache
 from . import _store
 from ._spec import MAX_RUNS, SweepSpec, expand, load_spec, make_chunks, structure_key
 from ._worker import n_steps_of, payload, run_chunk
@@ -191,6 +192,8 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
                     f"{MAX_POINTS_PER_CHUNK:,}); lower chunk_size or raise save_every")
         if cache_dir is None and (workers > 0 or client is not None):
             cache_dir = default_cache_dir()
+        if cache_dir and cache_dir != "none" and client is None:
+            prepare_cache(cache_dir)  # the local workers would fail on it one by one
 
         with _store.locked(out):
             return _run_locked(spec, runs, out, resume=resume, scheduler=scheduler,

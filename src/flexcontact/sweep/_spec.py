@@ -50,6 +50,18 @@ from .._checks import ConfigError
 #: Above this many runs a sweep needs an explicit confirmation (``--yes``).
 MAX_RUNS = 10_000
 
+#: Most runs a sweep may have even with ``--yes`` (checked before any list is built).
+HARD_MAX_RUNS = 1_000_000
+
+#: Most values one range (``num`` or ``step``) may give.
+MAX_AXIS_VALUES = 10 * MAX_RUNS
+
+#: Limits on the spec itself: file size, nesting depth of tables and arrays, string length.
+MAX_SPEC_BYTES = 1_000_000
+MAX_DEPTH = 8
+MAX_NAME = 200
+MAX_DESCRIPTION = 2_000
+
 #: Default number of runs per batched call.
 DEFAULT_CHUNK_SIZE = 64
 
@@ -153,11 +165,41 @@ def load_spec(source: str | Path | dict) -> SweepSpec:
             if not path.is_file():
                 raise ConfigError(f"spec file {text_source!r} does not exist")
         origin = str(source)
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{origin}: not valid TOML: {exc}") from exc
+        data = _read_toml(path, origin)
     return parse_spec(data, origin)
+
+
+def _read_toml(path, origin: str) -> dict:
+    """Parse a spec file: at most ``MAX_SPEC_BYTES``, UTF-8, valid and not too deep TOML."""
+    with path.open("rb") as f:
+        raw = f.read(MAX_SPEC_BYTES + 1)
+    if len(raw) > MAX_SPEC_BYTES:
+        raise ConfigError(f"{origin}: the spec file is larger than {MAX_SPEC_BYTES:,} bytes; "
+                          f"a sweep spec is a short TOML file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{origin}: not a text file (TOML must be UTF-8; byte "
+                          f"{exc.start} is not)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{origin}: tables or arrays nested too deeply (at most "
+                          f"{MAX_DEPTH} levels)") from None
+
+
+def _check_depth(data, origin: str) -> None:
+    """Refuse tables/arrays nested deeper than ``MAX_DEPTH`` (checked without recursion)."""
+    stack = [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(f"{origin}: tables or arrays nested too deeply (at most "
+                              f"{MAX_DEPTH} levels)")
+        children = node.values() if isinstance(node, dict) else node
+        stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list, tuple)))
 
 
 def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
@@ -165,16 +207,18 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
 
     if not isinstance(data, dict):
         raise ConfigError(f"{origin}: a spec is a TOML table; got {type(data).__name__}")
-    unknown = sorted(set(data) - _TOP_KEYS)
+    _check_depth(data, origin)
+    unknown = sorted(map(str, set(data) - _TOP_KEYS))
     if unknown:
-        raise ConfigError(f"{origin}: unknown key {', '.join(map(repr, unknown))}; "
+        raise ConfigError(f"{origin}: unknown key {', '.join(repr(k[:100]) for k in unknown)}; "
                           f"allowed: {', '.join(sorted(_TOP_KEYS))}")
     if "scenario" not in data:
         raise ConfigError(f"{origin}: give the scenario, e.g. scenario = \"bouncing-ball\"; "
                           f"available: {', '.join(scenarios.names())}")
     name = data["scenario"]
-    if not isinstance(name, str):
-        raise ConfigError(f"{origin}: scenario must be a string; got {name!r}")
+    if not isinstance(name, str) or len(name) > MAX_NAME:
+        raise ConfigError(f"{origin}: scenario must be a scenario name; got {name!r:.200}; "
+                          f"available: {', '.join(scenarios.names())}")
     defaults = scenarios.spec(name).defaults  # unknown scenario -> ConfigError
 
     chunk_size = _positive_int(data, "chunk_size", DEFAULT_CHUNK_SIZE, origin)
@@ -185,9 +229,12 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
                 math.isfinite(t_final) and t_final > 0):
             raise ConfigError(f"{origin}: t_final must be a number > 0 (s); got {t_final!r}")
         t_final = float(t_final)
-    for key in ("name", "description"):
+    for key, limit in (("name", MAX_NAME), ("description", MAX_DESCRIPTION)):
         if key in data and not isinstance(data[key], str):
-            raise ConfigError(f"{origin}: {key} must be a string; got {data[key]!r}")
+            raise ConfigError(f"{origin}: {key} must be a string; got {data[key]!r:.200}")
+        if key in data and len(data[key]) > limit:
+            raise ConfigError(f"{origin}: {key} must be at most {limit:,} characters; got "
+                              f"{len(data[key]):,}")
 
     blocks = {}
     for block in ("fixed", "grid", "zip", "random"):
@@ -256,6 +303,10 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _is_finite(x) -> bool:
+    return _is_number(x) and math.isfinite(x)
+
+
 def _axis(where: str, value: Any, default: Any) -> list:
     """The values of one grid/zip axis: a list or a range table."""
     if isinstance(value, dict):
@@ -265,24 +316,29 @@ def _axis(where: str, value: Any, default: Any) -> list:
         keys = set(value)
         if keys == {"start", "stop", "num"}:
             start, stop, num = value["start"], value["stop"], value["num"]
-            if not (_is_number(start) and _is_number(stop)):
-                raise ConfigError(f"{where}: start and stop must be numbers; got {value!r}")
+            if not (_is_finite(start) and _is_finite(stop)):
+                raise ConfigError(f"{where}: start and stop must be finite numbers; "
+                                  f"got {value!r}")
             if isinstance(num, bool) or not isinstance(num, int) or num < 1:
                 raise ConfigError(f"{where}: empty range {value!r}: num must be an integer "
                                   f">= 1; allowed: {_RANGE_HELP}")
+            if num > MAX_AXIS_VALUES:
+                raise ConfigError(f"{where}: num = {num:,} values; at most "
+                                  f"{MAX_AXIS_VALUES:,} allowed")
             vals = [float(x) for x in np.linspace(start, stop, num)]
         elif keys == {"start", "stop", "step"}:
             start, stop, step = value["start"], value["stop"], value["step"]
-            if not (_is_number(start) and _is_number(stop) and _is_number(step)):
-                raise ConfigError(f"{where}: start, stop and step must be numbers; "
+            if not (_is_finite(start) and _is_finite(stop) and _is_finite(step)):
+                raise ConfigError(f"{where}: start, stop and step must be finite numbers; "
                                   f"got {value!r}")
             if step == 0 or (stop - start) * step < 0:
                 raise ConfigError(f"{where}: empty range {value!r}: step must be != 0 and "
                                   f"point from start to stop; allowed: {_RANGE_HELP}")
-            n = int(math.floor((stop - start) / step + 1e-9)) + 1
-            if n > 10 * MAX_RUNS:
-                raise ConfigError(f"{where}: range {value!r} has {n} values; at most "
-                                  f"{10 * MAX_RUNS} allowed")
+            ratio = (stop - start) / step
+            if not ratio < MAX_AXIS_VALUES:  # also inf: (stop - start) / step overflows
+                raise ConfigError(f"{where}: range {value!r} has {ratio + 1:.3g} values; at "
+                                  f"most {MAX_AXIS_VALUES:,} allowed")
+            n = int(math.floor(ratio + 1e-9)) + 1
             as_int = all(isinstance(x, int) for x in (start, stop, step))
             vals = [start + k * step if as_int else float(start + k * step) for k in range(n)]
         else:
@@ -351,6 +407,9 @@ def expand(spec: SweepSpec, *, max_runs: int | None = MAX_RUNS) -> list[Run]:
     from .. import scenarios
 
     n = count_runs(spec)
+    if n > HARD_MAX_RUNS:
+        raise ConfigError(f"the sweep has {n:,} runs; at most {HARD_MAX_RUNS:,} are allowed "
+                          f"(even with --yes): split it into several sweeps")
     if max_runs is not None and n > max_runs:
         raise ConfigError(
             f"the sweep has {n:,} runs, more than the limit of {max_runs:,}; "

@@ -26,8 +26,13 @@ def payload(spec, chunk, cache_dir: str | None) -> dict:
 def n_steps_of(h: float, t_final: float, save_every: int) -> int:
     """Steps of a run of length ``t_final`` (as ``simulate``: round(t_final / h))."""
     from .._checks import ConfigError
+    from ..integrate import MAX_STEPS
 
-    n_steps = int(round(float(t_final) / h))
+    ratio = float(t_final) / h
+    if not ratio <= MAX_STEPS:
+        raise ConfigError(f"t_final = {float(t_final):g} s is {ratio:.3g} steps of h = {h:g} s; "
+                          f"at most {MAX_STEPS:,} steps are allowed (MAX_STEPS)")
+    n_steps = int(round(ratio))
     if n_steps < 1:
         raise ConfigError(f"t_final = {t_final} is shorter than one step h = {h}")
     if n_steps % save_every:
