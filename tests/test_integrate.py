@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import flexcontact as fc
-from flexcontact.analysis import impact_events
+from flexcontact.analysis import basic_summary, impact_events
 from flexcontact.model import ContactSystem, HalfPlane, LagrangianModel, PointMass, floor, wall
 
 H = 1e-3
@@ -271,3 +271,23 @@ def test_unknown_scenario_key_is_rejected():
 def test_half_plane_rejects_zero_normal():
     with pytest.raises(fc.ConfigError, match="normal"):
         HalfPlane([0.0, 0.0], 0.0)
+
+
+def test_overflowing_energy_is_nonfinite_not_ok():
+    """q and v stay finite but 1/2 m v^2 overflows: the step is NONFINITE, never OK."""
+    system = ContactSystem(PointMass(mass=1e290, gravity=1e12), [floor()])
+    traj = fc.simulate(system, jnp.array([0.0, 1e12]), jnp.zeros(2), n_steps=40)
+    assert np.all(np.isfinite(traj.q)) and np.all(np.isfinite(traj.v))
+    k = int(np.argmax(~np.isfinite(traj.kinetic_energy)))
+    assert k > 0 and np.all(np.isfinite(traj.kinetic_energy[:k]))
+    assert traj.first_failure() == (k, fc.integrate.STEP_STATUS.NONFINITE)
+    msg = traj.failure_message()
+    assert msg.startswith(f"step {k} ") and "NONFINITE (not finite: kinetic energy)" in msg
+    assert basic_summary(traj)["status"] == f"failed: {msg}"
+
+
+def test_non_finite_constraint_data_refused():
+    with pytest.raises(fc.ConfigError, match="wall x_max"):
+        wall(None, np.inf)
+    with pytest.raises(fc.ConfigError, match="offset"):
+        HalfPlane(jnp.array([0.0, 1.0]), -np.inf)

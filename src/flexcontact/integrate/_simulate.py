@@ -23,7 +23,7 @@ from .._checks import (
     check_spd,
 )
 from ._controller import ContactInfo, Controller, ZeroInput
-from ._stepper import MoreauJean, _tracing, moreau_jean_step, scalarized_call
+from ._stepper import STEP_STATUS, MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
 
 #: Longest run simulate() and simulate_batch() accept, in steps (1e8: about 80 GB of saved
@@ -99,6 +99,13 @@ def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every:
     # Computed after the loop, for all saved points at once: inside the loop they
     # cost about as much as the step itself.
     saved["normal_velocity"], saved["ke"] = _state_records(system, saved["q"], saved["v"])
+    # The step flags a non-finite state itself; a finite state can still give a
+    # non-finite energy, gap or gap velocity (overflow): that point is NONFINITE too.
+    finite = (jnp.isfinite(saved["ke"]) & jnp.all(jnp.isfinite(saved["gap"]), axis=-1)
+              & jnp.all(jnp.isfinite(saved["normal_velocity"]), axis=-1))
+    status = saved["status"]
+    saved["status"] = jnp.where((status == STEP_STATUS.OK) & ~finite,
+                                jnp.asarray(STEP_STATUS.NONFINITE, status.dtype), status)
     return carry, saved
 
 

@@ -69,12 +69,21 @@ class Trajectory(eqx.Module):
         return int(bad[0]), int(status[bad[0]])
 
     def failure_message(self) -> str | None:
+        """The first failed step, its time and status (for NONFINITE: what is not finite)."""
         fail = self.first_failure()
         if fail is None:
             return None
         k, code = fail
+        what = ""
+        if code == STEP_STATUS.NONFINITE:
+            bad = [name for name, values in (
+                ("time", self.t), ("positions", self.q), ("velocities", self.v),
+                ("kinetic energy", self.kinetic_energy), ("gaps", self.gaps),
+                ("gap velocities", self.normal_velocity))
+                if not np.all(np.isfinite(np.asarray(values)[k]))]
+            what = f" (not finite: {', '.join(bad)})" if bad else ""
         return (f"step {k * self.save_every} (t = {float(np.asarray(self.t)[k]):.6g} s): "
-                f"{STEP_STATUS(code).name}")
+                f"{STEP_STATUS(code).name}{what}")
 
     def save(self, path, attrs: dict | None = None) -> None:
         """Write to an HDF5 file (atomically: a temporary file renamed at the end)."""

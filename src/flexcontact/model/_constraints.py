@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, as_array, check_interval, is_concrete
+from .._checks import ConfigError, as_array, check_finite, check_interval, is_concrete
 from ._lagrangian import MechanicalModel
 
 
@@ -73,6 +73,7 @@ class HalfPlane(Constraint):
             if nrm.ndim != 1 or not np.all(np.isfinite(nrm)) or np.linalg.norm(nrm) == 0:
                 raise ConfigError(f"normal must be a finite non-zero vector; got {normal!r}")
             as_array("offset", offset, ())
+            check_finite("offset", offset)
         self.normal = jnp.asarray(normal, dtype=jnp.float64)
         self.offset = jnp.asarray(offset, dtype=jnp.float64)
         self.point = point
@@ -98,11 +99,13 @@ class HalfPlane(Constraint):
 
 def floor(point=None, height: float = 0.0, name: str = "floor y >= 0") -> HalfPlane:
     """y >= height for the point (the report's Sigma_1 for height 0)."""
+    check_finite("floor height", height)
     return HalfPlane(jnp.array([0.0, 1.0]), height, point, name=name)
 
 
 def wall(point=None, x_max: float = 0.7, name: str = "wall x <= 0.7") -> HalfPlane:
     """x <= x_max, written x_max - x >= 0 (the report's Sigma_2 for x_max = 0.7)."""
+    check_finite("wall x_max", x_max)
     return HalfPlane(jnp.array([-1.0, 0.0]), -x_max, point, name=name)
 
 
