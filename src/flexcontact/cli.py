@@ -80,6 +80,10 @@ def run(
             summary = _run_plain(sc, out, progress)
     except ConfigError as exc:
         _fail(str(exc))
+    from .analysis import summary_lines
+
+    for line in summary_lines(summary):
+        print(line, flush=True)
     console.print(f"[green]wrote[/] {_path(out / 'trajectory.h5')} and "
                   f"{_path(out / 'summary.json')}")
     if summary.get("status") != "ok":

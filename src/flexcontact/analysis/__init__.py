@@ -1,9 +1,28 @@
 """Metrics computed from a Trajectory."""
 
 from ._basic import IMPACT_SPEED, basic_summary, impact_events
+from ._phases import FORCE_SETTLE, constrained_phases
 from ._stability import WeakStability, format_weak_stability, weak_stability
-from ._transitions import closed_loop_summary, end_effector_path, rounds, transitions
+from ._transitions import (
+    closed_loop_summary,
+    end_effector_path,
+    rounds,
+    summary_lines,
+    transitions,
+)
 
-__all__ = ["IMPACT_SPEED", "basic_summary", "closed_loop_summary", "end_effector_path",
-           "impact_events", "rounds", "transitions", "WeakStability", "format_weak_stability",
-           "weak_stability"]
+__all__ = [
+    "FORCE_SETTLE",
+    "IMPACT_SPEED",
+    "WeakStability",
+    "basic_summary",
+    "closed_loop_summary",
+    "constrained_phases",
+    "end_effector_path",
+    "format_weak_stability",
+    "impact_events",
+    "rounds",
+    "summary_lines",
+    "transitions",
+    "weak_stability",
+]

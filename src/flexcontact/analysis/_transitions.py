@@ -78,11 +78,15 @@ def transitions(traj, period: float | None = None) -> list[dict]:
     return out
 
 
-def rounds(traj, tip: np.ndarray, period: float) -> list[dict]:
-    """Per round: max |u| per motor and the rms end-effector tracking error (vs p_d)."""
+def rounds(traj, tip: np.ndarray | None, period: float) -> list[dict]:
+    """Per round: max |u| per motor and the rms tracking error: of the end-effector against
+    p_d when ``tip`` is given, else of the task coordinates q against q_d."""
     t = np.asarray(traj.t)
     u = np.asarray(traj.u)
-    p_d = np.asarray(traj.records["p_d"])
+    if tip is None:
+        tip, p_d = np.asarray(traj.records["q"]), np.asarray(traj.records["q_d"])
+    else:
+        p_d = np.asarray(traj.records["p_d"])
     n_rounds = int(np.ceil((t[-1] - 1e-9) / period))
     out = []
     for r in range(n_rounds):
@@ -94,13 +98,54 @@ def rounds(traj, tip: np.ndarray, period: float) -> list[dict]:
     return out
 
 
-def closed_loop_summary(traj, arm, period=None) -> dict:
-    """``summary.json`` of a closed-loop run: basic metrics, transitions and rounds
-    (``period``: the task's cycle; None: the whole run is one round)."""
+def closed_loop_summary(traj, arm=None, period=None) -> dict:
+    """``summary.json`` of a closed-loop run: basic metrics, transitions, rounds, the
+    constrained phases (contact and force tracking) and the Proposition 2 verdicts
+    (``arm``: the rigid model, for end-effector errors when it has an end-effector;
+    ``period``: the task's cycle; None: the whole run is one round)."""
+    from ._basic import IMPACT_SPEED
+    from ._phases import constrained_phases
+    from ._stability import weak_stability
+
     summary = basic_summary(traj)
-    tip = end_effector_path(traj, arm)
+    tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None
     summary["transitions"] = transitions(traj, period)
     summary["rounds"] = rounds(traj, tip, period or float(traj.t[-1]) + 1e-9)
+    summary["constrained_phases"] = constrained_phases(traj, period)
+    summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
     summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if tr["from_free"]]
     summary.pop("impacts")
     return summary
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """Human-readable lines of a closed-loop ``summary.json``: the transitions, the
+    constrained phases and the Proposition 2 verdicts (for ``flexcontact run``)."""
+    lines = []
+    for tr in summary.get("transitions", []):
+        lines.append(
+            f"transition {tr['index']} (round {tr['round']}) to {tr['constraints']}: tau0 = "
+            f"{tr['tau0']:.3f} s, V(tau0) = {tr['V_tau0']:.3g}, first impact "
+            f"{_fmt(tr['first_impact'], '.3f')} s, t_f {_fmt(tr['end'], '.3f')} s, "
+            f"{tr['impacts']} impact(s)")
+    for ph in summary.get("constrained_phases", []):
+        lines.append(
+            f"constrained on {ph['constraints']} (round {ph['round']}) {ph['start']:.3f}-"
+            f"{ph['end']:.3f} s: contact {100 * ph['contact_fraction']:.1f} % of steps, "
+            f"force rms error {_fmt(ph['force_rms_relative_error'], '.2%')}, mean force "
+            f"{', '.join(f'{v:.3g}' for v in ph['force_mean'])} N (desired "
+            f"{', '.join(f'{v:.3g}' for v in ph['force_desired_mean'])})")
+    ws = summary.get("weak_stability")
+    if ws:
+        def mark(x):
+            return "holds" if x.get("holds") else "fails"
+        lines.append(
+            f"Proposition 2: (a) {mark(ws['a'])}, (b) {mark(ws['b'])} (gamma = "
+            f"{_fmt(ws['b'].get('gamma_hat'), '.3g')} 1/s), (c) {mark(ws['c'])} (V(tau0^0) = "
+            f"{_fmt(ws['c'].get('V_tau0'), '.3g')}), (d) {mark(ws['d'])} (rho* = 1, xi = "
+            f"{_fmt(ws['d'].get('xi_theorem'), '.3g')}): {ws.get('verdict', '')}")
+    return lines
+
+
+def _fmt(x, spec):
+    return "-" if x is None else format(x, spec)

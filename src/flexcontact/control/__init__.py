@@ -23,6 +23,7 @@ from ._law import (
 from ._reference import (
     Circle,
     ConstantPath,
+    Harmonic,
     TipPath,
     impacting_cubic,
     quintic,
@@ -38,6 +39,7 @@ __all__ = [
     "MODE_LABELS",
     "Circle",
     "ConstantPath",
+    "Harmonic",
     "Gains",
     "Leave",
     "Phase",

@@ -163,3 +163,23 @@ class ConstantPath(eqx.Module):
 
     def __call__(self, t):
         return self.value + 0.0 * t
+
+
+class Harmonic(eqx.Module):
+    """q(t) = offset + a cos(2 pi t / period) + b sin(2 pi t / period), per coordinate."""
+
+    offset: jax.Array
+    a: jax.Array
+    b: jax.Array
+    period: jax.Array
+
+    def __init__(self, offset, a, b, period):
+        check_positive("period", period)
+        self.offset = jnp.atleast_1d(jnp.asarray(offset, jnp.float64))
+        self.a = jnp.broadcast_to(jnp.asarray(a, jnp.float64), self.offset.shape)
+        self.b = jnp.broadcast_to(jnp.asarray(b, jnp.float64), self.offset.shape)
+        self.period = jnp.asarray(period, jnp.float64)
+
+    def __call__(self, t):
+        w = 2 * jnp.pi * t / self.period
+        return self.offset + self.a * jnp.cos(w) + self.b * jnp.sin(w)

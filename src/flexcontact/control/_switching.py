@@ -266,6 +266,13 @@ class SwitchingController(Controller):
             out = out.at[i].set(task_mask[k])
         return out
 
+    def _system_values(self, task_values):
+        """A per-task-constraint vector as a vector over the system's constraints (0 off)."""
+        out = jnp.zeros((self.system.n_constraints,))
+        for k, i in enumerate(self.sys_index):
+            out = out.at[i].set(task_values[k])
+        return out
+
     def q_nc(self, t):
         return jnp.asarray(self.task.q_nc(t), jnp.float64)
 
@@ -549,6 +556,7 @@ class SwitchingController(Controller):
         cs = self._switch(t, cs, contact)
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
+        rec["lambda_d"] = self._system_values(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
         target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]
         record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),

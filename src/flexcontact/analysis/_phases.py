@@ -1,0 +1,84 @@
+"""Constrained phases of a closed-loop run: does the motion press on its surfaces?
+
+A constrained phase is a run of steps with one phase index of the task's program
+whose task set B is not empty (mode 3, constrained, or mode 4, a release that keeps
+other constraints). On it, a constraint i of B is *active* at a step when its gap is
+at most max(1e-6 m, 10 h |v_n|) (v_n: the approach speed of the last impact on i
+before the phase: the Moreau-Jean scheme keeps a position penetration of the order
+of h |v_n| after an impact) and its contact force lambda_i = P_i / h is positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._basic import impact_events
+
+#: How long after the start of a phase the force error is measured from (s).
+FORCE_SETTLE = 0.2
+_CONSTRAINED, _RELEASE = 3, 4
+
+
+def constrained_phases(traj, period: float | None = None, gap_tol: float = 1e-6) -> list[dict]:
+    """One entry per constrained phase, in order (see the module docstring).
+
+    Each entry: ``round``, ``constraints`` (1-based), ``start``, ``end`` (s),
+    ``contact_fraction`` (steps with every constraint of B active / steps),
+    ``force_rms_relative_error`` = rms(lambda - lambda_d) / rms(lambda_d) over the phase
+    from ``FORCE_SETTLE`` s after its start (None if shorter, or lambda_d = 0 there),
+    ``force_mean`` and ``force_desired_mean`` (per constraint of B, N).
+    """
+    rec = traj.records
+    mode = np.asarray(rec["mode"])
+    phase = np.asarray(rec["phase"])
+    b = np.asarray(rec["B"], dtype=bool)
+    lam_d = np.asarray(rec["lambda_d"])
+    t = np.asarray(traj.t)
+    h = float(traj.h) * int(getattr(traj, "save_every", 1))
+    gaps = np.asarray(traj.gaps)
+    force = np.asarray(traj.impulses) / h
+    # The record at step k is the controller's at the start of step k -> k+1; the contact
+    # of that step is reported with the state k+1.
+    force_next = np.vstack([force[1:], np.zeros((1, force.shape[1]))])
+    gap_next = np.vstack([gaps[1:], gaps[-1:]])
+    events = impact_events(traj)
+    out = []
+    n = len(t) - 1  # the last record has no step after it
+    k = 0
+    while k < n:
+        j = k
+        while j + 1 < n and phase[j + 1] == phase[k]:
+            j += 1
+        if mode[k] in (_CONSTRAINED, _RELEASE) and b[k].any():
+            cons = np.nonzero(b[k])[0]
+            sel = slice(k, j + 1)
+            tol = np.array([max(gap_tol, 10 * h * _last_impact_speed(events, i, t[k]))
+                            for i in cons])
+            active = (gap_next[sel][:, cons] <= tol) & (force_next[sel][:, cons] > 0)
+            f = force_next[sel][:, cons]
+            fd = lam_d[sel][:, cons]
+            late = t[sel] >= t[k] + FORCE_SETTLE
+            err = None
+            if late.any():
+                den = float(np.sqrt(np.mean(fd[late] ** 2)))
+                if den > 0:
+                    err = float(np.sqrt(np.mean((f[late] - fd[late]) ** 2)) / den)
+            out.append({
+                "round": int(np.floor(t[k] / period)) + 1 if period else 1,
+                "constraints": [int(i) + 1 for i in cons],
+                "start": float(t[k]),
+                "end": float(t[j + 1]),
+                "steps": int(j + 1 - k),
+                "contact_fraction": float(np.mean(np.all(active, axis=1))),
+                "force_rms_relative_error": err,
+                "force_mean": [float(v) for v in f.mean(axis=0)],
+                "force_desired_mean": [float(v) for v in fd.mean(axis=0)],
+            })
+        k = j + 1
+    return out
+
+
+def _last_impact_speed(events, i: int, t0: float) -> float:
+    speeds = [abs(ev["approach_velocity"]) for ev in events if ev["constraint"] == i
+              and ev["t"] <= t0 + 1e-12]
+    return speeds[-1] if speeds else 0.0

@@ -1,0 +1,56 @@
+"""The figure of any closed-loop task: coordinates, V, and contact forces, phases shaded."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _shade(ax, t, phase, mode):
+    colors = {0: None, 1: "tab:orange", 2: "tab:red", 3: "tab:green", 4: "tab:purple"}
+    start = 0
+    for k in range(1, len(phase) + 1):
+        if k == len(phase) or phase[k] != phase[start]:
+            c = colors.get(int(mode[start]))
+            if c is not None:
+                ax.axvspan(t[start], t[k - 1], color=c, alpha=0.12, lw=0)
+            start = k
+
+
+def figure_task(traj, coordinate_names, constraint_names, task_constraints):
+    """Three panels against time: task coordinates q and q_d; V (21); contact force
+    lambda = P / h and lambda_d on the task's constraints. Shading: orange transition
+    before its first impact, red after it, green constrained, purple release."""
+    rec = traj.records
+    t = np.asarray(traj.t)
+    phase, mode = np.asarray(rec["phase"]), np.asarray(rec["mode"])
+    q, qd = np.asarray(rec["q"]), np.asarray(rec["q_d"])
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
+    a, b, c = axes
+    for i, name in enumerate(coordinate_names):
+        line, = a.plot(t, q[:, i], lw=1.1, label=f"{name}")
+        a.plot(t, qd[:, i], "--", lw=0.9, color=line.get_color(), label=f"{name} desired")
+    a.axhline(0.0, color="k", lw=0.6)
+    a.set(ylabel="task coordinates q", title="Task coordinates (dashed: q_d)")
+    a.legend(fontsize=7, ncol=2, loc="best")
+    b.semilogy(t, np.maximum(np.asarray(rec["V"]), 1e-30), lw=1)
+    b.set(ylabel="V (21)")
+    b.grid(True, which="both", alpha=0.3)
+    h = float(traj.h) * int(getattr(traj, "save_every", 1))
+    force = np.asarray(traj.impulses) / h
+    lam_d = np.asarray(rec["lambda_d"])
+    for i in task_constraints:
+        f_next = np.r_[force[1:, i], 0.0]
+        line, = c.plot(t, f_next, lw=0.9, label=f"lambda, {constraint_names[i]}")
+        c.plot(t, lam_d[:, i], "--", lw=0.9, color=line.get_color(), label="lambda_d")
+    c.set(xlabel="t (s)", ylabel="contact force (N)", title="Contact forces (dashed: desired)")
+    finite = np.r_[lam_d[:, list(task_constraints)].ravel(), 1.0]
+    c.set_ylim(-0.1 * finite.max(), 3.0 * max(finite.max(), 1e-9))
+    c.legend(fontsize=7, loc="upper right")
+    for ax in axes:
+        _shade(ax, t, phase, mode)
+    fig.tight_layout()
+    return fig
