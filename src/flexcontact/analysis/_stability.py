@@ -398,7 +398,7 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
     # Conclusion of Proposition 2.
     delta = delta_holds = later_max = R = None
     if closed and gamma_hat is not None:
-        decay = max(math.exp(-gamma_hat * (tr.t_f - tr.t_inf)) for tr in closed)
+        decay = max(math.exp(min(-gamma_hat * (tr.t_f - tr.t_inf), 700.0)) for tr in closed)
         delta = decay * (rho_thm + xi_thm)
     if len(trans) > 1:
         later_max = max(tr.V_tau0 for tr in trans[1:])

@@ -368,18 +368,19 @@ class SwitchingController(Controller):
             return u, v_val, rec
 
         fn = self._rigid_law(mode, force_mask, lam_meas, nu_level, spring=True)
-        # Link acceleration and jerk from the state: the contact force of the touching
-        # constraints is the acceleration-level LCP's solution (the measured impulse / h is
-        # an impact spike at an impact step, not a force).
-        w, fdot = constraint_terms(self.system, x, xdot)
-        mass = rigid.mass_matrix(x)
+        # Link acceleration and jerk from the state (the measured impulse / h is an impact
+        # spike at an impact step, not a force).
         touching = contact.active | (contact.gap <= 0.0)
-        lam_acc = state_contact_force(mass, w, fdot, kmat @ (th - x) + rigid.free_force(x, xdot),
-                                      touching)
 
         def link_acc(xx, xxd, tth):
-            return small_solve(rigid.mass_matrix(xx),
-                               kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam_acc)
+            # X'' from the state, with the touching constraints' force from the
+            # acceleration-level LCP, differentiated along the motion together with that
+            # force (on a constraint that stays closed the jerk is then tangent to it).
+            w, fdot = constraint_terms(self.system, xx, xxd)
+            mass = rigid.mass_matrix(xx)
+            force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
+            lam = state_contact_force(mass, w, fdot, force, touching)
+            return small_solve(mass, force + w @ lam)
 
         acc = link_acc(x, xdot, th)
         _, jerk = jax.jvp(link_acc, (x, xdot, th), (xdot, acc, thdot))
@@ -507,11 +508,10 @@ class SwitchingController(Controller):
                    jnp.where(from_free, t_, cs.cycle_start),
                    jnp.where(from_free, c_end, cs.cycle_end)))
 
-        # POST: q_d set on the surfaces at the first impact, the other components held.
-        held = jnp.where(active_n, 0.0, qd0)
+        # POST: q_d set on the surfaces at the first impact; its other components are those
+        # of q_d* ("(q_d)_n-p = (q_d*)_n-p during the transition phases", Section 4.3).
         post = eqx.tree_at(lambda s: (s.t_impact, s.q_d), base,
-                           (t_, cs.q_d.replace(everything, t_, 1.0, constant_coeffs(held),
-                                               zeros6)))
+                           (t_, cs.q_star.replace(active_n, t_, 1.0, 0.0, 0.0)))
 
         # CONSTRAINED: on the set, q_d = 0; after a transition the other components join
         # the path (a quintic in the error q_d - q_nc to zero over blend_time); after a

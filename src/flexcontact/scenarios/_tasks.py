@@ -6,7 +6,7 @@
   along it and leaves it (q = (y, x, absolute angle of link 3)).
 - ``arm-obstacle``: the report's 2-link arm; its tip reaches, follows and leaves a
   circular obstacle, a nonlinear ``FunctionConstraint`` (q = (distance to the surface,
-  angle around the obstacle's centre)).
+  horizontal offset from the obstacle's centre)).
 """
 
 from __future__ import annotations
@@ -49,19 +49,27 @@ def _gains(p: dict) -> Gains:
                  smooth_start=p["smooth_start"], persist_steps=p["persist_steps"])
 
 
-def _on_path_start(ctrl: SwitchingController, guess) -> np.ndarray:
-    """Link angles on the desired motion at t = 0 (Newton from ``guess``), at rest."""
-    q0 = ctrl.q_nc(0.0)
-    x = ctrl.coords.to_links(q0, jnp.asarray(guess, jnp.float64))
-    return np.asarray(x)
+def _on_path_start(ctrl: SwitchingController, guess):
+    """A start on the desired motion at t = 0, moving with it: X0 = psi(q_nc(0)) (Newton from
+    ``guess``), X0' = Pi q_nc'(0); the motors at the static deflection theta0 = X0 + K^-1
+    G(X0) with theta0' = X0'. Returns (q0, v0) of the flexible model."""
+    from ..control import time_derivatives
+
+    q_nc, q_nc1 = time_derivatives(ctrl.q_nc, jnp.asarray(0.0), 1)
+    coords = ctrl.coords
+    x0 = coords.to_links(q_nc, jnp.asarray(guess, jnp.float64))
+    xd0 = coords.pi(x0) @ q_nc1
+    model = ctrl.system.model
+    th0 = x0 + jnp.linalg.solve(model.stiffness, model.rigid.gravity_force(x0))
+    return (np.asarray(jnp.concatenate([x0, th0])), np.asarray(jnp.concatenate([xd0, xd0])))
 
 
-def _finish(name, p, system, ctrl, x0) -> Scenario:
+def _finish(name, p, system, ctrl, start) -> Scenario:
     rounds = check_int("rounds", p["rounds"])
-    ctrl.check_path(x0, p["period"])
-    n = x0.shape[0]
-    q0 = jnp.asarray(np.concatenate([x0, x0]))
-    return Scenario(name, spec(name).description, p, system, q0, jnp.zeros(2 * n),
+    q0, v0 = start
+    n = q0.shape[0] // 2
+    ctrl.check_path(q0[:n], p["period"])
+    return Scenario(name, spec(name).description, p, system, jnp.asarray(q0), jnp.asarray(v0),
                     MoreauJean(h=p["h"], theta=p["theta"]), rounds * p["period"], ctrl,
                     extras={"rounds": rounds, "period": p["period"]})
 
@@ -93,8 +101,8 @@ def flexible_joint_stop(p: dict) -> Scenario:
     path = Harmonic([p["offset"]], [p["amplitude"]], [0.0], p["period"])
     task = Task(path, _reach_and_leave(p), period=p["period"], names=["stop"])
     ctrl = SwitchingController(system, task, _gains(p), [0], coordinate_names=["stop - X"])
-    x0 = _on_path_start(ctrl, [float(p["stop"]) - 0.3])
-    return _finish("flexible-joint-stop", p, system, ctrl, x0)
+    start = _on_path_start(ctrl, [float(p["stop"]) - 0.3])
+    return _finish("flexible-joint-stop", p, system, ctrl, start)
 
 
 # ----- a planar 3-link arm on the floor ------------------------------------------------------
@@ -111,24 +119,41 @@ def three_link_floor(p: dict) -> Scenario:
     task = Task(q_nc, _reach_and_leave(p), period=p["period"])
     ctrl = SwitchingController(system, task, _gains(p), [0],
                                coordinate_names=["y", "x", "link 3 angle"])
-    x0 = _on_path_start(ctrl, [1.0, -1.6, p["link3_angle"] + 0.6])
-    return _finish("three-link-floor", p, system, ctrl, x0)
+    start = _on_path_start(ctrl, [1.0, -1.6, p["link3_angle"] + 0.6])
+    return _finish("three-link-floor", p, system, ctrl, start)
 
 
 # ----- the report's arm around a circular obstacle -------------------------------------------
 def _obstacle_gap(x, p):
-    return jnp.linalg.norm(p["arm"].end_effector(x) - p["centre"]) - p["radius"]
+    d = p["arm"].end_effector(x) - p["centre"]
+    return jnp.sqrt(d @ d) - p["radius"]  # (jnp.linalg.norm has a custom rule jet skips)
 
 
-class ObstacleAngle(eqx.Module):
-    """The angle of the tip around the obstacle's centre (the complementary coordinate)."""
+class ObstacleOffset(eqx.Module):
+    """The complementary coordinate: the tip's horizontal offset from the obstacle's
+    centre (independent of the distance's radial gradient away from the obstacle's
+    sides)."""
 
     arm: PlanarArm
     centre: jax.Array
 
     def __call__(self, x):
-        d = self.arm.end_effector(x) - self.centre
-        return jnp.reshape(jnp.arctan2(d[1], d[0]), (1,))
+        return jnp.reshape(self.arm.end_effector(x)[0] - self.centre[0], (1,))
+
+
+class ObstaclePath(eqx.Module):
+    """q_nc(t) = (d(t), (r + d(t)) cos a(t)): the distance d = mean + amplitude cos(w t) to
+    the surface and the angle a = pi/2 + sweep sin(w t) around the centre, in the task
+    coordinates (distance, horizontal offset)."""
+
+    distance: Harmonic
+    angle: Harmonic
+    radius: jax.Array
+
+    def __call__(self, t):
+        d = self.distance(t)[0]
+        a = self.angle(t)[0]
+        return jnp.stack([d, (self.radius + d) * jnp.cos(a)])
 
 
 @register("arm-obstacle")
@@ -142,16 +167,18 @@ def arm_obstacle(p: dict) -> Scenario:
                                                      "radius": jnp.asarray(float(p["radius"]))},
                                   name="obstacle")
     system = ContactSystem(model, [obstacle], restitution=p["e"])
-    # q = (distance to the surface, angle): above the obstacle, down onto it (q_1 < 0 in
-    # the middle of the period) while the angle sweeps, then away.
-    path = Harmonic([p["distance_mean"], np.pi / 2], [p["distance_amplitude"], 0.0],
-                    [0.0, p["angle_amplitude"]], p["period"])
+    # q = (distance to the surface, horizontal offset): above the obstacle, down onto it
+    # (q_1 < 0 in the middle of the period) while sweeping around it, then away.
+    path = ObstaclePath(Harmonic([p["distance_mean"]], [p["distance_amplitude"]], [0.0],
+                                 p["period"]),
+                        Harmonic([np.pi / 2], [0.0], [p["angle_amplitude"]], p["period"]),
+                        jnp.asarray(float(p["radius"])))
     task = Task(path, _reach_and_leave(p), period=p["period"], names=["obstacle"])
     ctrl = SwitchingController(system, task, _gains(p), [0],
-                               complement=ObstacleAngle(arm, centre),
-                               coordinate_names=["distance", "angle"])
-    x0 = _on_path_start(ctrl, [1.2, -1.8])
-    return _finish("arm-obstacle", p, system, ctrl, x0)
+                               complement=ObstacleOffset(arm, centre),
+                               coordinate_names=["distance", "x - x_c"])
+    start = _on_path_start(ctrl, [1.2, -1.8])
+    return _finish("arm-obstacle", p, system, ctrl, start)
 
 
 for _builder in (flexible_joint_stop, three_link_floor, arm_obstacle):
