@@ -225,16 +225,15 @@ def _obstacle():
     arm = fc.model.paper_arm()
 
     def gap(x, p):
-        tip = arm.end_effector(x)
-        return jnp.linalg.norm(tip - p["c"]) - p["r"]
+        d = arm.end_effector(x) - p["c"]
+        return jnp.sqrt(d @ d) - p["r"]
 
     obstacle = fc.model.FunctionConstraint(gap, 1, {"c": jnp.array([0.6, 0.0]), "r": 0.15})
 
-    def angle(x):
-        d = arm.end_effector(x) - jnp.array([0.6, 0.0])
-        return jnp.reshape(jnp.arctan2(d[1], d[0]), (1,))
+    def offset(x):
+        return jnp.reshape(arm.end_effector(x)[0] - 0.6, (1,))
 
-    return arm, TaskCoordinates(arm, [obstacle], complement=angle)
+    return arm, TaskCoordinates(arm, [obstacle], complement=offset)
 
 
 @pytest.mark.parametrize("make", [_three_link, _obstacle])

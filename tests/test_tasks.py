@@ -49,22 +49,29 @@ def test_phases_in_order_every_cycle(run):
 
 def test_free_motion_lyapunov_rate_is_theorem_2b(run):
     """In free motion dV/dt is the expression of Theorem 2 (b)'s proof: the law in task
-    coordinates (with the motor acceleration it solves for) makes the error dynamics exact."""
-    sc, traj = run
+    coordinates (with the motor acceleration it solves for) makes the error dynamics exact.
+
+    Started 0.02 rad off the desired motion so that V stays well above the O(h) floor
+    the zero-order hold leaves (V ~ 1e-8 on these runs; the relative error of the rate
+    there scales with h: 1.17 at h = 1e-3, 0.29 at h = 2.5e-4 on three-link-floor)."""
+    sc, _ = run
+    q0 = np.asarray(sc.q0) + 0.02
+    traj = fc.simulate(sc, q0=q0, progress=False)
     rec = traj.records
     g = sc.controller.gains
     rate = np.asarray(lyapunov_rate_theorem_2b(
         rec["q_tilde"], rec["q_tilde_dot"], rec["theta_tilde"], rec["theta_tilde_dot"],
         np.asarray(sc.system.model.stiffness), float(g.gamma1), float(g.gamma2)))
     dv = np.gradient(rec["V"], traj.t)
+    p0, a, b = _runs_of(rec["phase"])[0]
+    assert p0 == 0
     inner = np.zeros(len(traj.t), bool)
-    for p, a, b in _runs_of(rec["phase"]):
-        if p == 0:
-            inner[a + 100:b - 2] = True  # away from the switches (V jumps there)
+    inner[a + 20:b - 2] = True
+    inner &= rec["V"] > 1e-5
     rel = np.abs(dv[inner] - rate[inner]) / np.abs(rate[inner])
-    assert inner.sum() > 1000
-    assert np.median(rel) < 2e-3
-    assert np.quantile(rel, 0.95) < 2e-2
+    assert inner.sum() > 300
+    assert np.median(rel) < 1e-3
+    assert np.quantile(rel, 0.9) < 5e-3
     assert np.all(rate[inner] < 0)
 
 
