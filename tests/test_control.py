@@ -294,7 +294,9 @@ def test_paper_phases_in_order_every_round(two_rounds):
     for r in range(2):
         sel = (t >= 10 * r + (0.6 if r else 0.0)) & (t < 10 * r + 10.6)  # after the take-off
         seq = [int(p) for i, p in enumerate(phase[sel]) if i == 0 or p != phase[sel][i - 1]]
-        assert seq[: len(expected)] == expected, seq
+        # the run ends at 20 s, where the second round's take-off would begin
+        want = expected if r == 0 else expected[:-1]
+        assert seq[: len(want)] == want, seq
     b = traj.records["B"]
     assert np.all(b[phase == 3] == [True, False])  # constrained on the floor
     assert np.all(b[phase == 5] == [True, True])   # corner, after its first impact

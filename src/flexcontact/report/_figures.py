@@ -10,7 +10,9 @@ import numpy as np  # noqa: E402
 
 from ..io import atomic_path  # noqa: E402
 
-PHASE_NAMES = ["free", "T1 pre", "T1 post", "floor", "T2 pre", "T2 post", "wall", "take-off"]
+#: Shading of the modes of a phase (flexcontact.control.MODE).
+MODE_NAMES = ["free", "transition, before impact", "transition, after impact", "constrained",
+              "release"]
 
 
 def save_figure(fig, path) -> None:
@@ -77,17 +79,18 @@ def figure_4(traj, period=10.0, motor=0):
     sel = t <= period
     u = np.asarray(traj.u)[sel, motor]
     ax.plot(t[sel], u, lw=0.8)
+    mode = np.asarray(traj.records["mode"])[sel]
     phase = np.asarray(traj.records["phase"])[sel]
     colors = plt.get_cmap("Pastel1")
     start = 0
     for k in range(1, len(phase) + 1):
         if k == len(phase) or phase[k] != phase[start]:
-            ax.axvspan(t[sel][start], t[sel][k - 1], color=colors(int(phase[start]) % 9),
+            ax.axvspan(t[sel][start], t[sel][k - 1], color=colors(int(mode[start]) % 9),
                        alpha=0.5, lw=0)
             start = k
     handles = [plt.Rectangle((0, 0), 1, 1, color=colors(i % 9), alpha=0.5)
-               for i in range(len(PHASE_NAMES))]
-    ax.legend(handles, PHASE_NAMES, fontsize=7, ncol=4, loc="upper right")
+               for i in range(len(MODE_NAMES))]
+    ax.legend(handles, MODE_NAMES, fontsize=7, ncol=3, loc="upper right")
     ax.set(xlabel="t (s)", ylabel=f"U_{motor + 1} (N m)",
            title=f"Motor torque on theta_{motor + 1}, first round")
     ax.grid(alpha=0.3)

@@ -222,13 +222,13 @@ def c_no_impact(runs):
 
 def c_stuck(runs):
     (r,) = need(runs, "tangential")
-    phase = int(np.asarray(r.traj.records["phase"])[-1])
+    mode = int(np.asarray(r.traj.records["mode"])[-1])
     from .. import control
 
-    name = control.PHASE_LABELS[control.PHASE(phase)]
+    name = control.MODE_LABELS[control.MODE(mode)]
     return {"final_phase": name}, "the task stays in the transition phase (before any impact)", \
-        phase == 1, "a consequence of the impact: the floor transition ended and the arm " \
-        "is constrained on the floor; " + _tangential_reason(r)
+        mode == control.MODE.PRE, "a consequence of the impact: the floor transition ended " \
+        "and the arm is constrained on the floor; " + _tangential_reason(r)
 
 
 def c_v_to_zero(runs):

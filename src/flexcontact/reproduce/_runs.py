@@ -91,10 +91,6 @@ class Run:
         return float(self.config["params"].get("period", 10.0))
 
     @property
-    def second(self):
-        return 1 if self.config["scenario"] == "paper-8.1" else None
-
-    @property
     def status(self) -> str:
         return self.config.get("status", "ok")
 
