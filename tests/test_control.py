@@ -300,7 +300,8 @@ def test_paper_phases_in_order_every_round(two_rounds):
     b = traj.records["B"]
     assert np.all(b[phase == 3] == [True, False])  # constrained on the floor
     assert np.all(b[phase == 5] == [True, True])   # corner, after its first impact
-    assert np.all(b[phase == 7] == [False, True])  # floor released, on the wall
+    assert np.all(b[phase == 6] == [False, True])  # floor released, on the wall
+    assert not np.any(b[phase == 7])               # take-off from the wall
     assert not np.any(b[mode == MODE.FREE])
     # Switching instants are recorded: t_f follows the first impact of each transition.
     sel = mode == MODE.CONSTRAINED
@@ -323,6 +324,12 @@ def test_paper_penetration_and_numbers(two_rounds):
     assert max(r2["max_abs_u"]) < max(r1["max_abs_u"])
     for tr in summary["transitions"]:
         assert tr["completed"] and tr["impacts"] >= 1
+    # The constrained phases press: floor (rounds 1, 2), wall (rounds 1, 2).
+    phases = summary["constrained_phases"]
+    assert [ph["constraints"] for ph in phases] == [[1], [2], [1], [2]]
+    for ph in phases:
+        assert ph["contact_fraction"] >= 0.99, ph
+        assert ph["force_rms_relative_error"] <= 0.05, ph
 
 
 @pytest.mark.parametrize(

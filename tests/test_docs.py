@@ -16,8 +16,10 @@ def _blocks(name):
 @pytest.mark.parametrize("name, n_blocks, expect", [
     ("your-own-system.md", 5, ["constrained on", "Proposition 2"]),
     ("stability.md", 1, []),
+    ("../README.md", 3, []),
 ])
-def test_tutorial_code_runs(name, n_blocks, expect, capsys):
+def test_tutorial_code_runs(name, n_blocks, expect, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # examples may write files
     blocks = _blocks(name)
     assert len(blocks) >= n_blocks
     namespace = {"__name__": "tutorial"}

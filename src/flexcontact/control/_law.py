@@ -26,7 +26,7 @@ def stiffness_terms_16(q, x, theta, pi, stiffness):
 
 
 def tracking_errors(q, qdot, qd, qd1, qd2, gamma2):
-    """Section 4's signals: (q~, q~', s1, q_r', q_r'')."""
+    """Section 4 of RR-6739 (the signals of (19)-(21)): (q~, q~', s1, q_r', q_r'')."""
     e, e1 = q - qd, qdot - qd1
     return e, e1, e1 + gamma2 * e, qd1 - gamma2 * e, qd2 - gamma2 * e1
 
@@ -41,7 +41,7 @@ def rigid_law_20(mq, cq, gq, p1, qr1, qr2, s, gamma1):
 
 
 def force_terms_20(lambda_d, lambda_meas, kf, n):
-    """The contact part of U_c in (20): -P_d + Kf (P_q - P_d), P = D^T lambda."""
+    """Equation (20) of RR-6739, the contact part of U_c: -P_d + Kf (P_q - P_d), P = D^T lambda."""
     m = lambda_d.shape[0]
     d_t = jnp.eye(n, m)
     return -d_t @ lambda_d + kf * (d_t @ (lambda_meas - lambda_d))
@@ -100,7 +100,7 @@ def lyapunov_21(mq, jmat, stiffness, s1, s2, q_tilde, theta_tilde, gamma1, gamma
 
 def lyapunov_rate_theorem_2b(q_tilde, q_tilde1, theta_tilde, theta_tilde1, stiffness, gamma1,
                              gamma2):
-    """dV/dt of the proof of Theorem 2 (b) of RR-6739 (free motion and constrained phases):
+    """Theorem 2 (b) of RR-6739, the dV/dt of its proof (free motion, constrained phases):
     -gamma1 |q~'|^2 - gamma1 gamma2^2 |q~|^2 - gamma1 |theta~'|^2 - gamma1 gamma2^2 |theta~|^2
     - gamma2 (q~ - theta~)' K (q~ - theta~). Works on stacked samples (last axis)."""
     d = q_tilde - theta_tilde

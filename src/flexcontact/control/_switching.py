@@ -308,13 +308,14 @@ class SwitchingController(Controller):
 
         return mode, force_mask, lam_meas, nu_level
 
-    def _rigid_law(self, mode, force_mask, lam_meas, nu_level, spring: bool):
+    def _rigid_law(self, phase, mode, force_mask, lam_meas, nu_level, spring: bool):
         """U_r of (20) (and lambda_d of (30)) as a function of the state and the desired
         signals: (X, X', theta, q_d, q_d', q_d'', q_d*, q_d*', t) -> [U_r, lambda_d]."""
         g = self.gains
         coords = self.coords
         kmat = self.system.model.stiffness if spring else jnp.zeros((self.n, self.n))
         post = mode == MODE.POST
+        new_set = self._tab("new", phase)
 
         def fn(x, xdot, theta, qd0, qd1, qd2, qs0, qs1, tt):
             q, qdot, mq, cq, gq, pi = coords.transformed(x, xdot)
@@ -328,13 +329,20 @@ class SwitchingController(Controller):
             # (27), the algebraic loop through theta~ broken with theta~ = 0 (docs/theory.md);
             # a unilateral contact can only push. force_law = "30": (30) with the full F.
             if self.force_law == "27":
-                lam_d = desired_force_27(mq, cq, s1, jnp.zeros(self.n), kmat, nu_level(tt), g.kf,
-                                         force_mask, g.gamma1)
+                # (27)'s (s1)_n-p are the free coordinates': a coordinate being reached in a
+                # corner transition is mid-impact, not free (its s1 jumps at every impact).
+                s1_free = jnp.where(new_set, 0.0, s1)
+                lam_d = desired_force_27(mq, cq, s1_free, jnp.zeros(self.n), kmat,
+                                         nu_level(tt), g.kf, force_mask, g.gamma1)
             else:
                 f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g.gamma1)
                 lam_d = desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask)
             lam_d = jnp.maximum(lam_d, 0.0)
-            u_r = u_nc + force_terms_20(lam_d, lam_meas, g.kf, self.n)
+            # No force feedback while impacts go on ((20)): after a first impact the
+            # constraints already active keep -P_d only (the measured P / h of an impact
+            # step is an impulse spike).
+            lam_fb = jnp.where(post, lam_d, lam_meas)
+            u_r = u_nc + force_terms_20(lam_d, lam_fb, g.kf, self.n)
             return jnp.concatenate([u_r, lam_d])
 
         return fn
@@ -355,7 +363,7 @@ class SwitchingController(Controller):
 
         if not self.flexible:
             xh, xhd = (th, thdot) if self.rigid_feedback == "motors" else (x, xdot)
-            fn = self._rigid_law(mode, force_mask, lam_meas, nu_level, spring=False)
+            fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=False)
             out = fn(xh, xhd, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
             ur, lam_d = out[:n], out[n:]
             qq, qqd, mq, _, _, _ = self.coords.transformed(xh, xhd)
@@ -367,23 +375,33 @@ class SwitchingController(Controller):
                        q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
             return u, v_val, rec
 
-        fn = self._rigid_law(mode, force_mask, lam_meas, nu_level, spring=True)
+        fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
         # Link acceleration and jerk from the state (the measured impulse / h is an impact
         # spike at an impact step, not a force).
         touching = contact.active | (contact.gap <= 0.0)
 
-        def link_acc(xx, xxd, tth):
-            # X'' from the state, with the touching constraints' force from the
-            # acceleration-level LCP, differentiated along the motion together with that
-            # force (on a constraint that stays closed the jerk is then tangent to it).
+        def contact_force(xx, xxd, tth):
             w, fdot = constraint_terms(self.system, xx, xxd)
-            mass = rigid.mass_matrix(xx)
             force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
-            lam = state_contact_force(mass, w, fdot, force, touching)
-            return small_solve(mass, force + w @ lam)
+            return state_contact_force(rigid.mass_matrix(xx), w, fdot, force, touching)
 
-        acc = link_acc(x, xdot, th)
-        _, jerk = jax.jvp(link_acc, (x, xdot, th), (xdot, acc, thdot))
+        lam_now = contact_force(x, xdot, th)
+
+        def link_acc(xx, xxd, tth, lam):
+            w, _ = constraint_terms(self.system, xx, xxd)
+            return small_solve(rigid.mass_matrix(xx),
+                               kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam)
+
+        # X'' from the state, the touching constraints' force from the acceleration-level
+        # LCP. The jerk: on a persistent contact (constrained phases) with that force
+        # differentiated along the motion too (the jerk is then tangent to the closed
+        # constraint); while impacts go on, with the force held (its rate is meaningless
+        # for a contact that is still approaching).
+        acc = link_acc(x, xdot, th, lam_now)
+        _, lam_rate = jax.jvp(contact_force, (x, xdot, th), (xdot, acc, thdot))
+        persistent = (mode == MODE.CONSTRAINED) | (mode == MODE.RELEASE)
+        _, jerk = jax.jvp(link_acc, (x, xdot, th, lam_now),
+                          (xdot, acc, thdot, jnp.where(persistent, lam_rate, 0.0)))
         primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
         d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
         # theta'' is not known yet (it depends on U): its coefficient is set to zero and
@@ -508,39 +526,41 @@ class SwitchingController(Controller):
                    jnp.where(from_free, t_, cs.cycle_start),
                    jnp.where(from_free, c_end, cs.cycle_end)))
 
+        # Leaving a phase: after a transition (t_f) the components off the new set join
+        # the path (a quintic in the error q_d - q_nc to zero over blend_time); after a
+        # release the released components follow the path (their polynomial ended on it).
+        released_now = self._tab("released", ph) & (mode == MODE.RELEASE)
+        rel = self._tab("released", nxt)
+        err = quintic_coeffs(g.blend_time, qd0 - qnc, qd1 - qnc1, qd2 - qnc2, jnp.zeros(n),
+                             jnp.zeros(n), jnp.zeros(n))
+        seg = cs.q_d.replace(~active_n & ~rel & (mode == MODE.POST), t_, g.blend_time, err,
+                             constant_coeffs(jnp.ones(n)))
+        seg = _on_path(seg, released_now, t_)
+        t_f = jnp.where(mode == MODE.POST, t_, cs.t_f)
+
         # POST: q_d set on the surfaces at the first impact; its other components are those
         # of q_d* ("(q_d)_n-p = (q_d*)_n-p during the transition phases", Section 4.3).
         post = eqx.tree_at(lambda s: (s.t_impact, s.q_d), base,
                            (t_, cs.q_star.replace(active_n, t_, 1.0, 0.0, 0.0)))
 
-        # CONSTRAINED: on the set, q_d = 0; after a transition the other components join
-        # the path (a quintic in the error q_d - q_nc to zero over blend_time); after a
-        # release, the released components follow the path (their polynomial ended on it).
-        err = quintic_coeffs(g.blend_time, qd0 - qnc, qd1 - qnc1, qd2 - qnc2, jnp.zeros(n),
-                             jnp.zeros(n), jnp.zeros(n))
-        released_now = self._tab("released", ph) & (mode == MODE.RELEASE)
-        blend = cs.q_d.replace(~active_n & (mode == MODE.POST), t_, g.blend_time, err,
-                               constant_coeffs(jnp.ones(n)))
-        blend = _on_path(blend, released_now, t_)
-        blend = blend.replace(active_n, t_, 1.0, 0.0, 0.0)
+        # CONSTRAINED: on the set, q_d = 0.
+        on_set = seg.replace(active_n, t_, 1.0, 0.0, 0.0)
         constrained = eqx.tree_at(lambda s: (s.t_f, s.q_d, s.q_star), base,
-                                  (jnp.where(mode == MODE.POST, t_, cs.t_f), blend, blend))
+                                  (t_f, on_set, on_set))
 
         # RELEASE: (34) on the released components, from (0, 0, a) at t_d to the path's
-        # (value, rate, acceleration) at t_d + epsilon.
-        rel = self._tab("released", nxt)
+        # (value, rate, acceleration) at t_d + epsilon; the rest of the set stays at 0.
         dur = self._tab("release_duration", nxt)
         eps = jnp.maximum(jnp.where(dur > 0, dur, cs.cycle_end - t_), 1e-3)
         p1, v1, a1 = time_derivatives(self.q_nc, t_ + eps, 2)
         zero = jnp.zeros(n)
         rise = quintic_coeffs(eps, zero, zero, jnp.full(n, g.detach_acceleration), p1, v1, a1)
-        leave = cs.q_d.replace(rel, t_, eps, rise, zeros6)
-        release = eqx.tree_at(lambda s: (s.t_d, s.t_end, s.q_d, s.q_star), base,
-                              (t_, t_ + eps, leave, leave))
+        leave = on_set.replace(rel, t_, eps, rise, zeros6)
+        release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.q_d, s.q_star), base,
+                              (t_f, t_, t_ + eps, leave, leave))
 
         # FREE: after a take-off the released components follow the path.
-        free_seg = _on_path(cs.q_d, released_now, t_)
-        free = eqx.tree_at(lambda s: (s.q_d, s.q_star), base, (free_seg, free_seg))
+        free = eqx.tree_at(lambda s: (s.q_d, s.q_star), base, (seg, seg))
 
         def pick(cond, a, b):
             return jax.tree_util.tree_map(lambda u, w: jnp.where(cond, u, w), a, b)

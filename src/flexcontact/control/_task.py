@@ -280,4 +280,33 @@ class Task(eqx.Module):
             phases[-1] = dataclasses.replace(last, exit=EXIT.NEVER, next=len(phases) - 1)
         else:
             phases[-1] = dataclasses.replace(last, next=0)
+        return _drop_empty_phases(phases)
+
+
+def _drop_empty_phases(phases: list[Phase]) -> list[Phase]:
+    """Remove the constrained phases that have zero length by construction: one left "now"
+    (no dwell), and one after a release that lasts to the cycle end whose own exit is the
+    cycle end. The phase before goes straight to the one after."""
+    def empty(k):
+        ph = phases[k]
+        if ph.mode != MODE.CONSTRAINED or k == 0:
+            return False
+        if ph.exit == EXIT.NOW and ph.exit_arg == 0.0:
+            return True
+        prev = phases[k - 1]
+        return (ph.exit == EXIT.CYCLE_END and prev.mode == MODE.RELEASE
+                and prev.release_duration < 0 and prev.next == k)
+
+    drop = [k for k in range(len(phases)) if empty(k)]
+    if not drop:
         return phases
+    target = {k: phases[k].next for k in drop}
+
+    def resolve(k):
+        while k in target:
+            k = target[k]
+        return k
+
+    keep = [k for k in range(len(phases)) if k not in target]
+    index = {k: i for i, k in enumerate(keep)}
+    return [dataclasses.replace(phases[k], next=index[resolve(phases[k].next)]) for k in keep]
