@@ -103,6 +103,7 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     constrained phases (contact and force tracking) and the Proposition 2 verdicts
     (``arm``: the rigid model, for end-effector errors when it has an end-effector;
     ``period``: the task's cycle; None: the whole run is one round)."""
+    from .._checks import ConfigError
     from ._basic import IMPACT_SPEED
     from ._phases import constrained_phases
     from ._stability import weak_stability
@@ -112,7 +113,10 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     summary["transitions"] = transitions(traj, period)
     summary["rounds"] = rounds(traj, tip, period or float(traj.t[-1]) + 1e-9)
     summary["constrained_phases"] = constrained_phases(traj, period)
-    summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
+    try:
+        summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
+    except ConfigError as exc:  # a failed run: V is not finite after the failure
+        summary["weak_stability"] = {"error": str(exc)}
     summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if tr["from_free"]]
     summary.pop("impacts")
     return summary
@@ -136,7 +140,9 @@ def summary_lines(summary: dict) -> list[str]:
             f"{', '.join(f'{v:.3g}' for v in ph['force_mean'])} N (desired "
             f"{', '.join(f'{v:.3g}' for v in ph['force_desired_mean'])})")
     ws = summary.get("weak_stability")
-    if ws:
+    if ws and "error" in ws:
+        lines.append(f"Proposition 2: not checked ({ws['error']})")
+    elif ws:
         def mark(x):
             return "holds" if x.get("holds") else "fails"
         lines.append(

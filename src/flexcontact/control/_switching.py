@@ -551,13 +551,16 @@ class SwitchingController(Controller):
         # RELEASE: (34) on the released components, from (0, 0, a) at t_d to the path's
         # (value, rate, acceleration) at t_d + epsilon; the rest of the set stays at 0.
         dur = self._tab("release_duration", nxt)
-        eps = jnp.maximum(jnp.where(dur > 0, dur, cs.cycle_end - t_), 1e-3)
+        # A cycle whose end has already passed (a transition that took longer than the
+        # period) ends at the next multiple of the period.
+        cycle_end = jnp.where(cs.cycle_end > t_ + 1e-9, cs.cycle_end, c_end)
+        eps = jnp.maximum(jnp.where(dur > 0, dur, cycle_end - t_), 1e-3)
         p1, v1, a1 = time_derivatives(self.q_nc, t_ + eps, 2)
         zero = jnp.zeros(n)
         rise = quintic_coeffs(eps, zero, zero, jnp.full(n, g.detach_acceleration), p1, v1, a1)
         leave = on_set.replace(rel, t_, eps, rise, zeros6)
-        release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.q_d, s.q_star), base,
-                              (t_f, t_, t_ + eps, leave, leave))
+        release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.cycle_end, s.q_d, s.q_star),
+                              base, (t_f, t_, t_ + eps, cycle_end, leave, leave))
 
         # FREE: after a take-off the released components follow the path.
         free = eqx.tree_at(lambda s: (s.q_d, s.q_star), base, (seg, seg))
@@ -582,7 +585,8 @@ class SwitchingController(Controller):
         record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),
                       B_target=self._system_mask(target_set),
                       V=v_val, q_d=q_d, q_star=q_star, t_impact=cs.t_impact, t_f=cs.t_f,
-                      t_d=cs.t_d, transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
+                      t_d=cs.t_d, t_end=cs.t_end, cycle_end=cs.cycle_end,
+                      transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
                       **rec, **self._points(q, q_d, q_star))
         return u, cs, record
 
