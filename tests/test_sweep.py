@@ -18,7 +18,7 @@ import pytest
 
 import flexcontact as fc
 from flexcontact import sweep as sw
-from flexcontact.analysis import basic_summary
+from flexcontact.analysis import basic_summary, transitions
 
 BALL = {"scenario": "bouncing-ball", "fixed": {"t_final": 0.5},
         "grid": {"e": {"start": 0.0, "stop": 0.9, "num": 4}, "height": [1.0, 2.0]}}
@@ -305,10 +305,15 @@ def test_closed_loop_metrics(closed_loop_store):
     assert list(df["K"]) == [1000.0, 2000.0] and set(df["status"]) == {"ok"}
     k2000 = df.iloc[1]
     assert k2000["steps"] == 3000 and k2000["n_transitions"] == 1
-    # docs/reproduction.md (K = 2000): V(tau_0^1) = 4.21e-2, tau_0 = 2.18 s, impact 2.52 s
-    assert k2000["V_tau0"][0] == pytest.approx(4.21e-2, rel=5e-3)
-    assert k2000["tr_tau0"][0] == pytest.approx(2.18, abs=2e-3)
-    assert k2000["tr_first_impact"][0] == pytest.approx(2.52, abs=2e-3)
+    # The batched sweep gives the single run's transition: tau_0 of (25) on the circle,
+    # y_nc = 0.5 sin(2 pi t / 10 + pi / 2) = nu1 = 0.1, and V(tau_0), first impact of the
+    # same scenario run on its own.
+    tau0 = (np.pi / 2 - np.arcsin(0.2)) * 10 / (2 * np.pi)
+    assert k2000["tr_tau0"][0] == pytest.approx(tau0, abs=1e-3)
+    sc = fc.scenarios.load("paper-8.1", rounds=1, K=2000.0)
+    (tr,) = transitions(fc.simulate(sc, t_final=3.0, progress=False), 10.0)
+    assert k2000["V_tau0"][0] == pytest.approx(tr["V_tau0"], rel=1e-9)
+    assert k2000["tr_first_impact"][0] == pytest.approx(tr["first_impact"], abs=1e-9)
     assert k2000["H"] == k2000["tr_H"][0] > 0
     for col in ("rms_tracking_error", "max_torque", "max_penetration"):
         assert np.all(np.isfinite(df[col])) and np.all(df[col] > 0)

@@ -285,8 +285,9 @@ class SwitchingController(Controller):
         return list(self.labels)
 
     # ----- the law ---------------------------------------------------------------------
-    def _law_parts(self, t, cs, contact):
-        """The pieces of U_r that do not depend on the state: masks and force level."""
+    def _law_parts(self, t, cs, lam_state):
+        """The pieces of U_r that do not vary along the motion: masks, the force fed back
+        (P_q of (20)) and the desired force level."""
         g = self.gains
         mode = self._tab("mode", cs.phase)
         active = self._tab("active", cs.phase)[: self.m]
@@ -298,7 +299,7 @@ class SwitchingController(Controller):
         force_mask = active & ~self._tab("new", cs.phase)[: self.m]
         ramp = self._tab("ramp", cs.phase)[: self.m]
         span = cs.cycle_end - cs.phase_start
-        lam_meas = jnp.where(force_mask, self._task_values(contact.force), 0.0)
+        lam_meas = jnp.where(force_mask, self._task_values(lam_state), 0.0)
 
         def nu_level(tt):
             # A ramp over a phase of (nearly) zero length is already at zero.
@@ -339,8 +340,7 @@ class SwitchingController(Controller):
                 lam_d = desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask)
             lam_d = jnp.maximum(lam_d, 0.0)
             # No force feedback while impacts go on ((20)): after a first impact the
-            # constraints already active keep -P_d only (the measured P / h of an impact
-            # step is an impulse spike).
+            # constraints already active keep -P_d only.
             lam_fb = jnp.where(post, lam_d, lam_meas)
             u_r = u_nc + force_terms_20(lam_d, lam_fb, g.kf, self.n)
             return jnp.concatenate([u_r, lam_d])
@@ -355,7 +355,18 @@ class SwitchingController(Controller):
         n = self.n
         x, xdot, th, thdot = q[:n], v[:n], q[n:], v[n:]
         kmat, jmat = model.stiffness, model.motor_inertia
-        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, contact)
+        # The contact force of the touching constraints from the state (the acceleration-
+        # level LCP): P_q of (20) and the force in the link acceleration. The measured
+        # percussion over a step, P / h, is an impulse spike at an impact step.
+        touching = contact.active | (contact.gap <= 0.0)
+
+        def contact_force(xx, xxd, tth):
+            w, fdot = constraint_terms(self.system, xx, xxd)
+            force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
+            return state_contact_force(rigid.mass_matrix(xx), w, fdot, force, touching)
+
+        lam_now = contact_force(x, xdot, th)
+        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
         order = 4 if self.flexible else 2
         ref = time_derivatives(lambda tt: self.desired(tt, cs)[0], t, order)
         star = time_derivatives(lambda tt: self.desired(tt, cs)[1], t, order - 1)
@@ -376,17 +387,6 @@ class SwitchingController(Controller):
             return u, v_val, rec
 
         fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
-        # Link acceleration and jerk from the state (the measured impulse / h is an impact
-        # spike at an impact step, not a force).
-        touching = contact.active | (contact.gap <= 0.0)
-
-        def contact_force(xx, xxd, tth):
-            w, fdot = constraint_terms(self.system, xx, xxd)
-            force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
-            return state_contact_force(rigid.mass_matrix(xx), w, fdot, force, touching)
-
-        lam_now = contact_force(x, xdot, th)
-
         def link_acc(xx, xxd, tth, lam):
             w, _ = constraint_terms(self.system, xx, xxd)
             return small_solve(rigid.mass_matrix(xx),

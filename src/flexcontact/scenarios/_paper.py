@@ -15,7 +15,8 @@ from ._base import Scenario, register, spec
 def paper_gains(p: dict) -> Gains:
     return Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
                  contact_force=p["contact_force"], cubic_time=p["cubic_time"],
-                 smooth_start=p["smooth_start"], persist_steps=p["persist_steps"])
+                 smooth_start=p["smooth_start"], persist_steps=p["persist_steps"],
+                 blend_time=p["blend_time"])
 
 
 def build_paper_two_constraint(name: str, p: dict) -> Scenario:
@@ -31,7 +32,7 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
         restitution=p["e"])
     gains = paper_gains(p)
     circle = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
-    events = [Reach([0]), Reach([1], earliest=float(gains.blend_time)),
+    events = [Reach([0]), Reach([1], earliest=0.5),
               Leave([0], when="now", duration="cycle_end"),
               Leave([1], when="cycle_end", duration=p["takeoff_time"])]
     ctrl = _controller(system, circle, events, p, gains)
