@@ -35,7 +35,7 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
     events = [Reach([0]), Reach([1], earliest=0.5),
               Leave([0], when="now", duration="cycle_end"),
               Leave([1], when="cycle_end", duration=p["takeoff_time"])]
-    ctrl = _controller(system, circle, events, p, gains)
+    ctrl = _controller(system, circle, events, p, gains, ["y", f"{p['wall_x']:g} - x"])
     x0 = np.asarray(p["X0"], dtype=float)
     ctrl.check_path(x0, p["period"])
     q0 = jnp.asarray(np.concatenate([x0, x0]))
@@ -44,7 +44,7 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
                     extras={"rounds": rounds, "period": p["period"]})
 
 
-def _controller(system, circle, events, p, gains) -> SwitchingController:
+def _controller(system, circle, events, p, gains, names) -> SwitchingController:
     """The report's controller for a task on the arm's tip with the given events."""
     from ..control import TaskCoordinates
 
@@ -52,7 +52,7 @@ def _controller(system, circle, events, p, gains) -> SwitchingController:
     coords = TaskCoordinates(system.model.rigid, system.constraints)
     task = Task(coords.tip_path(circle), events, period=p["period"])
     return SwitchingController(system, task, gains, indices, flexible=not p["rigid"],
-                               rigid_feedback=p["rigid_feedback"])
+                               rigid_feedback=p["rigid_feedback"], coordinate_names=names)
 
 
 @register("paper-8.1")

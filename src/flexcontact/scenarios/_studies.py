@@ -22,7 +22,7 @@ def build_single_constraint(name: str, p: dict) -> Scenario:
     system = ContactSystem(model, [floor(arm, name="floor y >= 0")], restitution=p["e"])
     # x = cx + r cos(2 pi t / P), y = r sin(2 pi t / P) (scenarios.md): phase 0.
     path = Circle(centre=tuple(p["centre"]), radius=p["radius"], period=p["period"], phase=0.0)
-    ctrl = _controller(system, path, [Reach([0])], p, paper_gains(p))
+    ctrl = _controller(system, path, [Reach([0])], p, paper_gains(p), ["y", "x"])
     x0 = np.asarray(p["X0"], dtype=float)
     ctrl.check_path(x0, p["period"])
     q0 = jnp.asarray(np.concatenate([x0, x0]))
