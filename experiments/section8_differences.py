@@ -213,7 +213,7 @@ def table3() -> dict:
     ]]
     for e, label, params in variants:
         sc, traj, tip, info = _run("paper-8.1", e=e, rounds=1, **params)
-        trs = transitions(traj, 0, 1, 10.0)
+        trs = transitions(traj, 10.0)
         ev = impact_events(traj)
         row = {"e": e, "variant": label, "params": params, **info}
         for k, tr in enumerate(trs[:2], start=1):
@@ -252,7 +252,7 @@ def table2() -> dict:
     for nu in (10.0, 5.4):
         for k in (200.0, 1000.0, 2000.0):
             sc, traj, tip, info = _run("paper-8.1", rounds=2, K=k, nu=nu)
-            trs = transitions(traj, 0, 1, 10.0)
+            trs = transitions(traj, 10.0)
             tr = trs[2] if len(trs) >= 3 else None
             ev = impact_events(traj)
             first = next((x for x in ev if tr and x["t"] >= tr["tau0"]), None)
@@ -287,7 +287,7 @@ def table1() -> dict:
                 ("smooth start", {"smooth_start": True})]
     for label, params in variants:
         sc, traj, tip, info = _run("paper-8.1", rounds=4, **params)
-        trs = [tr for tr in transitions(traj, 0, 1, 10.0) if tr["constraints"] == [1]]
+        trs = [tr for tr in transitions(traj, 10.0) if tr["constraints"] == [1]]
         v0 = float(np.asarray(traj.records["V"])[0])
         rows.append({"variant": label, "params": params, **info, "V_0": v0,
                      "V_tau0": [tr["V_tau0"] for tr in trs]})
