@@ -260,18 +260,12 @@ class SwitchingController(Controller):
     def _task_values(self, values):
         return jnp.stack([values[i] for i in self.sys_index])
 
-    def _system_mask(self, task_mask):
-        out = jnp.zeros((self.system.n_constraints,), bool)
-        for k, i in enumerate(self.sys_index):
-            out = out.at[i].set(task_mask[k])
-        return out
-
-    def _system_values(self, task_values):
-        """A per-task-constraint vector as a vector over the system's constraints (0 off)."""
-        out = jnp.zeros((self.system.n_constraints,))
-        for k, i in enumerate(self.sys_index):
-            out = out.at[i].set(task_values[k])
-        return out
+    def _to_system(self, task_values):
+        """A per-task-constraint vector (values or a mask) as a vector over the system's
+        constraints, zero (False) off the task."""
+        task_values = jnp.asarray(task_values)
+        out = jnp.zeros((self.system.n_constraints,), task_values.dtype)
+        return out.at[jnp.asarray(self.sys_index)].set(task_values)
 
     def q_nc(self, t):
         return jnp.asarray(self.task.q_nc(t), jnp.float64)
@@ -435,7 +429,7 @@ class SwitchingController(Controller):
     def task_set(self, phase):
         """B_k of the phase as a mask over the system's constraints (the set under force
         control: empty in free motion, the previous set before a first impact)."""
-        return self._system_mask(self._tab("active", phase)[: self.m])
+        return self._to_system(self._tab("active", phase)[: self.m])
 
     def lyapunov_value(self, t, q, v, cs, contact):
         """V of (21) at the current instant and phase."""
@@ -579,11 +573,11 @@ class SwitchingController(Controller):
         cs = self._switch(t, cs, contact)
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
-        rec["lambda_d"] = self._system_values(rec["lambda_d"])
+        rec["lambda_d"] = self._to_system(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
         target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]
         record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),
-                      B_target=self._system_mask(target_set),
+                      B_target=self._to_system(target_set),
                       V=v_val, q_d=q_d, q_star=q_star, t_impact=cs.t_impact, t_f=cs.t_f,
                       t_d=cs.t_d, t_end=cs.t_end, cycle_end=cs.cycle_end,
                       transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
