@@ -372,7 +372,8 @@ def _switch_instant(sc):
 @pytest.mark.parametrize("smooth", [False, True])
 def test_transition_start_of_22(smooth):
     """(22) starts at rest from q_d(tau_0) (frozen tangential part); smooth_start keeps
-    q_d, q_d', q_d'' continuous and still ends on the target at rest at tau_1."""
+    q_d, q_d', q_d'', q_d''' continuous and still ends on the target at rest at tau_1, with
+    zero acceleration and jerk there (C^3: theta_d' holds the third derivative of q_d)."""
     from flexcontact.control._reference import time_derivatives
     from flexcontact.integrate import ContactInfo
 
@@ -383,8 +384,8 @@ def test_transition_start_of_22(smooth):
     ci = ContactInfo(jnp.zeros(1), jnp.zeros(1), jnp.zeros(1, bool), jnp.ones(1))
     cs1 = ctrl._switch(t, cs0, ci)
     assert int(cs1.phase) == 1 and dict(ctrl.tables)["mode"][1] == MODE.PRE
-    before = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs0)[0], t, 2)]
-    after = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t, 2)]
+    before = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs0)[0], t, 3)]
+    after = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t, 3)]
     np.testing.assert_allclose(after[0], before[0], atol=1e-9)  # position is continuous
     # The circle's own velocity there: 2 pi r / P in magnitude.
     speed = 2 * np.pi * sc.params["radius"] / sc.params["period"]
@@ -392,12 +393,19 @@ def test_transition_start_of_22(smooth):
     if smooth:
         np.testing.assert_allclose(after[1], before[1], atol=1e-9)
         np.testing.assert_allclose(after[2], before[2], atol=1e-8)
+        np.testing.assert_allclose(after[3], before[3], atol=1e-7)
+        assert np.linalg.norm(before[3]) > 1e-3  # the circle's jerk is not zero there
     else:
         np.testing.assert_allclose(after[1], 0.0, atol=1e-12)  # at rest
     t1 = t + sc.params["cubic_time"]
-    end = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t1, 1)]
+    end = [np.asarray(d) for d in time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t1, 3)]
     assert end[0][0] == pytest.approx(0.0, abs=1e-12)  # nu = 0: the target is the floor
     np.testing.assert_allclose(end[1], 0.0, atol=1e-12)
+    if smooth:  # approached from inside the segment, the end is at rest to third order
+        inside = [np.asarray(d) for d in
+                  time_derivatives(lambda s: ctrl.desired(s, cs1)[0], t1 - 1e-9, 3)]
+        np.testing.assert_allclose(inside[2], 0.0, atol=1e-6)
+        np.testing.assert_allclose(inside[3], 0.0, atol=1e-4)
 
 
 def test_rigid_feedback_motors_reads_the_motor_angles():
@@ -430,3 +438,19 @@ def test_small_solve_matches_lapack():
         b = rng.normal(size=(n, 2))
         np.testing.assert_allclose(np.asarray(small_solve(jnp.asarray(a), jnp.asarray(b))),
                                    np.linalg.solve(a, b), rtol=1e-12, atol=1e-12)
+
+
+def test_hermite_coefficients_match_their_end_derivatives():
+    """The degree-7 segment polynomial has the requested (p, v, a, j) at both ends
+    (against derivatives by numpy's polynomial class, not by the code's own evaluation)."""
+    from flexcontact.control._reference import hermite_coeffs
+
+    rng = np.random.default_rng(3)
+    dt = 0.37
+    start, end = rng.normal(size=4), rng.normal(size=4)
+    c = np.asarray(hermite_coeffs(dt, tuple(start), tuple(end)))
+    poly = np.polynomial.Polynomial(c)
+    for k in range(4):
+        d = poly.deriv(k) if k else poly
+        assert d(0.0) / dt**k == pytest.approx(start[k], rel=1e-12, abs=1e-12)
+        assert d(1.0) / dt**k == pytest.approx(end[k], rel=1e-10, abs=1e-10)

@@ -26,7 +26,7 @@ from ._reference import (
     Harmonic,
     TipPath,
     impacting_cubic,
-    quintic,
+    hermite,
     smoothstep5,
     time_derivatives,
 )
@@ -64,7 +64,7 @@ __all__ = [
     "lyapunov_21",
     "lyapunov_rate_theorem_2b",
     "motor_law_19",
-    "quintic",
+    "hermite",
     "rigid_law_20",
     "smoothstep5",
     "stiffness_terms_16",

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.experimental import jet
 
 from .._checks import check_positive
@@ -68,41 +71,64 @@ def curve_derivatives(fn, primals, first, second):
 # ----- segments: q_i(t) = P_i(s) + W_i(s) q_nc,i(t), s = clip((t - t0) / T, 0, 1) --------------
 # Every desired signal of the switching scheme (free path, cubic (22), frozen components,
 # blends into the projected path, detachment and take-off polynomials) has this form, with
-# quintic polynomials P, W in s. A phase change only rewrites the coefficients, so the
-# function that AD differentiates (up to the 4th time derivative) has no branches.
+# polynomials P, W of degree 7 in s (``N_COEFFS`` coefficients). A phase change only
+# rewrites the coefficients, so the function that AD differentiates (up to the 4th time
+# derivative) has no branches. Degree 7 is what a segment needs to join its neighbours with
+# position, velocity, acceleration and jerk continuous (C^3): theta_d' of (19) contains the
+# third derivative of q_d, so a jump in the jerk of q_d is a jump of theta_d' and of V.
 
-SMOOTHSTEP = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
+N_COEFFS = 8
+SMOOTHSTEP = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0, 0.0, 0.0)
+
+
+def _hermite_tail():
+    """The matrix giving c_4..c_7 of a degree-7 polynomial from its end derivatives."""
+    a = np.array([[math.factorial(j) / math.factorial(j - k) for j in range(4, 8)]
+                  for k in range(4)])
+    return np.linalg.inv(a)
+
+
+_HERMITE_INV = _hermite_tail()
+_FALLING = np.array([[math.factorial(j) / math.factorial(j - k) if j >= k else 0.0
+                      for j in range(4)] for k in range(4)])
 
 
 def poly_eval(coeffs, s):
-    """Evaluate polynomials with coefficients ``coeffs[..., 0:6]`` (ascending powers) at s."""
-    out = coeffs[..., 5]
-    for k in range(4, -1, -1):
+    """Evaluate polynomials with coefficients ``coeffs[..., :]`` (ascending powers) at s."""
+    out = coeffs[..., -1]
+    for k in range(coeffs.shape[-1] - 2, -1, -1):
         out = out * s + coeffs[..., k]
     return out
 
 
 def constant_coeffs(p):
     p = jnp.asarray(p)
-    return jnp.concatenate([p[..., None], jnp.zeros(p.shape + (5,))], axis=-1)
+    return jnp.concatenate([p[..., None], jnp.zeros(p.shape + (N_COEFFS - 1,))], axis=-1)
 
 
 def cubic22_coeffs(start, target):
     """Coefficients of (22)-(23) in s = t': a0 + a2 s^2 + a3 s^3."""
     amp = start - target
     z = jnp.zeros_like(start)
-    return jnp.stack([start, z, -3.0 * amp, 2.0 * amp, z, z], axis=-1)
+    return jnp.stack([start, z, -3.0 * amp, 2.0 * amp, z, z, z, z], axis=-1)
 
 
-def quintic_coeffs(dt, p0, v0, a0, p1, v1, a1):
-    """Coefficients in s = (t - t0)/dt of the quintic matching (p, v, a) at both ends."""
-    v0s, a0s, v1s, a1s = v0 * dt, a0 * dt**2, v1 * dt, a1 * dt**2
-    c0, c1, c2 = p0, v0s, a0s / 2
-    d = p1 - (c0 + c1 + c2)
-    e = v1s - (c1 + 2 * c2)
-    f = a1s - 2 * c2
-    return jnp.stack([c0, c1, c2, 10 * d - 4 * e + f / 2, -15 * d + 7 * e - f,
-                      6 * d - 3 * e + f / 2], axis=-1)
+def hermite_coeffs(dt, start, end):
+    """Coefficients in s = (t - t0)/dt of the degree-7 polynomial whose value and first
+    three time derivatives are ``start`` = (p, v, a, j) at t0 and ``end`` at t0 + dt.
+
+    Shorter tuples are padded with zeros (a quintic's (p, v, a) ends with zero jerk).
+    """
+    start = tuple(start) + (0.0,) * (4 - len(start))
+    end = tuple(end) + (0.0,) * (4 - len(end))
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in start + end))
+    scale = [dt**k for k in range(4)]
+    d0 = [jnp.broadcast_to(start[k] * scale[k], shape) for k in range(4)]
+    d1 = [jnp.broadcast_to(end[k] * scale[k], shape) for k in range(4)]
+    head = [d0[k] / math.factorial(k) for k in range(4)]
+    rhs = [d1[k] - sum(_FALLING[k, j] * head[j] for j in range(4)) for k in range(4)]
+    tail = [sum(_HERMITE_INV[i, k] * rhs[k] for k in range(4)) for i in range(4)]
+    return jnp.stack(head + tail, axis=-1)
 
 
 def segment_value(t, t0, duration, p_coeffs, w_coeffs, path_value):
@@ -125,11 +151,10 @@ def smoothstep5(s):
     return poly_eval(jnp.asarray(SMOOTHSTEP), unit_clip(s))
 
 
-def quintic(t, t0, t1, p0, v0, a0, p1, v1, a1):
-    """The quintic matching position, velocity and acceleration at t0 and t1."""
-    dt = t1 - t0
-    return poly_eval(quintic_coeffs(dt, *jnp.broadcast_arrays(p0, v0, a0, p1, v1, a1)),
-                     unit_clip((t - t0) / dt))
+def hermite(t, t0, t1, start, end):
+    """The degree-7 polynomial from ``start`` = (p, v, a, j) at t0 to ``end`` at t1 (each
+    tuple may be shorter: missing derivatives are zero), constant outside [t0, t1]."""
+    return poly_eval(hermite_coeffs(t1 - t0, start, end), unit_clip((t - t0) / (t1 - t0)))
 
 
 # ----- desired motions in task coordinates --------------------------------------------------

@@ -37,7 +37,8 @@ from ._reference import (
     constant_coeffs,
     cubic22_coeffs,
     curve_derivatives,
-    quintic_coeffs,
+    N_COEFFS,
+    hermite_coeffs,
     segment_value,
     time_derivatives,
     unit_clip,
@@ -57,8 +58,10 @@ class Gains(eqx.Module):
     steps with positive contact force that end a transition (t_f);
     smooth_start: False (the report's (22)): the transition's signal starts at rest
     from q_d(tau0), the other components frozen (24), so q_d' and q_d'' jump at tau0;
-    True: a quintic from (q_d, q_d', q_d'')(tau0) to (target, 0, 0) at tau1 on the new
-    constraints and to rest at q_d + q_d' (tau1 - tau0) / 2 on the others (q_d stays C^2).
+    True: a degree-7 polynomial from (q_d, q_d', q_d'', q_d''')(tau0) to the target at
+    rest (zero velocity, acceleration and jerk) at tau1 on the new constraints, and to rest
+    at q_d + q_d' (tau1 - tau0) / 2 on the others: q_d stays C^3, so theta_d' (which holds
+    q_d''') and V do not jump at tau0 or tau1 (the authors' start).
     """
 
     gamma1: jax.Array
@@ -100,15 +103,15 @@ class Segment(eqx.Module):
     """q_i(t) = P_i(s_i) + W_i(s_i) q_nc,i(t), s_i = clip((t - t0_i) / duration_i, 0, 1).
 
     Every desired signal of the scheme (the free path, the cubic (22), frozen components,
-    blends into the path, the (34) polynomials) has this form with quintic P, W; a phase
+    blends into the path, the (34) polynomials) has this form with degree-7 P, W; a phase
     change rewrites the coefficients of some components, so the function that AD
     differentiates in time has no branch.
     """
 
     t0: jax.Array        # (n,)
     duration: jax.Array  # (n,)
-    p: jax.Array         # (n, 6)
-    w: jax.Array         # (n, 6)
+    p: jax.Array         # (n, N_COEFFS)
+    w: jax.Array         # (n, N_COEFFS)
 
     def __call__(self, t, path_value):
         return segment_value(t, self.t0, self.duration, self.p, self.w, path_value)
@@ -118,14 +121,15 @@ class Segment(eqx.Module):
         n = mask.shape[0]
         t0 = jnp.broadcast_to(t0, (n,))
         duration = jnp.broadcast_to(duration, (n,))
-        p = jnp.broadcast_to(p, (n, 6))
-        w = jnp.broadcast_to(w, (n, 6))
+        p = jnp.broadcast_to(p, (n, N_COEFFS))
+        w = jnp.broadcast_to(w, (n, N_COEFFS))
         return Segment(jnp.where(mask, t0, self.t0), jnp.where(mask, duration, self.duration),
                        jnp.where(mask[:, None], p, self.p), jnp.where(mask[:, None], w, self.w))
 
 
 def _follow_path(n):
-    return Segment(jnp.zeros(n), jnp.ones(n), jnp.zeros((n, 6)), constant_coeffs(jnp.ones(n)))
+    return Segment(jnp.zeros(n), jnp.ones(n), jnp.zeros((n, N_COEFFS)),
+                   constant_coeffs(jnp.ones(n)))
 
 
 def _on_path(seg: Segment, mask, t):
@@ -484,15 +488,15 @@ class SwitchingController(Controller):
         g = self.gains
         n = self.n
         t_ = jnp.asarray(t, jnp.float64)
-        qnc, qnc1, qnc2 = time_derivatives(self.q_nc, t_, 2)
-        qd0, qd1, qd2 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 2)
+        qnc, qnc1, qnc2, qnc3 = time_derivatives(self.q_nc, t_, 3)
+        qd0, qd1, qd2, qd3 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 3)
         fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
         ph = cs.phase
         mode = self._tab("mode", ph)
         nxt = self._tab("next", ph)
         nmode = self._tab("mode", nxt)
         active_n = self._tab("active", nxt)
-        zeros6 = jnp.zeros((n, 6))
+        zeros_p = jnp.zeros((n, N_COEFFS))
         everything = jnp.ones(n, bool)
         base = eqx.tree_at(lambda s: (s.phase, s.phase_start, s.persist), cs,
                            (nxt.astype(jnp.int32), t_, jnp.asarray(0, jnp.int32)))
@@ -503,11 +507,11 @@ class SwitchingController(Controller):
         depth = jnp.minimum(g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0)), g.max_depth)
         if g.smooth_start:
             end = jnp.where(new, -depth, qd0 + 0.5 * g.cubic_time * qd1)
-            star_p = quintic_coeffs(g.cubic_time, qd0, qd1, qd2, end, jnp.zeros(n), jnp.zeros(n))
+            star_p = hermite_coeffs(g.cubic_time, (qd0, qd1, qd2, qd3), (end,))
         else:
             star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, jnp.full(n, -depth)),
                                constant_coeffs(qd0))
-        star = cs.q_star.replace(everything, t_, g.cubic_time, star_p, zeros6)
+        star = cs.q_star.replace(everything, t_, g.cubic_time, star_p, zeros_p)
         from_free = mode == MODE.FREE
         if self.task.periodic:
             c_end = (jnp.floor(t_ / self.period) + 1.0) * self.period
@@ -521,12 +525,13 @@ class SwitchingController(Controller):
                    jnp.where(from_free, c_end, cs.cycle_end)))
 
         # Leaving a phase: after a transition (t_f) the components off the new set join
-        # the path (a quintic in the error q_d - q_nc to zero over blend_time); after a
+        # the path (a degree-7 polynomial in the error q_d - q_nc, with its first three
+        # derivatives, to zero over blend_time); after a
         # release the released components follow the path (their polynomial ended on it).
         released_now = self._tab("released", ph) & (mode == MODE.RELEASE)
         rel = self._tab("released", nxt)
-        err = quintic_coeffs(g.blend_time, qd0 - qnc, qd1 - qnc1, qd2 - qnc2, jnp.zeros(n),
-                             jnp.zeros(n), jnp.zeros(n))
+        err = hermite_coeffs(g.blend_time, (qd0 - qnc, qd1 - qnc1, qd2 - qnc2, qd3 - qnc3),
+                             (jnp.zeros(n),))
         seg = cs.q_d.replace(~active_n & ~rel & (mode == MODE.POST), t_, g.blend_time, err,
                              constant_coeffs(jnp.ones(n)))
         seg = _on_path(seg, released_now, t_)
@@ -542,17 +547,19 @@ class SwitchingController(Controller):
         constrained = eqx.tree_at(lambda s: (s.t_f, s.q_d, s.q_star), base,
                                   (t_f, on_set, on_set))
 
-        # RELEASE: (34) on the released components, from (0, 0, a) at t_d to the path's
-        # (value, rate, acceleration) at t_d + epsilon; the rest of the set stays at 0.
+        # RELEASE: (34) on the released components, from (0, 0, a, 0) at t_d to the path's
+        # (value, rate, acceleration, jerk) at t_d + epsilon (a superset of (34)'s
+        # conditions); the rest of the set stays at 0.
         dur = self._tab("release_duration", nxt)
         # A cycle whose end has already passed (a transition that took longer than the
         # period) ends at the next multiple of the period.
         cycle_end = jnp.where(cs.cycle_end > t_ + 1e-9, cs.cycle_end, c_end)
         eps = jnp.maximum(jnp.where(dur > 0, dur, cycle_end - t_), 1e-3)
-        p1, v1, a1 = time_derivatives(self.q_nc, t_ + eps, 2)
+        p1, v1, a1, j1 = time_derivatives(self.q_nc, t_ + eps, 3)
         zero = jnp.zeros(n)
-        rise = quintic_coeffs(eps, zero, zero, jnp.full(n, g.detach_acceleration), p1, v1, a1)
-        leave = on_set.replace(rel, t_, eps, rise, zeros6)
+        rise = hermite_coeffs(eps, (zero, zero, jnp.full(n, g.detach_acceleration)),
+                              (p1, v1, a1, j1))
+        leave = on_set.replace(rel, t_, eps, rise, zeros_p)
         release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.cycle_end, s.q_d, s.q_star),
                               base, (t_f, t_, t_ + eps, cycle_end, leave, leave))
 

@@ -68,7 +68,7 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
        gamma2=4.0, persist_steps=3),
     # smooth_start: with (22) started at rest, q_d's velocity jumps at tau_0 and the tip
     # reaches the floor (docs/reproduction.md, "8.3"); the report's run did not.
-    _r("tangential", "single constraint, nu = 0 (tangential approach), C^2 start of (22)",
+    _r("tangential", "single constraint, nu = 0 (tangential approach), C^3 start of (22)",
        scenario="paper-8.3", t_full=30.0, t_quick=10.0, smooth_start=True),
     # The rigid controller reads the motor angles (rigid_feedback = "motors"): fed with the
     # link angles it diverges at every stiffness tried (docs/reproduction.md, "8.4").
