@@ -8,6 +8,10 @@ import flexcontact as fc
 from flexcontact.analysis import closed_loop_summary, impact_events
 from flexcontact.control import (
     MODE,
+    Circle,
+    Leave,
+    Reach,
+    Task,
     TaskCoordinates,
     closed_loop_force_26,
     constraint_terms,
@@ -454,3 +458,42 @@ def test_hermite_coefficients_match_their_end_derivatives():
         d = poly.deriv(k) if k else poly
         assert d(0.0) / dt**k == pytest.approx(start[k], rel=1e-12, abs=1e-12)
         assert d(1.0) / dt**k == pytest.approx(end[k], rel=1e-10, abs=1e-10)
+
+
+def test_singular_task_coordinates_are_a_recorded_status():
+    """A run that reaches a configuration where dQ/dX is singular (the stretched arm:
+    link 2 aligned with link 1, where the tip cannot move along the arm) records
+    CONTROLLER_FAILED at that step, with the condition bound in the message."""
+    from flexcontact.integrate import STEP_STATUS
+
+    sc = fc.scenarios.load("paper-8.1", rounds=1)
+    x0 = np.array([1.2, 0.0])
+    assert abs(np.linalg.det(np.asarray(sc.controller.coords.jacobian(x0)))) < 1e-12
+    tr = fc.simulate(sc, q0=np.concatenate([x0, x0]), v0=np.zeros(4), n_steps=3)
+    k, code = tr.first_failure()
+    assert k == 1 and code == STEP_STATUS.CONTROLLER_FAILED  # the step from t = 0
+    msg = tr.failure_message()
+    assert "CONTROLLER_FAILED" in msg and "dQ/dX has condition bound" in msg
+    # On the scenario's own start the bound is moderate and every step is OK.
+    ok = fc.simulate(sc, n_steps=3)
+    assert ok.first_failure() is None
+    assert np.all(np.asarray(ok.records["task_condition"]) < 1e3)
+
+
+def test_reach_now_skips_the_constrained_phase_and_takes_its_own_duration():
+    """Reach(when="now", duration=T): the corner transition starts at the floor's t_f
+    (no constrained floor phase in between) and its signal lasts T, not cubic_time."""
+    q_nc = Circle()
+    task = Task(q_nc, [Reach([0]), Reach([1], when="now", duration=2.0),
+                       Leave([0], when="now", duration="cycle_end"),
+                       Leave([1], when="cycle_end", duration=0.5)], period=10.0)
+    prog = task.program(2, 2, ["floor", "wall"])
+    modes = [ph.mode for ph in prog]
+    assert modes == [MODE.FREE, MODE.PRE, MODE.POST, MODE.PRE, MODE.POST, MODE.RELEASE,
+                     MODE.RELEASE]
+    assert prog[2].next == 3 and prog[2].exit == 7  # POST floor -> PRE corner at t_f
+    assert prog[3].transition_time == 2.0 and prog[1].transition_time == -1.0
+    with pytest.raises(fc.ConfigError, match=r"events\[1\].duration = -1"):
+        Task(q_nc, [Reach([0]), Reach([1], duration=-1)]).program(2, 2)
+    with pytest.raises(fc.ConfigError, match=r"events\[0\].when = 'later'"):
+        Task(q_nc, [Reach([0], when="later")]).program(2, 2)

@@ -25,8 +25,8 @@ from ._reference import (
     ConstantPath,
     Harmonic,
     TipPath,
-    impacting_cubic,
     hermite,
+    impacting_cubic,
     smoothstep5,
     time_derivatives,
 )

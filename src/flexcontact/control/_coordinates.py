@@ -35,6 +35,9 @@ from .._checks import ConfigError
 from ..lcp._principal import small_solve
 from ..model import Constraint, HalfPlane, PlanarArm, RigidModel
 
+#: Condition bound of dQ/dX beyond which a step of the controller counts as failed.
+SINGULAR_CONDITION = 1e8
+
 
 def _tip_half_planes(rigid, constraints) -> bool:
     return isinstance(rigid, PlanarArm) and all(
@@ -159,6 +162,14 @@ class TaskCoordinates(eqx.Module):
     def pi(self, x):
         """Pi = dX/dq = (dQ/dX)^-1 at q = Q(X)."""
         return small_solve(self.jacobian(x), jnp.eye(self.n))
+
+    def condition(self, x):
+        """||dQ/dX||_F ||Pi||_F: an upper bound of the condition number of dQ/dX (inf or
+        NaN where it is singular). The controller reports a step whose bound exceeds
+        ``SINGULAR_CONDITION`` as ``STEP_STATUS.CONTROLLER_FAILED``."""
+        jac = self.jacobian(x)
+        pi = small_solve(jac, jnp.eye(self.n))
+        return jnp.sqrt(jnp.sum(jac**2)) * jnp.sqrt(jnp.sum(pi**2))
 
     def velocity(self, x, xdot):
         """q' = (dQ/dX) X'."""

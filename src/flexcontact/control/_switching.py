@@ -18,9 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
-from ..integrate import Controller
+from ..integrate import STEP_STATUS, Controller
 from ..lcp._principal import small_solve
-from ._coordinates import TaskCoordinates
+from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
 from ._forces import constraint_terms, state_contact_force
 from ._law import (
     closed_loop_force_26,
@@ -34,16 +34,19 @@ from ._law import (
     tracking_errors,
 )
 from ._reference import (
+    N_COEFFS,
     constant_coeffs,
     cubic22_coeffs,
     curve_derivatives,
-    N_COEFFS,
     hermite_coeffs,
     segment_value,
     time_derivatives,
     unit_clip,
 )
 from ._task import MODE, Task
+
+#: Laws for the depth of the target of (22) (``Gains.depth_law``).
+DEPTH_LAWS = ("cbrt_V", "sqrt_V1")
 
 
 class Gains(eqx.Module):
@@ -61,7 +64,10 @@ class Gains(eqx.Module):
     True: a degree-7 polynomial from (q_d, q_d', q_d'', q_d''')(tau0) to the target at
     rest (zero velocity, acceleration and jerk) at tau1 on the new constraints, and to rest
     at q_d + q_d' (tau1 - tau0) / 2 on the others: q_d stays C^3, so theta_d' (which holds
-    q_d''') and V do not jump at tau0 or tau1 (the authors' start).
+    q_d''') and V do not jump at tau0 or tau1 (the authors' start);
+    depth_law: "cbrt_V" (the report's (22): the target is -nu V^(1/3)(tau0)) or
+    "sqrt_V1" (the authors' implementation: -nu sqrt(V1(tau0)), V1 = s1^T M_q s1 / 2 the
+    rigid velocity part of V); either capped by max_depth.
     """
 
     gamma1: jax.Array
@@ -76,10 +82,11 @@ class Gains(eqx.Module):
     max_depth: jax.Array
     persist_steps: int = eqx.field(static=True)
     smooth_start: bool = eqx.field(static=True)
+    depth_law: str = eqx.field(static=True)
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
-                 persist_steps=3, smooth_start=False):
+                 persist_steps=3, smooth_start=False, depth_law="cbrt_V"):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
                           ("blend_time", blend_time),
@@ -97,6 +104,10 @@ class Gains(eqx.Module):
         if not isinstance(smooth_start, (bool, np.bool_)):
             raise ConfigError(f"smooth_start = {smooth_start!r}: expected true or false")
         self.smooth_start = bool(smooth_start)
+        if depth_law not in DEPTH_LAWS:
+            raise ConfigError(f"depth_law = {depth_law!r}: expected one of "
+                              f"{', '.join(map(repr, DEPTH_LAWS))}")
+        self.depth_law = depth_law
 
 
 class Segment(eqx.Module):
@@ -154,6 +165,7 @@ class SupervisorState(eqx.Module):
     t_end: jax.Array        # end of the current (34) polynomial
     persist: jax.Array
     v_prev: jax.Array       # V at the previous step (V(tau0) is taken from it)
+    v1_prev: jax.Array      # its rigid velocity part s1^T M_q s1 / 2 (depth_law sqrt_V1)
     q_d: Segment            # the signal entering V
     q_star: Segment         # the signal entering the control input
 
@@ -242,6 +254,7 @@ class SwitchingController(Controller):
             "next": tuple(ph.next for ph in program),
             "release_duration": tuple(ph.release_duration for ph in program),
             "ramp": tuple(ph.ramp for ph in program),
+            "transition_time": tuple(ph.transition_time for ph in program),
         }.items())
 
     # ----- helpers ---------------------------------------------------------------------
@@ -381,6 +394,7 @@ class SwitchingController(Controller):
             v_val = 0.5 * s1 @ mq @ s1 + g.gamma1 * g.gamma2 * e @ e
             nan = jnp.full(n, jnp.nan)
             rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
+                       V1=0.5 * s1 @ mq @ s1,
                        q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
             return u, v_val, rec
 
@@ -426,7 +440,8 @@ class SwitchingController(Controller):
         th_d2 = qd2 + kinv(ur2_rest + b_th @ th_acc)
         u = motor_law_19(jmat, kmat, qd0, th_d, th_d2, tt1, s2, z, g.gamma1, g.gamma2)
         v_val = lyapunov_21(mq, jmat, kmat, s1, s2, e, tt_, g.gamma1, g.gamma2)
-        rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d, q=qq,
+        rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d,
+                   V1=0.5 * s1 @ mq @ s1, q=qq,
                    q_tilde=e, q_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
         return u, v_val, rec
 
@@ -450,7 +465,8 @@ class SwitchingController(Controller):
         return SupervisorState(
             phase=i0, phase_start=z, transitions=i0, cycle_start=z, cycle_end=end, tau0=z,
             tau1=z, v_tau0=jnp.zeros(()), target=jnp.zeros(()), t_impact=z, t_f=z, t_d=z,
-            t_end=z, persist=i0, v_prev=jnp.zeros(()), q_d=follow, q_star=follow)
+            t_end=z, persist=i0, v_prev=jnp.zeros(()), v1_prev=jnp.zeros(()), q_d=follow,
+            q_star=follow)
 
     def _exit_fires(self, t, cs, contact, qnc, qnc1):
         """Whether the current phase ends at t, and the updated persistence counter."""
@@ -504,14 +520,20 @@ class SwitchingController(Controller):
         # PRE: (22)-(24) on the new constraints, the other components frozen; a transition
         # from free motion opens a new cycle.
         new = self._tab("new", nxt)
-        depth = jnp.minimum(g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0)), g.max_depth)
+        tab_time = self._tab("transition_time", nxt)
+        ttime = jnp.where(tab_time > 0, tab_time, g.cubic_time)
+        if g.depth_law == "sqrt_V1":
+            depth = g.nu * jnp.sqrt(jnp.maximum(cs.v1_prev, 0.0))
+        else:
+            depth = g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0))
+        depth = jnp.minimum(depth, g.max_depth)
         if g.smooth_start:
-            end = jnp.where(new, -depth, qd0 + 0.5 * g.cubic_time * qd1)
-            star_p = hermite_coeffs(g.cubic_time, (qd0, qd1, qd2, qd3), (end,))
+            end = jnp.where(new, -depth, qd0 + 0.5 * ttime * qd1)
+            star_p = hermite_coeffs(ttime, (qd0, qd1, qd2, qd3), (end,))
         else:
             star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, jnp.full(n, -depth)),
                                constant_coeffs(qd0))
-        star = cs.q_star.replace(everything, t_, g.cubic_time, star_p, zeros_p)
+        star = cs.q_star.replace(everything, t_, ttime, star_p, zeros_p)
         from_free = mode == MODE.FREE
         if self.task.periodic:
             c_end = (jnp.floor(t_ / self.period) + 1.0) * self.period
@@ -520,7 +542,7 @@ class SwitchingController(Controller):
         pre = eqx.tree_at(
             lambda s: (s.transitions, s.tau0, s.tau1, s.v_tau0, s.target, s.q_d, s.q_star,
                        s.cycle_start, s.cycle_end),
-            base, (cs.transitions + 1, t_, t_ + g.cubic_time, cs.v_prev, -depth, star, star,
+            base, (cs.transitions + 1, t_, t_ + ttime, cs.v_prev, -depth, star, star,
                    jnp.where(from_free, t_, cs.cycle_start),
                    jnp.where(from_free, c_end, cs.cycle_end)))
 
@@ -579,7 +601,16 @@ class SwitchingController(Controller):
     def __call__(self, t, q, v, cs, contact):
         cs = self._switch(t, cs, contact)
         u, v_val, rec = self._terms(t, q, v, cs, contact)
-        cs = eqx.tree_at(lambda s: s.v_prev, cs, v_val)
+        cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev), cs, (v_val, rec["V1"]))
+        # Where the law cannot be evaluated (dQ/dX singular at the links the law reads,
+        # or a non-finite torque), the step is recorded as failed, with the bound.
+        motors = not self.flexible and self.rigid_feedback == "motors"
+        x_read = q[self.n:] if motors else q[: self.n]
+        cond = self.coords.condition(x_read)
+        failed = ~(cond <= SINGULAR_CONDITION) | ~jnp.all(jnp.isfinite(u))
+        rec["task_condition"] = cond
+        rec["controller_status"] = jnp.where(failed, STEP_STATUS.CONTROLLER_FAILED,
+                                             STEP_STATUS.OK).astype(jnp.int32)
         rec["lambda_d"] = self._to_system(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
         target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]

@@ -65,13 +65,20 @@ class EXIT(enum.IntEnum):
 class Reach:
     """Add the task constraints ``constraints`` (0-based indices into the task's constraints).
 
-    when: "approach" (the report's (25), default) or a time within the cycle (s).
+    when: "approach" (the report's (25), default), "now" (as soon as the phase before has
+        reached its end of transition t_f, after ``earliest`` s: the constrained phase
+        before is skipped) or a time within the cycle (s).
+    duration: tau_1 - tau_0 of this transition's signal (22) (s); None: the gains'
+        ``cubic_time``. With ``when="now"`` and a long duration, the new surface is
+        aimed at from the phase before (the authors' corner: the desired x driven beyond
+        the wall over P/5 from the floor's t_f on).
     earliest: the rule is not checked before this many seconds in the current phase.
     """
 
     constraints: Sequence[int]
     when: str | float = "approach"
     earliest: float = 0.0
+    duration: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", _index_tuple(self.constraints))
@@ -117,6 +124,7 @@ class Phase:
     release_duration: float       # for RELEASE: epsilon (s), or -1 for "until the cycle end"
     ramp: tuple[bool, ...]        # force decreasing to zero at the cycle end
     label: str
+    transition_time: float = -1.0  # for PRE: tau_1 - tau_0 (s), or -1 for the gains' value
 
 
 class Task(eqx.Module):
@@ -191,13 +199,18 @@ class Task(eqx.Module):
                                       f"constraint (0 <= index < {m})")
             when = ev.when
             if isinstance(when, str):
-                allowed = ("approach",) if isinstance(ev, Reach) else ("reentry", "now",
-                                                                        "cycle_end")
+                allowed = ("approach", "now") if isinstance(ev, Reach) else (
+                    "reentry", "now", "cycle_end")
                 if when not in allowed:
                     raise ConfigError(f"events[{k}].when = {when!r}: expected one of "
                                       f"{', '.join(allowed)} or a time in the cycle (s)")
             if (when == "cycle_end" or not isinstance(when, str)) and not self.periodic:
                 raise ConfigError(f"events[{k}].when = {when!r} needs the task's period")
+            if isinstance(ev, Reach) and ev.duration is not None:
+                d = ev.duration
+                if isinstance(d, (str, bool)) or not np.isfinite(float(d)) or float(d) <= 0:
+                    raise ConfigError(f"events[{k}].duration = {d!r}: expected a time > 0 (s) "
+                                      "or None (the gains' cubic_time)")
             if isinstance(ev, Leave):
                 d = ev.duration
                 if d == "cycle_end":
@@ -245,9 +258,11 @@ class Task(eqx.Module):
                 if not any(new):
                     raise ConfigError(f"events[{k}]: Reach of constraints already active")
                 base = len(phases)
+                tt = -1.0 if ev.duration is None else float(ev.duration)
                 phases.append(Phase(MODE.PRE, current, new, zeros, EXIT.FIRST_IMPACT, 0.0,
                                     new, base + 1, 0.0, zeros,
-                                    f"transition to {label(both)}, before its first impact"))
+                                    f"transition to {label(both)}, before its first impact",
+                                    transition_time=tt))
                 phases.append(Phase(MODE.POST, both, new, zeros, EXIT.PERSIST, 0.0, both,
                                     base + 2, 0.0, zeros,
                                     f"transition to {label(both)}, after its first impact"))

@@ -69,7 +69,10 @@ def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
         contact = ContactInfo(res.impulse, res.impulse / h, res.active,
                               scalarized_call(system.gap, res.q))
         new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
-        out = (u, rec, res.impulse, res.active, res.newton_iterations, res.status)
+        status = res.status
+        if isinstance(rec, dict) and "controller_status" in rec:
+            status = jnp.maximum(status, rec["controller_status"].astype(status.dtype))
+        out = (u, rec, res.impulse, res.active, res.newton_iterations, status)
         return new, out
 
     carry_end, outs = jax.lax.scan(one, carry, None, length=save_every)

@@ -56,6 +56,10 @@ class STEP_STATUS(enum.IntEnum):
     LCP_FAILED = 1
     NEWTON_NOT_CONVERGED = 2
     NONFINITE = 3
+    #: The controller could not evaluate its law at this step (reported by a controller
+    #: through its ``controller_status`` record: for the switching controller, task
+    #: coordinates whose Jacobian dQ/dX is singular, or a non-finite input).
+    CONTROLLER_FAILED = 4
 
 
 #: Cap on ``MoreauJean.newton_max_iter`` (the default is 20).

@@ -82,6 +82,11 @@ class Trajectory(eqx.Module):
                 ("gap velocities", self.normal_velocity))
                 if not np.all(np.isfinite(np.asarray(values)[k]))]
             what = f" (not finite: {', '.join(bad)})" if bad else ""
+        if code == STEP_STATUS.CONTROLLER_FAILED and "task_condition" in (self.records or {}):
+            # The step ending at t_k was controlled from t_(k-1).
+            cond = float(np.asarray(self.records["task_condition"])[max(k - 1, 0)])
+            what = (f" (the controller's task coordinates: dQ/dX has condition bound {cond:.3g};"
+                    " singular or nearly so, or a non-finite torque)")
         return (f"step {k * self.save_every} (t = {float(np.asarray(self.t)[k]):.6g} s): "
                 f"{STEP_STATUS(code).name}{what}")
 

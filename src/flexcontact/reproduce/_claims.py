@@ -108,14 +108,18 @@ def c_timeline(runs):
 
 
 def c_corner(runs):
-    (r,) = need(runs, "base")
-    tr = transition(r, 2)
-    m = {"first_wall_impact": tr["first_impact"], "corner_stabilised": tr["end"]}
+    """The authors' wall instant comes from their corner: the wall aimed at from the
+    floor's t_f on. Measured on the run with that choice; the report's (25) on the wall
+    coordinate (the base run) is given beside it."""
+    aim, base = need(runs, "corner-aim", "base")
+    tr = transition(aim, 2)
+    tb = transition(base, 2)
+    m = {"first_wall_impact": tr["first_impact"], "corner_stabilised": tr["end"],
+         "first_wall_impact_by_25": tb["first_impact"]}
     ok = abs(tr["first_impact"] - 4.15) <= 0.1
     return m, {"first_wall_impact": 4.15, "corner_stabilised": 4.16, "tolerance_s": 0.1}, ok, (
-        "the corner transition starts by (25) on the wall coordinate when the path comes within "
-        "nu1 = 0.1 m of the wall (4.68 s); the authors pushed the desired x beyond the wall "
-        "during the floor phase already, by an amount the report does not give")
+        "with the wall aimed at from the floor's t_f over P/5 (the authors' corner) the first "
+        "wall impact is more than 0.1 s from the authors' instant")
 
 
 def c_tracking_after_round1(runs):
@@ -451,7 +455,8 @@ CLAIMS: list[Claim] = [
           "tau_0 = 2.18 s and the first floor impact comes at 2.50 s (authors' run).",
           c_timeline, ("base",)),
     Claim("8.1-first-wall-impact", "8.1", "First round: first wall impact at 4.15 s, corner "
-          "stabilised at 4.16 s (authors' run).", c_corner, ("base",)),
+          "stabilised at 4.16 s (authors' run, whose wall is aimed at from the floor's t_f).",
+          c_corner, ("corner-aim", "base")),
     Claim("8.1-tracking", "8.1", "After the first round the circle is tracked (Figure 2).",
           c_tracking_after_round1, ("base",)),
     Claim("8.2-V-drop", "8.2", "V(tau_0^k) approaches 0: it falls by orders of magnitude after "

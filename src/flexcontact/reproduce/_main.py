@@ -25,7 +25,7 @@ class Study:
 
 
 STUDIES: dict[str, Study] = {s.id: s for s in [
-    Study("8.1", "Simulation results", ("base",), (1, 2, 3, 4), (),
+    Study("8.1", "Simulation results", ("base", "corner-aim"), (1, 2, 3, 4), (),
           "The flexible arm tracks the circle through floor, corner and wall over 6 rounds of "
           "10 s (K = 2000, gamma1 = 10, gamma2 = 1, nu = 10, nu1 = 0.1); V over a round and the "
           "control of theta_1 (Figures 1-4)."),

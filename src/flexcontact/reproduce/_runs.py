@@ -49,6 +49,10 @@ def _r(id_, label, scenario="paper-8.1", t_full=60.0, t_quick=20.0, **params):
 
 RUNS: dict[str, RunSpec] = {r.id: r for r in [
     _r("base", "this controller, K = 2000, e = 0", t_full=60.0, t_quick=20.0),
+    # The authors' corner (authors-implementation.md): the wall transition starts at the
+    # floor's t_f and aims beyond the wall over P/5, instead of (25) on the wall coordinate.
+    _r("corner-aim", "this controller, the wall aimed at from the floor's t_f over P/5",
+       t_full=10.0, t_quick=10.0, corner="aim", corner_time=2.0),
     RunSpec("perturbed", "this controller, K = 2000, perturbed in round 5", "paper-8.1", {},
             60.0, 35.0, perturb_round=5, perturb_round_quick=3),
     _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),

@@ -5,18 +5,21 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import check_int, check_positive
+from .._checks import ConfigError, check_int, check_positive
 from ..control import Circle, Gains, Leave, Reach, SwitchingController, Task
 from ..integrate import MoreauJean
 from ..model import ContactSystem, floor, paper_flexible_arm, wall
 from ._base import Scenario, register, spec
 
+#: Scenario parameters that are ``Gains`` fields of the same name (those a scenario's
+#: TOML leaves out keep the ``Gains`` default).
+GAIN_PARAMS = ("gamma1", "gamma2", "kf", "nu", "nu1", "contact_force", "cubic_time",
+               "blend_time", "smooth_start", "persist_steps", "depth_law")
+
 
 def paper_gains(p: dict) -> Gains:
-    return Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
-                 contact_force=p["contact_force"], cubic_time=p["cubic_time"],
-                 smooth_start=p["smooth_start"], persist_steps=p["persist_steps"],
-                 blend_time=p["blend_time"])
+    """The controller's ``Gains`` from a scenario's parameters."""
+    return Gains(**{k: p[k] for k in GAIN_PARAMS if k in p})
 
 
 def build_paper_two_constraint(name: str, p: dict) -> Scenario:
@@ -32,7 +35,12 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
         restitution=p["e"])
     gains = paper_gains(p)
     circle = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
-    events = [Reach([0]), Reach([1], earliest=0.5),
+    if p["corner"] not in ("approach", "aim"):
+        raise ConfigError(f"corner = {p['corner']!r}: expected 'approach' (the report's (25) "
+                          "on the wall) or 'aim' (the authors': from the floor's t_f on)")
+    corner = (Reach([1], earliest=0.5) if p["corner"] == "approach"
+              else Reach([1], when="now", duration=p["corner_time"]))
+    events = [Reach([0]), corner,
               Leave([0], when="now", duration="cycle_end"),
               Leave([1], when="cycle_end", duration=p["takeoff_time"])]
     ctrl = _controller(system, circle, events, p, gains, ["y", f"{p['wall_x']:g} - x"])

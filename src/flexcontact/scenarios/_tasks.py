@@ -20,7 +20,6 @@ from .._checks import check_int, check_positive
 from ..control import (
     Circle,
     ConstantPath,
-    Gains,
     Harmonic,
     Leave,
     Reach,
@@ -40,13 +39,7 @@ from ..model import (
     paper_flexible_arm,
 )
 from ._base import Scenario, register, spec
-from ._paper import run_closed_loop
-
-
-def _gains(p: dict) -> Gains:
-    return Gains(gamma1=p["gamma1"], gamma2=p["gamma2"], kf=p["kf"], nu=p["nu"], nu1=p["nu1"],
-                 contact_force=p["contact_force"], cubic_time=p["cubic_time"],
-                 smooth_start=p["smooth_start"], persist_steps=p["persist_steps"])
+from ._paper import paper_gains, run_closed_loop
 
 
 def _on_path_start(ctrl: SwitchingController, guess):
@@ -100,7 +93,7 @@ def flexible_joint_stop(p: dict) -> Scenario:
     # q = stop - X: from q_nc(0) = offset + amplitude into the stop (q_nc < 0) and back.
     path = Harmonic([p["offset"]], [p["amplitude"]], [0.0], p["period"])
     task = Task(path, _reach_and_leave(p), period=p["period"], names=["stop"])
-    ctrl = SwitchingController(system, task, _gains(p), [0], coordinate_names=["stop - X"])
+    ctrl = SwitchingController(system, task, paper_gains(p), [0], coordinate_names=["stop - X"])
     start = _on_path_start(ctrl, [float(p["stop"]) - 0.3])
     return _finish("flexible-joint-stop", p, system, ctrl, start)
 
@@ -117,7 +110,7 @@ def three_link_floor(p: dict) -> Scenario:
                     phase=np.pi / 2)
     q_nc = coords.tip_path(circle, rest=ConstantPath(p["link3_angle"]))
     task = Task(q_nc, _reach_and_leave(p), period=p["period"])
-    ctrl = SwitchingController(system, task, _gains(p), [0],
+    ctrl = SwitchingController(system, task, paper_gains(p), [0],
                                coordinate_names=["y", "x", "link 3 angle"])
     start = _on_path_start(ctrl, [1.0, -1.6, p["link3_angle"] + 0.6])
     return _finish("three-link-floor", p, system, ctrl, start)
@@ -174,7 +167,7 @@ def arm_obstacle(p: dict) -> Scenario:
                         Harmonic([np.pi / 2], [0.0], [p["angle_amplitude"]], p["period"]),
                         jnp.asarray(float(p["radius"])))
     task = Task(path, _reach_and_leave(p), period=p["period"], names=["obstacle"])
-    ctrl = SwitchingController(system, task, _gains(p), [0],
+    ctrl = SwitchingController(system, task, paper_gains(p), [0],
                                complement=ObstacleOffset(arm, centre),
                                coordinate_names=["distance", "x - x_c"])
     start = _on_path_start(ctrl, [1.2, -1.8])
