@@ -58,8 +58,13 @@ def _control(controller, t, c: _Carry):
                            t, c.q, c.v, c.cstate, c.contact)
 
 
-def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
-    """``save_every`` steps; returns the new carry and one saved record."""
+def _window(system, stepper, controller, t0, carry: _Carry, save_every: int, k_end):
+    """``save_every`` steps; returns the new carry and one saved record.
+
+    Steps at k >= ``k_end`` leave the carry as it is: their controller call still gives
+    the record and input at t_(k_end), so the last record of a run comes out of the same
+    compiled program as the others (no second program for it).
+    """
     h = stepper.h
 
     def one(c: _Carry, _):
@@ -69,6 +74,8 @@ def _window(system, stepper, controller, t0, carry: _Carry, save_every: int):
         contact = ContactInfo(res.impulse, res.impulse / h, res.active,
                               scalarized_call(system.gap, res.q))
         new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
+        go = c.k < k_end
+        new = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b), new, c)
         status = res.status
         if isinstance(rec, dict) and "controller_status" in rec:
             status = jnp.maximum(status, rec["controller_status"].astype(status.dtype))
@@ -94,9 +101,9 @@ def _state_records(system, q, v):
     return jax.vmap(lambda qk, vk: scalarized_call(one, qk, vk))(q, v)
 
 
-def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every: int):
+def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every: int, k_end):
     def body(c, _):
-        return _window(system, stepper, controller, t0, c, save_every)
+        return _window(system, stepper, controller, t0, c, save_every, k_end)
 
     carry, saved = jax.lax.scan(body, carry, None, length=n_saved)
     # Computed after the loop, for all saved points at once: inside the loop they
@@ -112,15 +119,8 @@ def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every:
     return carry, saved
 
 
-def _final_record(system, stepper, controller, t0, carry: _Carry):
-    t = t0 + carry.k * stepper.h
-    u, _, rec = _control(controller, t, carry)
-    return u, rec
-
-
 _run_chunk_jit = eqx.filter_jit(_run_chunk)
 _init_jit = eqx.filter_jit(_initial_carry)
-_final_jit = eqx.filter_jit(_final_record)
 
 
 def _initial_quantities(system, q0, v0):
@@ -243,36 +243,39 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
+    # One window more than the saved points: its first controller call, at t_N with the
+    # state left as it is, gives the last record and input.
+    windows = n_saved + 1
     if chunk is None:
-        chunk = n_saved if not progress else max(1, math.ceil(n_saved / 50))
+        chunk = windows if not progress else max(1, math.ceil(windows / 50))
     chunk = check_int("chunk", chunk)
     t0a = jnp.asarray(t0, dtype=jnp.float64)
+    k_end = jnp.asarray(n_steps, dtype=jnp.int64)
 
     carry = _init_jit(system, stepper, controller, t0a, q0, v0)
     pieces = []
-    n_chunks = math.ceil(n_saved / chunk)
+    n_chunks = math.ceil(windows / chunk)
     bar = _progress_bar(progress, n_steps)
     try:
         for _ in range(n_chunks):
             carry, saved = _run_chunk_jit(system, stepper, controller, t0a, carry, chunk,
-                                          save_every)
+                                          save_every, k_end)
             pieces.append(jax.tree_util.tree_map(np.asarray, saved))
             if bar is not None:
                 bar.advance(min(chunk * save_every, n_steps))
-        final_u, final_rec = _final_jit(system, stepper, controller, t0a, carry)
     finally:
         if bar is not None:
             bar.close()
-    saved = {k: _concat([p[k] for p in pieces], n_saved) for k in pieces[0] if k != "rec"}
-    rec = jax.tree_util.tree_map(lambda *xs: _concat(xs, n_saved), *[p["rec"] for p in pieces])
+    saved = {k: _concat([p[k] for p in pieces], windows) for k in pieces[0] if k != "rec"}
+    records = jax.tree_util.tree_map(lambda *xs: _concat(xs, windows),
+                                     *[p["rec"] for p in pieces])
+    u_all = saved.pop("u")
+    saved = {k: v[:n_saved] for k, v in saved.items()}
 
     q0n, v0n = np.asarray(q0), np.asarray(v0)
     m = system.n_constraints
     h = float(stepper.h)
     t = float(t0) + h * save_every * np.arange(n_saved + 1)
-    final_rec = jax.tree_util.tree_map(np.asarray, final_rec)
-    records = {k: np.concatenate([rec[k], np.asarray(final_rec[k])[None]], axis=0)
-               for k in rec}
     traj = Trajectory(
         t=t,
         q=np.concatenate([q0n[None], saved["q"]]),
@@ -285,7 +288,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         kinetic_energy=np.concatenate([[float(init["ke"])], saved["ke"]]),
         newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
         status=np.concatenate([[0], saved["status"]]).astype(np.int32),
-        u=np.concatenate([saved["u"], np.asarray(final_u)[None]]),
+        u=u_all,
         records=records,
         h=h,
         save_every=save_every,
@@ -334,7 +337,7 @@ def _batch_member(systems):
 def _batched_run(system, stepper, controller, t0, q0, v0, n_steps, save_every):
     carry = _initial_carry(system, stepper, controller, t0, q0, v0)
     carry, saved = _run_chunk(system, stepper, controller, t0, carry, n_steps // save_every,
-                              save_every)
+                              save_every, jnp.asarray(n_steps, jnp.int64))
     return carry, saved
 
 
