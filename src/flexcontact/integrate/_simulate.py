@@ -22,6 +22,7 @@ from .._checks import (
     check_scalar,
     check_spd,
 )
+from ._cbackend import CBackendUnsupported, chunk_runner, resolve_backend
 from ._controller import ContactInfo, Controller, ZeroInput
 from ._stepper import STEP_STATUS, MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
@@ -58,29 +59,33 @@ def _control(controller, t, c: _Carry):
                            t, c.q, c.v, c.cstate, c.contact)
 
 
+def _one_step(system, stepper, controller, t0, c: _Carry, k_end):
+    """One step from the carry: (new carry, (u, records, impulse, active, Newton
+    iterations, status)). A step at k >= ``k_end`` leaves the carry as it is: its
+    controller call still gives the record and input at t_(k_end)."""
+    h = stepper.h
+    t = t0 + c.k * h
+    u, cstate, rec = _control(controller, t, c)
+    res = moreau_jean_step(system, stepper, c.q, c.v, u)
+    contact = ContactInfo(res.impulse, res.impulse / h, res.active,
+                          scalarized_call(system.gap, res.q))
+    new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
+    go = c.k < k_end
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b), new, c)
+    status = res.status
+    if isinstance(rec, dict) and "controller_status" in rec:
+        status = jnp.maximum(status, rec["controller_status"].astype(status.dtype))
+    return new, (u, rec, res.impulse, res.active, res.newton_iterations, status)
+
+
 def _window(system, stepper, controller, t0, carry: _Carry, save_every: int, k_end):
     """``save_every`` steps; returns the new carry and one saved record.
 
-    Steps at k >= ``k_end`` leave the carry as it is: their controller call still gives
-    the record and input at t_(k_end), so the last record of a run comes out of the same
-    compiled program as the others (no second program for it).
+    Steps at k >= ``k_end`` leave the carry as it is (see ``_one_step``), so the last
+    record of a run comes out of the same compiled program as the others.
     """
-    h = stepper.h
-
     def one(c: _Carry, _):
-        t = t0 + c.k * h
-        u, cstate, rec = _control(controller, t, c)
-        res = moreau_jean_step(system, stepper, c.q, c.v, u)
-        contact = ContactInfo(res.impulse, res.impulse / h, res.active,
-                              scalarized_call(system.gap, res.q))
-        new = _Carry(c.k + 1, res.q, res.v, cstate, contact)
-        go = c.k < k_end
-        new = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b), new, c)
-        status = res.status
-        if isinstance(rec, dict) and "controller_status" in rec:
-            status = jnp.maximum(status, rec["controller_status"].astype(status.dtype))
-        out = (u, rec, res.impulse, res.active, res.newton_iterations, status)
-        return new, out
+        return _one_step(system, stepper, controller, t0, c, k_end)
 
     carry_end, outs = jax.lax.scan(one, carry, None, length=save_every)
     u, rec, imp, act, it, st = outs
@@ -202,7 +207,7 @@ def _check_t0(t0, n_steps: int, h: float) -> None:
 def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_final=None,
              n_steps=None, controller: Controller | None = None, t0: float = 0.0,
              save_every: int = 1, progress: bool | None = None, chunk: int | None = None,
-             meta: dict | None = None) -> Trajectory:
+             meta: dict | None = None, backend: str | None = None) -> Trajectory:
     """Simulate a ``ContactSystem`` (or a ``Scenario``) with the Moreau–Jean scheme.
 
     Args:
@@ -216,6 +221,10 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         save_every: keep one point every ``save_every`` steps.
         progress: show a progress bar (default: when more than 20,000 steps).
         chunk: saved points per compiled chunk (progress granularity).
+        backend: "c" (the step emitted as C and compiled by the system C compiler,
+            docs/performance.md), "xla" (compiled by JAX), or "auto" (C on a CPU with a
+            C compiler, XLA otherwise; also where the step uses something the C emitter
+            does not support). Default: ``$FLEXCONTACT_BACKEND``, else "auto".
 
     Returns:
         a ``Trajectory``. A step that fails (LCP not solved, Newton not converged,
@@ -239,6 +248,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         raise ConfigError("give the initial state q0 and v0")
     n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
     _check_t0(t0, n_steps, float(stepper.h))
+    requested = backend
+    backend = resolve_backend(backend)
     q0, v0, init = _check_initial_state(system, q0, v0)
     n_saved = n_steps // save_every
     if progress is None:
@@ -253,14 +264,33 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     k_end = jnp.asarray(n_steps, dtype=jnp.int64)
 
     carry = _init_jit(system, stepper, controller, t0a, q0, v0)
+    run_chunk = None
+    used = {"backend": "xla"}
+    if backend == "c":
+        try:
+            runner = chunk_runner(system, stepper, controller, t0a, carry, k_end)
+        except CBackendUnsupported as exc:
+            if requested == "c":
+                raise ConfigError(f"backend = 'c': {exc}") from exc
+            used["backend_note"] = f"the C backend does not apply ({exc}); XLA used"
+        else:
+            used["backend"] = "c"
+            params = runner.parameters_of(system, stepper, controller, t0a, k_end)
+
+            def run_chunk(c):
+                return runner.run(params, c, chunk, save_every)
+    if run_chunk is None:
+        def run_chunk(c):
+            c, saved = _run_chunk_jit(system, stepper, controller, t0a, c, chunk, save_every,
+                                      k_end)
+            return c, jax.tree_util.tree_map(np.asarray, saved)
     pieces = []
     n_chunks = math.ceil(windows / chunk)
     bar = _progress_bar(progress, n_steps)
     try:
         for _ in range(n_chunks):
-            carry, saved = _run_chunk_jit(system, stepper, controller, t0a, carry, chunk,
-                                          save_every, k_end)
-            pieces.append(jax.tree_util.tree_map(np.asarray, saved))
+            carry, saved = run_chunk(carry)
+            pieces.append(saved)
             if bar is not None:
                 bar.advance(min(chunk * save_every, n_steps))
     finally:
@@ -292,7 +322,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         records=records,
         h=h,
         save_every=save_every,
-        meta=dict(meta or {}),
+        meta={**(meta or {}), **used},
     )
     return traj
 

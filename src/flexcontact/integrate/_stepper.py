@@ -575,9 +575,17 @@ class _Scalarizer:
                     out[(*b, *i, *j)] = acc
         return [out]
 
+    _IDENTITY = {"add": 0, "mul": 1, "max": -np.inf, "min": np.inf, "and": True, "or": False}
+
     def _reduce(self, x, axes, prim, aval):
         if any(x.shape[a] == 0 for a in axes):
-            return None
+            # an empty reduction is the operation's identity
+            ident = self._IDENTITY[prim.name]
+            dt = np.dtype(aval.dtype)
+            if dt.kind in "iu" and prim.name in ("max", "min"):
+                info = np.iinfo(dt)
+                ident = info.min if prim.name == "max" else info.max
+            return [self.split(np.full(aval.shape, ident, dtype=dt))]
         keep = [d for d in range(x.ndim) if d not in axes]
         xt = np.transpose(x, [*keep, *axes]).reshape((*aval.shape, -1))
         dt = aval.dtype
@@ -591,6 +599,9 @@ class _Scalarizer:
 
     def rule_reduce_sum(self, eqn, ins, aval, axes, **_):
         return self._reduce(ins[0], tuple(axes), lax.add_p, aval)
+
+    def rule_reduce_prod(self, eqn, ins, aval, axes, **_):
+        return self._reduce(ins[0], tuple(axes), lax.mul_p, aval)
 
     def rule_reduce_max(self, eqn, ins, aval, axes, **_):
         return self._reduce(ins[0], tuple(axes), lax.max_p, aval)

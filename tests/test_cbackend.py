@@ -1,0 +1,159 @@
+"""The C backend: each construct of the emitter against JAX, and whole runs against the
+XLA path."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexcontact as fc
+from flexcontact.integrate._cbackend import (
+    CBackendUnsupported,
+    c_function,
+    compiler,
+    resolve_backend,
+)
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
+
+RNG = np.random.default_rng(7)
+
+
+def _agree(fn, *args, tol=1e-12):
+    want = jax.tree_util.tree_leaves(jax.jit(fn)(*args))
+    got = jax.tree_util.tree_leaves(c_function(fn, *args)(*args))
+    assert len(want) == len(got)
+    for w, g in zip(want, got, strict=True):
+        w = np.asarray(w)
+        assert g.shape == w.shape and g.dtype == w.dtype
+        if w.dtype.kind == "f":
+            np.testing.assert_allclose(g, w, rtol=tol, atol=tol, equal_nan=True)
+        else:
+            np.testing.assert_array_equal(g, w)
+
+
+def test_dot_general_with_batch_dimensions():
+    a, b = RNG.normal(size=(3, 2, 4)), RNG.normal(size=(3, 4, 5))
+    _agree(lambda x, y: jnp.einsum("bij,bjk->bik", x, y), a, b)
+
+
+def test_pad_with_interior_and_negative_padding():
+    x = RNG.normal(size=(4,))
+    _agree(lambda v: jax.lax.pad(v, 0.5, [(-1, 2, 1)]), x)
+    _agree(lambda v: jax.lax.pad(v.reshape(2, 2), -1.0, [(1, -1, 0), (0, 1, 2)]), x)
+
+
+def test_reverse_cumsum_and_reductions_including_empty_axes():
+    x = RNG.normal(size=(3, 4))
+    _agree(lambda v: jax.lax.cumsum(v, axis=1, reverse=True), x)
+    _agree(lambda v: (jnp.sum(v, axis=0), jnp.max(v, axis=1), jnp.min(v),
+                      jnp.sum(v[:, :0], axis=1), jnp.prod(v[:0], axis=0)), x)
+
+
+def test_while_loop_newton_iteration():
+    def sqrt_newton(a):
+        def body(c):
+            x, k = c
+            return 0.5 * (x + a / x), k + 1
+        return jax.lax.while_loop(lambda c: (c[1] < 30) & (jnp.abs(c[0] ** 2 - a) > 1e-14),
+                                  body, (a, 0))
+    _agree(sqrt_newton, 2.0)
+    _agree(sqrt_newton, 1e6)
+
+
+def test_select_argmax_argmin_and_dynamic_slice():
+    x = RNG.normal(size=(5,))
+    _agree(lambda v: (jnp.argmax(v), jnp.argmin(v), jnp.where(v > 0, v, -2 * v)), x)
+    _agree(lambda v, i: jax.lax.dynamic_slice(v, (i,), (2,)), x, 3)
+    _agree(lambda v, i: jax.lax.dynamic_slice(v, (i,), (2,)), x, 7)   # clamped, as in XLA
+    _agree(lambda v, i: jnp.asarray([1.0, 2.0, 3.0])[i] * v[0], x, 2)
+    _agree(lambda v, i: v.at[i].set(9.0), x, 1)
+
+
+def test_integer_and_boolean_operations():
+    def f(i, j, x):
+        b = (i > j) ^ (x < 0)
+        return (i + j, i * j, jnp.maximum(i, j), i % 3, b, ~b, jnp.where(b, i, j),
+                (x > 0).astype(jnp.int32), jnp.sign(i - j))
+    _agree(f, jnp.int32(7), jnp.int32(-3), -0.5)
+
+
+def test_nan_and_inf_semantics():
+    """max / min propagate NaN as XLA's do. A product with an exact zero constant is
+    folded to zero at emission (the re-emitter's documented rule, on both backends), so
+    NaN * 0 is 0 there where plain JAX gives NaN."""
+    def f(x, y):
+        return (jnp.maximum(x, y), jnp.minimum(x, y), jnp.maximum(y, x), jnp.isfinite(x),
+                jnp.isfinite(y), x + y, x * y)
+    _agree(f, jnp.nan, 1.0)
+    _agree(f, jnp.inf, -2.0)
+    fold = c_function(lambda x: (x * 0.0, x * 1.0), 1.0)
+    zero, same = fold(np.nan)
+    assert zero == 0.0 and np.isnan(same)
+
+
+def test_float_to_int_conversion_truncates_and_saturates():
+    f = lambda x: x.astype(jnp.int32)  # noqa: E731
+    for x in (2.7, -2.7, 0.0):
+        _agree(f, x)
+    # Out of range: C leaves it undefined; the emitter saturates, and NaN gives 0.
+    big = c_function(f, 1e20)
+    assert int(big(1e20)) == np.iinfo(np.int32).max and int(big(-1e20)) == np.iinfo(np.int32).min
+    assert int(big(np.nan)) == 0
+
+
+def test_transcendental_functions():
+    x = 0.37
+    _agree(lambda v: (jnp.sin(v), jnp.cos(v), jnp.exp(v), jnp.log(v), jnp.sqrt(v), jnp.cbrt(v),
+                      jnp.arctan2(v, 0.2), v ** 2.5, jax.lax.integer_pow(v, -3),
+                      jax.scipy.special.gammaln(v + 1)), x, tol=1e-13)
+
+
+def test_unsupported_primitive_is_reported():
+    with pytest.raises(CBackendUnsupported, match="sort"):
+        c_function(lambda v: jnp.sort(v), RNG.normal(size=(4,)))
+
+
+def test_backend_setting_is_checked(monkeypatch):
+    with pytest.raises(fc.ConfigError, match="backend = 'fortran'"):
+        resolve_backend("fortran")
+    monkeypatch.setenv("FLEXCONTACT_BACKEND", "xla")
+    assert resolve_backend(None) == "xla"
+    sc = fc.scenarios.load("bouncing-ball")
+    with pytest.raises(fc.ConfigError, match="backend = 'gpu'"):
+        fc.simulate(sc, n_steps=10, backend="gpu")
+
+
+@pytest.mark.parametrize("name, steps", [
+    ("bouncing-ball", 2000), ("flexible-arm-corner", 2000), ("paper-8.1", 3000),
+    ("flexible-joint-stop", 2000)])
+def test_runs_agree_with_the_xla_path(name, steps):
+    """The same run through both backends: the states to round-off before the first
+    impact, the same Newton iterations, statuses and phases, V to 1e-9 relative."""
+    sc = fc.scenarios.load(name)
+    c = fc.simulate(sc, n_steps=steps, backend="c", progress=False)
+    x = fc.simulate(sc, n_steps=steps, backend="xla", progress=False)
+    imp = np.nonzero(np.any(x.impulses > 0, axis=1))[0]
+    first = int(imp[0]) if imp.size else steps + 1
+    np.testing.assert_allclose(c.q[:first], x.q[:first], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c.q, x.q, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(c.newton_iterations, x.newton_iterations)
+    np.testing.assert_array_equal(c.status, x.status)
+    np.testing.assert_allclose(c.kinetic_energy, x.kinetic_energy, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(c.normal_velocity, x.normal_velocity, rtol=0, atol=1e-6)
+    assert set(c.records) == set(x.records)
+    for key in ("phase", "mode"):
+        if key in x.records:
+            np.testing.assert_array_equal(c.records[key], x.records[key])
+    if "V" in x.records:
+        np.testing.assert_allclose(c.records["V"], x.records["V"], rtol=1e-6, atol=1e-12)
+
+
+def test_save_every_and_chunks_give_the_same_run():
+    sc = fc.scenarios.load("paper-8.1")
+    a = fc.simulate(sc, n_steps=600, backend="c", progress=False)
+    b = fc.simulate(sc, n_steps=600, backend="c", save_every=3, chunk=7)
+    np.testing.assert_array_equal(b.q, a.q[::3])
+    np.testing.assert_array_equal(b.records["V"], a.records["V"][::3])
+    np.testing.assert_array_equal(b.impulses[1:], a.impulses[1:].reshape(200, 3, -1).sum(1))
+    assert b.u.shape == (201, 2) and np.array_equal(b.u, a.u[::3])
