@@ -152,10 +152,13 @@ def c_v_monotone(runs):
         raise NotRun(f"needs V(tau_0) of rounds 1-{k - 1} >= 3 rounds before the perturbation "
                      "(full run)")
     ok = all(b < a for a, b in zip(v, v[1:], strict=False))
+    later = v[1:]
+    spread = (max(later) - min(later)) / max(min(later), 1e-300) if later else 0.0
     return {"V_tau0": v}, f"V(tau_0^k) strictly decreasing over rounds 1-{k - 1}", ok, (
-        "after round 2 V(tau_0) levels off at ~7e-8 and fluctuates by ~10 % from round to "
-        "round: it is the remainder of each round's impact and take-off, decayed over the "
-        "free motion; the report's values go on decreasing slowly (1.1e-8, 4.0e-9, 3.7e-9)")
+        f"after round 2 V(tau_0) levels off at {later[0]:.2g} and moves by {100 * spread:.2g} % "
+        "over rounds 2-4: it is the remainder of each round's impact and take-off, decayed "
+        "over the free motion; the report's values go on decreasing slowly (1.1e-8, 4.0e-9, "
+        "3.7e-9)")
 
 
 def c_perturbation_jump(runs):
@@ -206,15 +209,15 @@ def _tangential_reason(r):
     tr = r.transitions[0] if r.transitions else None
     if tr is None or tr["first_impact"] is None:
         return "no transition"
-    k = int(np.searchsorted(r.t, tr["tau0"]))
-    e = r.tip[k] - np.asarray(r.traj.records["p_d"])[k]
+    k = int(np.searchsorted(r.t, tr["first_impact"] - 1e-12))
+    vn = np.asarray(r.traj.normal_velocity)
+    j = max(k - 1, 0)
+    speed = float(-np.min(vn[j])) if vn.ndim > 1 else float(-vn[j])
     return (f"the tip reaches the floor at t = {tr['first_impact']:.3f} s, "
-            f"{tr['first_impact'] - tr['tau0']:.3f} s after tau_0 = {tr['tau0']:.2f} s "
-            f"(tip - q_d at tau_0: ({e[0]:+.4f}, {e[1]:+.4f}) m). The start of (22) at rest "
-            "with frozen tangential components makes q_d' and q_d'' jump at tau_0; V jumps and "
-            "the tip drops mm below y_d, more than the clearance left near the end of the "
-            "cubic. With smooth_start = true (q_d C^2 at tau_0) there is no impact in 30 s "
-            "(experiments/section8_differences.py tangential)")
+            f"{tr['first_impact'] - tr['tau0']:.3f} s after tau_0 = {tr['tau0']:.2f} s, "
+            f"approaching at {speed:.2g} m/s: once q_d is at rest on the floor the error "
+            "decays at the slow rate gamma2 of theta~ and crosses zero (docs/reproduction.md, "
+            "8.3)")
 
 
 def c_no_impact(runs):
