@@ -7,12 +7,8 @@ import numpy as np
 import pytest
 
 import flexcontact as fc
-from flexcontact.integrate._cbackend import (
-    CBackendUnsupported,
-    c_function,
-    compiler,
-    resolve_backend,
-)
+from flexcontact._scalarize import CBackendUnsupported, c_function, compiler, scalarized_call
+from flexcontact.integrate._cbackend import resolve_backend
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
@@ -20,10 +16,13 @@ RNG = np.random.default_rng(7)
 
 
 def _agree(fn, *args, tol=1e-12):
+    """fn under jit, its scalarized form under jit (the XLA path) and its C form agree."""
     want = jax.tree_util.tree_leaves(jax.jit(fn)(*args))
+    scal = jax.tree_util.tree_leaves(jax.jit(lambda *a: scalarized_call(fn, *a))(*args))
     got = jax.tree_util.tree_leaves(c_function(fn, *args)(*args))
-    assert len(want) == len(got)
-    for w, g in zip(want, got, strict=True):
+    assert len(want) == len(got) == len(scal)
+    for w, g in [*zip(want, got, strict=True), *zip(want, scal, strict=True)]:
+        g = np.asarray(g)
         w = np.asarray(w)
         assert g.shape == w.shape and g.dtype == w.dtype
         if w.dtype.kind == "f":
@@ -90,6 +89,31 @@ def test_nan_and_inf_semantics():
     fold = c_function(lambda x: (x * 0.0, x * 1.0), 1.0)
     zero, same = fold(np.nan)
     assert zero == 0.0 and np.isnan(same)
+    zero, same = jax.jit(lambda x: scalarized_call(lambda y: (y * 0.0, y * 1.0), x))(np.nan)
+    assert float(zero) == 0.0 and np.isnan(float(same))
+
+
+def test_a_scalarized_jaxpr_prints():
+    """The operations the re-emitter creates (the products and sums of a dot, a
+    reduction's maxima) carry the parameters JAX binds them with."""
+    def f(a, b):
+        return a @ b + jnp.sum(a) * jnp.max(b)
+    text = str(jax.make_jaxpr(lambda a, b: scalarized_call(f, a, b))(jnp.ones((2, 2)),
+                                                                     jnp.ones(2)))
+    assert "mul" in text and "add" in text and "max" in text
+
+
+def test_outside_the_tested_jax_range_nothing_is_re_emitted(monkeypatch):
+    from flexcontact._scalarize import _version
+
+    monkeypatch.setattr(_version, "TESTED_JAX", ((0, 0), (0, 1)))
+    monkeypatch.setattr(_version, "_WARNED", [])
+    f = lambda a: a @ a  # noqa: E731
+    with pytest.warns(RuntimeWarning, match="tested with JAX"):
+        text = str(jax.make_jaxpr(lambda a: scalarized_call(f, a))(jnp.ones((2, 2))))
+    assert "dot_general" in text  # the array program, as it is
+    with pytest.raises(CBackendUnsupported, match="outside the range"):
+        c_function(f, np.ones((2, 2)))
 
 
 def test_float_to_int_conversion_truncates_and_saturates():

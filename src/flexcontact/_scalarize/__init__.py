@@ -1,0 +1,74 @@
+"""The scalar re-emitter: a JAX function of a few small arrays, traced to a jaxpr and
+evaluated again with every array split into 0-d scalars.
+
+Why. For a few degrees of freedom a simulation step is a few thousand scalar operations
+spread over a few hundred tiny array operations (cumsums of 2 angles, 2 x 2 dots,
+concatenations, the batched tangents of ``jacfwd``). XLA compiles each array
+operation into its own loop or library call, and their overhead, not the arithmetic,
+is the cost of a step. Split into scalars, the structural operations cost nothing and
+what is left is straight-line scalar code.
+
+Two targets share one evaluator (``_jax.Scalarizer``): ``scalarized_call`` binds the
+scalar operations again inside the current JAX trace (XLA compiles the result), and
+``emit_function`` writes them as C (``_c``; the system C compiler builds it).
+
+Contract.
+- Preserved: every value, up to the order of additions in the sums the rules write
+  out (dot_general, reductions, cumulative sums: left to right over the contracted
+  entries); the control flow of while loops (kept as loops; their bodies are
+  scalarized); integer and boolean semantics; the dtypes of every output.
+- Resolved at emission: structural operations (reshape, squeeze, broadcast_in_dim,
+  transpose, rev, slice, concatenate, stack, split, pad with interior and negative
+  padding, iota), dynamic_slice and window-less scatter with indices known at
+  emission (C: also at run time, by selects), lax.cond whose index is known.
+- Folded: operations whose operands are all constants (by NumPy's IEEE arithmetic, or by
+  JAX), x + 0, x * 1, x / 1, select_n with a constant or repeated case, and **x * 0 = 0
+  for any x**: a NaN or inf that reaches a product only through an exact zero
+  constant (the one-hot tangents of ``jacfwd``) does not propagate there. A step that
+  goes non-finite still reports it (its residual and state are checked).
+- Shared: identical operations on identical operands are computed once.
+- Empty reductions give the operation's identity (0, 1, -inf, +inf, True, False).
+- Not supported: a primitive without a rule. ``scalarized_call`` applies it to the
+  re-assembled arrays (any model works); the C target raises ``CBackendUnsupported``.
+- JAX versions: tested for ``TESTED_JAX`` (``_version``); outside it nothing is
+  re-emitted (``scalarized_call`` calls the function as it is; the C target refuses).
+"""
+
+from ._c import (
+    CFLAGS,
+    CBackendUnsupported,
+    build,
+    c_function,
+    cache_dir,
+    compiler,
+    emit_function,
+)
+from ._jax import (
+    SCALARIZE_MAX_ELEMENTS,
+    _is_const,
+    _scalarized,
+    _Scalarizer,
+    _tracing,
+    default_params,
+    scalarized_call,
+)
+from ._version import TESTED_JAX, supported_jax
+
+__all__ = [
+    "CBackendUnsupported",
+    "CFLAGS",
+    "SCALARIZE_MAX_ELEMENTS",
+    "TESTED_JAX",
+    "build",
+    "c_function",
+    "cache_dir",
+    "compiler",
+    "default_params",
+    "emit_function",
+    "scalarized_call",
+    "supported_jax",
+    "_Scalarizer",
+    "_is_const",
+    "_scalarized",
+    "_tracing",
+]

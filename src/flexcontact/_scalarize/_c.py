@@ -1,0 +1,536 @@
+"""The re-emitter writing C: a jaxpr evaluated on scalars that are C variables, every
+scalar operation one C statement, while loops C loops (see the package docstring for
+the contract), and the system C compiler to build and cache the result."""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ._jax import _is_const, _Scalarizer
+from ._version import supported_jax, unsupported_message
+
+#: Compiler flags (the hash of the source, the compiler, these flags and the CPU model
+#: names the cached object: ``-march=native`` objects are built for the machine they run
+#: on). Measured on paper-8.1 (2-core machine): -O2 2.8 s to compile, 3.6 us/step; -O3
+#: -march=native 3.4 s, 2.3 us/step.
+CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
+
+
+def _cpu_model() -> str:
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("model name", "Model", "cpu model")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine() + " " + platform.processor()
+
+
+class CBackendUnsupported(Exception):
+    """The step uses something the C emitter cannot express."""
+
+
+class CVar:
+    """A scalar of the emitted program: a C variable name and its NumPy dtype."""
+
+    __slots__ = ("name", "dtype")
+
+    def __init__(self, name: str, dtype):
+        self.name = name
+        self.dtype = np.dtype(dtype)
+
+    def __repr__(self):
+        return f"CVar({self.name}, {self.dtype})"
+
+
+def _ctype(dtype) -> str:
+    dt = np.dtype(dtype)
+    if dt == np.float64:
+        return "double"
+    if dt == np.float32:
+        return "float"
+    if dt == np.bool_:
+        return "int"
+    if dt.kind in "iu":
+        return f"{'u' if dt.kind == 'u' else ''}int{dt.itemsize * 8}_t"
+    raise CBackendUnsupported(f"dtype {dt} has no C type here")
+
+
+def _literal(value, dtype) -> str:
+    dt = np.dtype(dtype)
+    v = np.asarray(value).astype(dt)[()]
+    if dt.kind == "f":
+        f = float(v)
+        if math.isnan(f):
+            return "NAN"
+        if math.isinf(f):
+            return "INFINITY" if f > 0 else "(-INFINITY)"
+        return repr(f) if dt == np.float64 else repr(f) + "f"
+    if dt == np.bool_:
+        return "1" if bool(v) else "0"
+    i = int(v)
+    if dt.itemsize == 8:
+        return f"INT64_C({i})" if dt.kind == "i" else f"UINT64_C({i})"
+    return str(i)
+
+
+_UNARY_F = {
+    "neg": "(-{0})", "abs": "fabs({0})", "sqrt": "sqrt({0})", "cbrt": "cbrt({0})",
+    "sin": "sin({0})", "cos": "cos({0})", "tan": "tan({0})", "exp": "exp({0})",
+    "exp2": "exp2({0})", "log": "log({0})", "log1p": "log1p({0})", "expm1": "expm1({0})",
+    "tanh": "tanh({0})", "sinh": "sinh({0})", "cosh": "cosh({0})", "asin": "asin({0})",
+    "acos": "acos({0})", "atan": "atan({0})", "asinh": "asinh({0})", "acosh": "acosh({0})",
+    "atanh": "atanh({0})", "floor": "floor({0})", "ceil": "ceil({0})", "lgamma": "lgamma({0})",
+    "rsqrt": "(1.0 / sqrt({0}))", "logistic": "(1.0 / (1.0 + exp(-{0})))",
+    "square": "({0} * {0})", "copy": "{0}", "copy_p": "{0}", "is_finite": "(isfinite({0}) != 0)",
+    "sign": "({0} > 0 ? 1.0 : ({0} < 0 ? -1.0 : {0}))",
+    "erf": "erf({0})", "erfc": "erfc({0})",
+}
+_BINARY = {"add": "({0} + {1})", "add_any": "({0} + {1})", "sub": "({0} - {1})",
+           "mul": "({0} * {1})", "div": "({0} / {1})", "eq": "({0} == {1})",
+           "ne": "({0} != {1})", "lt": "({0} < {1})", "le": "({0} <= {1})",
+           "gt": "({0} > {1})", "ge": "({0} >= {1})"}
+_BINARY_F = {"pow": "pow({0}, {1})", "atan2": "atan2({0}, {1})", "rem": "fmod({0}, {1})",
+             "nextafter": "nextafter({0}, {1})",
+             "max": "(({0} != {0}) ? {0} : (({1} != {1}) ? {1} : ({0} > {1} ? {0} : {1})))",
+             "min": "(({0} != {0}) ? {0} : (({1} != {1}) ? {1} : ({0} < {1} ? {0} : {1})))"}
+_BINARY_I = {"rem": "({0} % {1})", "max": "({0} > {1} ? {0} : {1})",
+             "min": "({0} < {1} ? {0} : {1})", "and": "({0} & {1})", "or": "({0} | {1})",
+             "xor": "({0} ^ {1})"}
+_BINARY_B = {"and": "({0} && {1})", "or": "({0} || {1})", "xor": "({0} != {1})",
+             "max": "({0} || {1})", "min": "({0} && {1})"}
+
+
+# Elementwise primitives the XLA re-emitter leaves whole (they have C functions).
+_EXTRA_ELEMENTWISE = frozenset({"lgamma", "erf", "erfc"})
+
+
+class _CEmitter(_Scalarizer):
+    """Evaluates a jaxpr on object arrays of ``CVar`` / NumPy scalars, writing C."""
+
+    def __init__(self):
+        super().__init__()
+        self.lines: list[str] = []
+        self._count = 0
+        self._indent = 1
+
+    # ---- program text
+    def fresh(self, dtype, prefix="v") -> CVar:
+        self._count += 1
+        return CVar(f"{prefix}{self._count}", dtype)
+
+    def emit(self, text: str) -> None:
+        self.lines.append("  " * self._indent + text)
+
+    def ref(self, a, dtype) -> str:
+        return _literal(a, dtype) if _is_const(a) or isinstance(a, (bool, int, float)) \
+            else a.name
+
+    def define(self, expr: str, dtype) -> CVar:
+        out = self.fresh(dtype)
+        self.emit(f"const {_ctype(dtype)} {out.name} = {expr};")
+        return out
+
+    # ---- arrays: nothing is ever a JAX value here
+    def split(self, x):
+        if isinstance(x, np.ndarray) and x.dtype == object:
+            return x
+        return super().split(np.asarray(x))
+
+    def join(self, obj, aval):
+        return np.asarray(obj, dtype=object).reshape(aval.shape)
+
+    def eqn(self, eqn, ins):
+        if eqn.primitive.name in _EXTRA_ELEMENTWISE:
+            return [self.elementwise(eqn, ins)]
+        return super().eqn(eqn, ins)
+
+    def fallback(self, eqn, ins):
+        raise CBackendUnsupported(f"primitive {eqn.primitive.name!r} "
+                                  f"({', '.join(str(v.aval) for v in eqn.invars)})")
+
+    # ---- scalar operations
+    def op(self, prim, args, params, dtypes, out_dtype):
+        name = prim.name
+        args = [np.asarray(a, d)[()] if isinstance(a, (bool, int, float)) else a
+                for a, d in zip(args, dtypes, strict=True)]
+        if all(_is_const(a) for a in args):
+            return super().op(prim, args, params, dtypes, out_dtype)
+        folded = self._fold(name, args, out_dtype)
+        if folded is not None:
+            return folded
+        key = (name, tuple((a.dtype.str, a.item()) if _is_const(a) else id(a) for a in args),
+               tuple(sorted((k, repr(v)) for k, v in params.items())))
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit[0]
+        out = self.define(self._expr(name, args, params, dtypes, out_dtype), out_dtype)
+        self._memo[key] = (out, args)
+        return out
+
+    def _expr(self, name, args, params, dtypes, out_dtype) -> str:
+        r = [self.ref(a, d) for a, d in zip(args, dtypes, strict=True)]
+        kind = np.dtype(dtypes[0]).kind if dtypes else "f"
+        if name == "select_n":
+            pred, *cases = r
+            expr = cases[-1]
+            for i in range(len(cases) - 2, -1, -1):
+                expr = f"(({pred}) == {i} ? {cases[i]} : {expr})" if len(cases) > 2 else \
+                    f"(({pred}) ? {cases[1]} : {cases[0]})"
+                if len(cases) == 2:
+                    break
+            return expr
+        if name == "convert_element_type":
+            return self._convert(r[0], np.dtype(dtypes[0]), np.dtype(out_dtype))
+        if name == "integer_pow":
+            return self._integer_pow(r[0], int(params["y"]))
+        if name == "clamp":
+            lo, x, hi = r
+            return f"({x} < {lo} ? {lo} : ({x} > {hi} ? {hi} : {x}))"
+        if name == "round":
+            method = int(getattr(params.get("rounding_method"), "value",
+                                 params.get("rounding_method", 0)))
+            return f"round({r[0]})" if method == 0 else f"nearbyint({r[0]})"
+        if name == "not":
+            return f"(!{r[0]})" if kind == "b" else f"(~{r[0]})"
+        if len(r) == 1 and kind == "f" and name in _UNARY_F:
+            return _UNARY_F[name].format(*r)
+        if len(r) == 1 and kind in "iu" and name in ("neg", "abs", "sign", "copy", "copy_p"):
+            return {"neg": "(-{0})", "abs": "({0} < 0 ? -{0} : {0})",
+                    "sign": "(({0} > 0) - ({0} < 0))"}.get(name, "{0}").format(*r)
+        if len(r) == 2:
+            if kind == "b" and name in _BINARY_B:
+                return _BINARY_B[name].format(*r)
+            if kind in "iu" and name in _BINARY_I:
+                return _BINARY_I[name].format(*r)
+            if kind == "f" and name in _BINARY_F:
+                return _BINARY_F[name].format(*r)
+            if name in _BINARY:
+                return _BINARY[name].format(*r)
+        raise CBackendUnsupported(f"scalar primitive {name!r} on {dtypes}")
+
+    @staticmethod
+    def _convert(x: str, src, dst) -> str:
+        if dst == np.bool_:
+            return f"({x} != 0)"
+        if dst.kind == "f":
+            return f"(({_ctype(dst)}) {x})"
+        if src.kind == "f":
+            info = np.iinfo(dst)
+            lo, hi = _literal(info.min, np.float64), _literal(info.max, np.float64)
+            ct = _ctype(dst)
+            top, bottom = _literal(info.max, dst), _literal(info.min, dst)
+            return (f"(({x}) != ({x}) ? ({ct}) 0 : (({x}) >= {hi} ? ({ct}) {top}"
+                    f" : (({x}) <= {lo} ? ({ct}) {bottom} : ({ct}) ({x}))))")
+        return f"(({_ctype(dst)}) {x})"
+
+    @staticmethod
+    def _integer_pow(x: str, y: int) -> str:
+        if y == 0:
+            return "1.0"
+        n = abs(y)
+        expr = " * ".join([x] * n) if n <= 4 else f"pow({x}, {n}.0)"
+        return f"(1.0 / ({expr}))" if y < 0 else f"({expr})"
+
+    # ---- rules the XLA re-emitter leaves to XLA
+    def rule_optimization_barrier(self, eqn, ins, aval, **_):
+        return list(ins)
+
+    def rule_dynamic_slice(self, eqn, ins, aval, slice_sizes, **_):
+        x, starts = ins[0], [s[()] for s in ins[1:]]
+        idx_dtypes = [v.aval.dtype for v in eqn.invars[1:]]
+        out = np.empty(tuple(slice_sizes), dtype=object)
+        clamped = []
+        for d, (s, size) in enumerate(zip(starts, slice_sizes, strict=True)):
+            hi = x.shape[d] - size
+            if _is_const(s):
+                clamped.append(int(np.clip(int(s), 0, hi)))
+            else:
+                dt = idx_dtypes[d]
+                c = self.define(f"({s.name} < 0 ? ({_ctype(dt)}) 0 : ({s.name} > {hi} ? "
+                                f"({_ctype(dt)}) {hi} : {s.name}))", dt)
+                clamped.append(c)
+        for idx in np.ndindex(*slice_sizes):
+            out[idx] = self._select_index(x, clamped, idx, idx_dtypes, aval.dtype)
+        return [out]
+
+    def _select_index(self, x, starts, offset, idx_dtypes, dtype):
+        """x[starts + offset] for symbolic starts: a chain of selects over the candidates."""
+        options = []
+        for pos in np.ndindex(*x.shape):
+            ok = True
+            conds = []
+            for d, s in enumerate(starts):
+                want = pos[d] - offset[d]
+                if _is_const(s) or isinstance(s, int):
+                    ok &= int(s) == want
+                else:
+                    if want < 0:
+                        ok = False
+                    conds.append(f"{s.name} == {want}")
+            if ok:
+                options.append((conds, x[pos]))
+        if len(options) == 1:
+            return options[0][1]
+        expr = self.ref(options[-1][1], dtype)
+        for conds, val in reversed(options[:-1]):
+            expr = f"(({' && '.join(conds)}) ? {self.ref(val, dtype)} : {expr})"
+        return self.define(expr, dtype)
+
+    def rule_argmax(self, eqn, ins, aval, axes, index_dtype, **_):
+        return self._arg(ins[0], axes, index_dtype, eqn.invars[0].aval.dtype, ">")
+
+    def rule_argmin(self, eqn, ins, aval, axes, index_dtype, **_):
+        return self._arg(ins[0], axes, index_dtype, eqn.invars[0].aval.dtype, "<")
+
+    def _arg(self, x, axes, index_dtype, dtype, cmp):
+        (axis,) = axes
+        xt = np.moveaxis(x, axis, -1)
+        out = np.empty(xt.shape[:-1], dtype=object)
+        for idx in np.ndindex(*xt.shape[:-1]):
+            row = xt[idx]
+            best_v, best_i = row[0], np.asarray(0, index_dtype)[()]
+            for i in range(1, row.shape[0]):
+                # the first extremum wins; a NaN is an extremum (as in NumPy / XLA)
+                bv, rv = self.ref(best_v, dtype), self.ref(row[i], dtype)
+                take = self.define(f"(({rv} {cmp} {bv}) || (({rv} != {rv}) && ({bv} == {bv})))",
+                                   np.bool_)
+                best_v = self.define(f"({take.name} ? {rv} : {bv})", dtype)
+                best_i = self.define(f"({take.name} ? ({_ctype(index_dtype)}) {i} : "
+                                     f"{self.ref(best_i, index_dtype)})", index_dtype)
+            out[idx] = best_i
+        return [out]
+
+    def rule_while(self, eqn, ins, aval, cond_jaxpr, body_jaxpr, cond_nconsts, body_nconsts,
+                   **_):
+        cc, bc = ins[:cond_nconsts], ins[cond_nconsts:cond_nconsts + body_nconsts]
+        init = ins[cond_nconsts + body_nconsts:]
+        avals = [v.aval for v in eqn.outvars]
+        carry = []
+        for x, a in zip(init, avals, strict=True):
+            arr = np.empty(a.shape, dtype=object)
+            for idx in np.ndindex(*a.shape):
+                var = self.fresh(a.dtype, "c")
+                self.emit(f"{_ctype(a.dtype)} {var.name} = {self.ref(x[idx], a.dtype)};")
+                arr[idx] = var
+            carry.append(arr)
+        outer = self._memo
+        self._memo = dict(outer)
+        self.emit("for (;;) {")
+        self._indent += 1
+        (pred,) = self.eval(cond_jaxpr.jaxpr, [self.split(c) for c in cond_jaxpr.consts],
+                            [*cc, *carry])
+        p = pred[()]
+        if _is_const(p):
+            if not bool(p):
+                self.emit("break;")
+        else:
+            self.emit(f"if (!{p.name}) break;")
+        # loop-carried variables are rewritten: nothing computed from them may be shared
+        self._memo = dict(outer)
+        outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
+                         [*bc, *carry])
+        staged = []
+        for arr, new, a in zip(carry, outs, avals, strict=True):
+            for idx in np.ndindex(*a.shape):
+                tmp = self.fresh(a.dtype, "n")
+                self.emit(f"const {_ctype(a.dtype)} {tmp.name} = "
+                          f"{self.ref(np.asarray(new, dtype=object)[idx], a.dtype)};")
+                staged.append((arr[idx], tmp))
+        for var, tmp in staged:
+            self.emit(f"{var.name} = {tmp.name};")
+        self._indent -= 1
+        self.emit("}")
+        self._memo = outer
+        return carry
+
+    def rule_cond(self, eqn, ins, aval, branches, **_):
+        index = ins[0][()]
+        if _is_const(index):
+            return super().rule_cond(eqn, ins, aval, branches)
+        raise CBackendUnsupported("lax.cond on a value known only at run time")
+
+    def rule_scatter(self, eqn, ins, aval, dimension_numbers, mode=None, **params):
+        """x.at[idx].set(v) with one scalar per index (window-less scatter): each update
+        goes to its operand position; with indices known only at run time, every
+        candidate position selects between the update and what it held."""
+        x, idx, upd = ins
+        dn = dimension_numbers
+        if dn.update_window_dims or tuple(dn.inserted_window_dims) != tuple(range(x.ndim)) \
+                or getattr(dn, "operand_batching_dims", ()) or idx.shape[-1] != x.ndim:
+            raise CBackendUnsupported(f"scatter with windows or batching ({dn})")
+        out = np.array(x, dtype=object, copy=True)
+        dims = list(dn.scatter_dims_to_operand_dims)
+        clip = "CLIP" in str(mode)
+        idx_dt = eqn.invars[1].aval.dtype
+        for pos in np.ndindex(*idx.shape[:-1]):
+            where = [None] * x.ndim
+            for j, d in enumerate(dims):
+                where[d] = idx[pos + (j,)]
+            value = upd[pos]
+            if all(_is_const(w) for w in where):
+                target = [int(w) for w in where]
+                if clip:
+                    target = [int(np.clip(t, 0, x.shape[d] - 1)) for d, t in enumerate(target)]
+                if all(0 <= t < x.shape[d] for d, t in enumerate(target)):
+                    out[tuple(target)] = value
+                continue
+            if clip:
+                raise CBackendUnsupported("scatter with run-time indices in CLIP mode")
+            for cand in np.ndindex(*x.shape):
+                conds = [f"{self.ref(w, idx_dt)} == {c}" for w, c in zip(where, cand, strict=True)
+                         if not _is_const(w)]
+                if any(_is_const(w) and int(w) != c for w, c in zip(where, cand, strict=True)):
+                    continue
+                out[cand] = self.define(
+                    f"(({' && '.join(conds)}) ? {self.ref(value, aval.dtype)} : "
+                    f"{self.ref(out[cand], aval.dtype)})", aval.dtype)
+        return [out]
+
+
+# ----- the program around the step ------------------------------------------------------
+_PRELUDE = """#include <math.h>
+#include <stdint.h>
+#include <string.h>
+"""
+
+
+def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None):
+    """C source of ``void name(const double *in, double *out)`` computing ``fn(*args)``.
+
+    ``args``: a pytree of arrays (the inputs, flattened in order into ``in`` as doubles);
+    the outputs are flattened into ``out``. Returns (source, n_in, n_out, out_tree,
+    out_avals).
+    """
+    if not supported_jax():
+        raise CBackendUnsupported(unsupported_message())
+    timings = {} if timings is None else timings
+    start = time.perf_counter()
+    leaves, _ = jax.tree_util.tree_flatten(args)
+    closed, out_shape = jax.make_jaxpr(lambda *xs: fn(*jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(args), xs)), return_shape=True)(*leaves)
+    if closed.effects:
+        raise CBackendUnsupported("the step has side effects")
+    mid = time.perf_counter()
+    timings["trace_s"] = timings.get("trace_s", 0.0) + mid - start
+    em = _CEmitter()
+    ins, pos = [], 0
+    for v in closed.jaxpr.invars:
+        a = v.aval
+        arr = np.empty(a.shape, dtype=object)
+        for idx in np.ndindex(*a.shape):
+            var = em.fresh(a.dtype, "i")
+            conv = em._convert(f"in[{pos}]", np.dtype(np.float64), np.dtype(a.dtype))
+            em.emit(f"const {_ctype(a.dtype)} {var.name} = {conv};")
+            arr[idx] = var
+            pos += 1
+        ins.append(arr)
+    consts = [em.split(np.asarray(c)) for c in closed.consts]
+    outs = em.eval(closed.jaxpr, consts, ins)
+    k = 0
+    for o, v in zip(outs, closed.jaxpr.outvars, strict=True):
+        arr = np.asarray(o, dtype=object).reshape(v.aval.shape)
+        for idx in np.ndindex(*v.aval.shape):
+            em.emit(f"out[{k}] = (double) {em.ref(arr[idx], v.aval.dtype)};")
+            k += 1
+    body = "\n".join(em.lines)
+    src = f"void {name}(const double *restrict in, double *restrict out)\n{{\n{body}\n}}\n"
+    out_avals = [v.aval for v in closed.jaxpr.outvars]
+    timings["emit_s"] = timings.get("emit_s", 0.0) + time.perf_counter() - mid
+    return src, pos, k, jax.tree_util.tree_structure(out_shape), out_avals
+
+
+def compiler() -> str | None:
+    """The C compiler used (``$CC``, else cc / gcc / clang on the PATH), or None."""
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("FLEXCONTACT_C_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "flexcontact", "c")
+    return Path(base)
+
+
+def build(source: str) -> ctypes.CDLL:
+    """Compile ``source`` into a shared object (cached by a hash of the source, the
+    compiler and its flags) and load it."""
+    cc = compiler()
+    if cc is None:
+        raise CBackendUnsupported("no C compiler found (set CC, or install gcc)")
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    key = hashlib.sha256("\0".join([source, cc, version, *CFLAGS, _cpu_model()]).encode()
+                         ).hexdigest()[:24]
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    so = d / f"fc_{key}.so"
+    if not so.exists():
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            c_file = Path(tmp) / "step.c"
+            c_file.write_text(source)
+            out = Path(tmp) / "step.so"
+            res = subprocess.run([cc, *CFLAGS, "-o", str(out), str(c_file), "-lm"],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise CBackendUnsupported(f"the C compiler failed: {res.stderr[-2000:]}")
+            os.replace(out, so)  # atomic: a half-written object is never loaded
+    return ctypes.CDLL(str(so))
+
+
+class _Aval:
+    __slots__ = ("shape", "dtype")
+
+    def __init__(self, shape, dtype):
+        self.shape, self.dtype = tuple(shape), np.dtype(dtype)
+
+
+def _cast(x, dtype):
+    dt = np.dtype(dtype)
+    if dt == np.bool_:
+        return x != 0
+    return x.astype(dt)
+
+
+def c_function(fn, *args):
+    """``fn`` (arrays in, a pytree of arrays out) compiled through the C emitter, as a
+    Python function of arrays shaped like ``args`` (for tests and for checking a model's
+    functions against JAX)."""
+    src, n_in, n_out, out_tree, out_avals = emit_function(fn, args)
+    lib = build(_PRELUDE + src)
+    f = lib.fc_step
+    dp = ctypes.POINTER(ctypes.c_double)
+    f.argtypes = [dp, dp]
+    f.restype = None
+
+    def call(*xs):
+        flat = [np.asarray(x, np.float64).reshape(-1) for x in jax.tree_util.tree_leaves(xs)]
+        buf = np.ascontiguousarray(np.concatenate(flat) if flat else np.zeros(0))
+        if buf.size != n_in:
+            raise ValueError(f"expected {n_in} input scalars, got {buf.size}")
+        out = np.zeros(max(n_out, 1))
+        f(buf.ctypes.data_as(dp), out.ctypes.data_as(dp))
+        res, pos = [], 0
+        for a in out_avals:
+            size = int(np.prod(a.shape))
+            res.append(_cast(out[pos:pos + size].reshape(a.shape), a.dtype))
+            pos += size
+        return jax.tree_util.tree_unflatten(out_tree, res)
+
+    return call
