@@ -365,8 +365,9 @@ def test_manifest_is_created_exclusively(tmp_path):
 
 def test_second_sweep_process_into_the_same_folder_is_refused(tmp_path):
     spec = tmp_path / "slow.toml"
-    spec.write_text('scenario = "bouncing-ball"\nsave_every = 1000\n[fixed]\nt_final = 20000.0\n'
-                    '[grid]\ne = [0.1, 0.2]\n')
+    # long enough for the C backend too (about 0.2 us per step): killed at the end
+    spec.write_text('scenario = "bouncing-ball"\nsave_every = 1000\n[fixed]\nt_final = 90000.0\n'
+                    '[grid]\ne = [0.1, 0.2, 0.3, 0.4]\n')
     out = tmp_path / "out"
     args = ["sweep", str(spec), "--out", str(out), "--no-progress", "--workers", "0",
             "--jax-cache", "none"]

@@ -50,6 +50,7 @@ from ._jax import (
     _Scalarizer,
     _tracing,
     default_params,
+    direct_emission,
     scalarized_call,
 )
 from ._version import TESTED_JAX, supported_jax
@@ -64,6 +65,7 @@ __all__ = [
     "cache_dir",
     "compiler",
     "default_params",
+    "direct_emission",
     "emit_function",
     "scalarized_call",
     "supported_jax",

@@ -3,6 +3,9 @@ every scalar operation bound again (see the package docstring for the contract).
 
 from __future__ import annotations
 
+import contextlib
+import threading
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -99,9 +102,25 @@ def scalarized_call(fn, *args):
     return fn(*args) if out is None else out
 
 
+_STATE = threading.local()
+
+
+@contextlib.contextmanager
+def direct_emission():
+    """Within this context ``scalarized_call`` and ``_scalarized`` leave functions as
+    they are: the trace keeps the array program, for a target (the C emitter) that
+    scalarizes the whole trace itself. Tracing is then several times faster."""
+    old = getattr(_STATE, "direct", False)
+    _STATE.direct = True
+    try:
+        yield
+    finally:
+        _STATE.direct = old
+
+
 def _scalarized(fn, *args):
     """``fn(*args)`` evaluated as a scalar program, or None where that does not apply."""
-    if not supported_jax():
+    if getattr(_STATE, "direct", False) or not supported_jax():
         return None
     closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
     if closed.effects or _n_elements(closed.jaxpr) > SCALARIZE_MAX_ELEMENTS:

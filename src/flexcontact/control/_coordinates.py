@@ -265,9 +265,12 @@ class TaskCoordinates(eqx.Module):
 
     # ----- checks before a run ----------------------------------------------------------
     def check_invertible(self, xs: np.ndarray, times: np.ndarray, what: str,
-                         rcond: float = 1e-8) -> None:
-        """Raise ``ConfigError`` where dQ/dX is (nearly) singular at the sampled X."""
-        jac = np.asarray(jax.vmap(self.jacobian)(jnp.asarray(xs)))
+                         rcond: float = 1e-8, jac: np.ndarray | None = None) -> None:
+        """Raise ``ConfigError`` where dQ/dX is (nearly) singular at the sampled X
+        (``jac``: dQ/dX at ``xs`` when already computed)."""
+        if jac is None:
+            jac = jax.jit(jax.vmap(self.jacobian))(jnp.asarray(xs))
+        jac = np.asarray(jac)
         sv = np.linalg.svd(jac, compute_uv=False)
         ratio = sv[:, -1] / np.maximum(sv[:, 0], 1e-300)
         bad = ~np.isfinite(ratio) | (ratio < rcond)

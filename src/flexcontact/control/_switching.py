@@ -652,11 +652,13 @@ class SwitchingController(Controller):
                 qq = qq.at[:m].set(jnp.maximum(qq[:m], 0.0))
                 xn = coords.to_links(qq, xp)
                 return xn, (qq, xn, coords.inverse_residual(qq, xn))
-            return jax.lax.scan(body, x_start, ts)[1]
+            qs, xs, res = jax.lax.scan(body, x_start, ts)[1]
+            return coords(x_start), qs, xs, res, jax.vmap(coords.jacobian)(xs)
 
+        # one compiled program for the whole check (eager calls would compile each of
+        # their operations on its own)
         x_init = jnp.asarray(x0, jnp.float64)
-        q0 = np.asarray(coords(x_init))
-        qs, xs, res = (np.asarray(a) for a in follow(x_init, jnp.asarray(t)))
+        q0, qs, xs, res, jac = (np.asarray(a) for a in follow(x_init, jnp.asarray(t)))
         if not np.all(np.isfinite(qs)):
             k = int(np.argmax(~np.all(np.isfinite(qs), axis=1)))
             raise ConfigError(f"the desired motion q_nc is not finite at t = {t[k]:.4g} s")
@@ -668,4 +670,4 @@ class SwitchingController(Controller):
                 f"t = {t[k]:.4g} s: no configuration X with Q(X) = "
                 f"{np.array2string(qs[k], precision=4)} near the previous one (residual "
                 f"{res[k]:.2g}); the task starts from q = {np.array2string(q0, precision=4)}")
-        coords.check_invertible(xs, t, "the desired motion")
+        coords.check_invertible(xs, t, "the desired motion", jac=jac)

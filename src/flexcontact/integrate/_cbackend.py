@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._scalarize import CBackendUnsupported, build, compiler, emit_function
+from .._scalarize import CBackendUnsupported, build, compiler, direct_emission, emit_function
 from .._scalarize._c import _PRELUDE, _Aval, _cast
 from ._stepper import STEP_STATUS
 
@@ -93,8 +93,9 @@ class CChunk:
             return new_leaves, first, (imp, act, it, st)
 
         self.timings: dict = {}
-        src, n_in, n_out, out_tree, out_avals = emit_function(
-            step, (self._par_leaves, c_leaves), timings=self.timings)
+        with direct_emission():
+            src, n_in, n_out, out_tree, out_avals = emit_function(
+                step, (self._par_leaves, c_leaves), timings=self.timings)
         self._n_par = sum(int(np.prod(np.shape(x))) for x in self._par_leaves)
         self._n_carry = sum(int(np.prod(np.shape(x))) for x in c_leaves)
         new_t, first_t, acc_t = jax.tree_util.tree_unflatten(
