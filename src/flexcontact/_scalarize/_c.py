@@ -22,9 +22,12 @@ from ._version import supported_jax, unsupported_message
 
 #: Compiler flags (the hash of the source, the compiler, these flags and the CPU model
 #: names the cached object: ``-march=native`` objects are built for the machine they run
-#: on). Measured on paper-8.1 (2-core machine): -O2 2.8 s to compile, 3.6 us/step; -O3
-#: -march=native 3.4 s, 2.3 us/step.
-CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
+#: on). Measured on paper-8.1's step (2-core machine, shared; noisy): -O1 2.3 s to
+#: compile, 4.0 us/step; -O2 2.8 s, 3.6 us/step; -O2 -march=native 2.9 s, 2.9 us/step;
+#: -O3 -march=native 3.4 s, 2.3 us/step. The compile is paid once per structure (the
+#: object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces the first two.
+CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split()) + (
+    "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
 
 
 def _cpu_model() -> str:
