@@ -291,3 +291,25 @@ def test_non_finite_constraint_data_refused():
         wall(None, np.inf)
     with pytest.raises(fc.ConfigError, match="offset"):
         HalfPlane(jnp.array([0.0, 1.0]), -np.inf)
+
+
+def test_penetration_beyond_the_bound_is_its_own_status():
+    """PENETRATION where a gap is deeper than 1e-6 + 10 h |v_n| of the impact that closed
+    the contact (synthetic history: closed at 1 m/s with h = 1e-3, so the bound is 1e-2);
+    runs within the bound stay OK."""
+    from flexcontact.integrate import STEP_STATUS
+    from flexcontact.integrate._simulate import _penetration_status, penetration_bound
+
+    h = 1e-3
+    gaps = np.array([[2e-3], [1e-3], [-5e-3], [-5e-3], [-2e-2], [1e-3]])
+    vn = np.array([[-1.0], [-1.0], [0.0], [0.0], [0.0], [0.5]])
+    bound = penetration_bound(gaps, vn, h)
+    np.testing.assert_allclose(bound[:, 0], 1e-6 + 10 * h * np.array([1, 1, 1, 1, 1, 0.5]))
+    status = _penetration_status(np.zeros(6, np.int32), gaps, vn, h, 1)
+    assert status.tolist() == [0, 0, 0, 0, STEP_STATUS.PENETRATION, 0]
+    # a worse status is kept
+    worse = _penetration_status(np.full(6, STEP_STATUS.NONFINITE, np.int32), gaps, vn, h, 1)
+    assert np.all(worse == STEP_STATUS.NONFINITE)
+    for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
+        traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)
+        assert traj.first_failure() is None and np.min(traj.gaps) < 0

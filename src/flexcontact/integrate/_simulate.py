@@ -317,7 +317,11 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
         kinetic_energy=np.concatenate([[float(init["ke"])], saved["ke"]]),
         newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
-        status=np.concatenate([[0], saved["status"]]).astype(np.int32),
+        status=_penetration_status(
+            np.concatenate([[0], saved["status"]]).astype(np.int32),
+            np.concatenate([init["gap"][None], saved["gap"]]),
+            np.concatenate([init["normal_velocity"][None], saved["normal_velocity"]]),
+            h, save_every).astype(np.int32),
         u=u_all,
         records=records,
         h=h,
@@ -325,6 +329,40 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         meta={**(meta or {}), **used},
     )
     return traj
+
+
+#: Penetration allowed beyond 10 h |v_n| (m, or the constraint function's unit).
+PENETRATION_TOLERANCE = 1e-6
+
+
+def penetration_bound(gaps, normal_velocity, h: float):
+    """The penetration a Moreau–Jean run may show, per saved point and constraint:
+    ``PENETRATION_TOLERANCE`` + 10 h |v_n| with |v_n| the largest normal speed since the
+    constraint was last open (gap > 0), i.e. the approach speed of the impact that
+    closed it. The scheme is velocity-level: the penetration an impact leaves, of the
+    order of h |v_n^-|, stays while the contact persists."""
+    gaps = np.asarray(gaps, dtype=float)
+    vn = np.abs(np.asarray(normal_velocity, dtype=float))
+    speed = np.empty_like(vn)
+    for i in range(vn.shape[1]):
+        run = 0.0
+        g, v = gaps[:, i].tolist(), vn[:, i].tolist()
+        out = speed[:, i]
+        for k in range(len(g)):
+            run = v[k] if g[k] > 0 else max(run, v[k])
+            out[k] = run
+    return PENETRATION_TOLERANCE + 10.0 * h * speed
+
+
+def _penetration_status(status, gaps, normal_velocity, h, save_every):
+    """``status`` with PENETRATION where a constraint is beyond its bound (OK points
+    only: a worse status stays)."""
+    gaps = np.asarray(gaps, dtype=float)
+    if gaps.ndim != 2 or gaps.shape[1] == 0:
+        return status
+    bound = penetration_bound(gaps, normal_velocity, h)
+    deep = np.any(-gaps > bound, axis=1)
+    return np.where((status == STEP_STATUS.OK) & deep, int(STEP_STATUS.PENETRATION), status)
 
 
 def _concat(xs, n):

@@ -58,6 +58,10 @@ class STEP_STATUS(enum.IntEnum):
     #: through its ``controller_status`` record: for the switching controller, task
     #: coordinates whose Jacobian dQ/dX is singular, or a non-finite input).
     CONTROLLER_FAILED = 4
+    #: A constraint penetrated beyond ``penetration_bound`` (10 h max|v_n| over the last
+    #: ``PENETRATION_WINDOW`` saved points, plus ``PENETRATION_TOLERANCE``): the step
+    #: is too coarse for the approach speed, or the contact law failed.
+    PENETRATION = 5
 
 
 #: Cap on ``MoreauJean.newton_max_iter`` (the default is 20).

@@ -82,6 +82,18 @@ class Trajectory(eqx.Module):
                 ("gap velocities", self.normal_velocity))
                 if not np.all(np.isfinite(np.asarray(values)[k]))]
             what = f" (not finite: {', '.join(bad)})" if bad else ""
+        if code == STEP_STATUS.PENETRATION:
+            from ._simulate import penetration_bound
+
+            gaps = np.asarray(self.gaps)
+            if gaps.ndim == 2 and gaps.shape[1]:
+                bound = penetration_bound(gaps, self.normal_velocity, self.h)[k]
+                i = int(np.argmax(-gaps[k] - bound))
+                names = (self.meta or {}).get("constraints")
+                label = f"constraint {i + 1}" + (f" ({names[i]})" if names else "")
+                what = (f" ({label}: gap {gaps[k, i]:.3g}, beyond the bound -{bound[i]:.3g} = "
+                        "-(1e-6 + 10 h |v_n| of the impact that closed it): the step is too "
+                        "coarse for the approach speed, or the contact law failed)")
         if code == STEP_STATUS.CONTROLLER_FAILED and "task_condition" in (self.records or {}):
             # The step ending at t_k was controlled from t_(k-1).
             cond = float(np.asarray(self.records["task_condition"])[max(k - 1, 0)])
