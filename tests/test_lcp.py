@@ -471,3 +471,27 @@ def test_lemke_and_enumeration_max_iterations():
     # The solution has full support, the last of the 4 supports in size order.
     assert int(fc.lcp.enumeration(M, q).iterations) == 4
     assert int(fc.lcp.enumeration(M, q, max_iter=3).status) == STATUS.MAX_ITERATIONS
+
+
+@pytest.mark.parametrize("M, q", [
+    ([[-1.434, 0.64], [0.754, -0.959]], [0.562, -0.292]),
+    ([[-0.291, 0.294, -1.51], [0.644, -0.23, 0.359], [-0.34, 0.32, -1.073]],
+     [1.189, -1.704, -1.039]),
+])
+def test_default_method_finds_a_solution_where_lemke_ends_on_a_ray(M, q):
+    """Lemke's ray termination is no proof of infeasibility for these M (neither P nor
+    copositive-plus): the default method falls back to enumeration, and its answer is
+    checked here against the definition of the LCP with NumPy."""
+    M, q = np.asarray(M), np.asarray(q)
+    assert int(fc.lcp.solve(M, q, "lemke").status) == fc.lcp.STATUS.NO_SOLUTION
+    sol = fc.lcp.solve(M, q)
+    assert int(sol.status) == fc.lcp.STATUS.SOLVED
+    z = np.asarray(sol.z)
+    w = M @ z + q
+    assert np.all(z >= -1e-12) and np.all(w >= -1e-12) and abs(z @ w) < 1e-12
+
+
+def test_default_method_reports_no_solution_only_when_none_exists():
+    # z >= 0 with w = -z - 1 >= 0 has no solution: every method must say so
+    sol = fc.lcp.solve(-np.eye(2), -np.ones(2))
+    assert int(sol.status) == fc.lcp.STATUS.NO_SOLUTION

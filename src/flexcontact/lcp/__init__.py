@@ -23,6 +23,8 @@ LCP; units of z and w) and SOLVED requires both
 
 from __future__ import annotations
 
+import jax
+
 from .. import _x64  # noqa: F401
 from .._checks import ConfigError
 from ._enumeration import MAX_ENUMERATION_SIZE, enumeration
@@ -58,7 +60,9 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
     Args:
         M: (m, m) array-like (NumPy or JAX), converted to float64.
         q: (m,) array-like, converted to float64.
-        method: one of :data:`METHODS`, or None for :data:`DEFAULT_METHOD` ("lemke").
+        method: one of :data:`METHODS`, or None for :data:`DEFAULT_METHOD` ("lemke"),
+            falling back to enumeration (m <= ``MAX_ENUMERATION_SIZE``) where Lemke ends
+            on a ray without a solution: then NO_SOLUTION means that none exists.
         tol: relative tolerance (> 0); see the method's docstring.
         max_iter: method-specific cap (pivots, sweeps or supports examined), or
             None for the method's default.
@@ -76,8 +80,22 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
             ``max_iter``, or m > 12 with "enumeration". Raised while tracing, before
             anything is compiled.
     """
+    fallback = method is None
     if method is None:
         method = DEFAULT_METHOD
     if not isinstance(method, str) or method not in _SOLVERS:
         raise ConfigError(f"method must be None or one of {METHODS}; got method={method!r}")
-    return _SOLVERS[method](M, q, tol=tol, max_iter=max_iter)
+    sol = _SOLVERS[method](M, q, tol=tol, max_iter=max_iter)
+    m = sol.z.shape[-1]
+    if not fallback or m > MAX_ENUMERATION_SIZE or m == 0:
+        return sol
+    # Lemke's ray termination proves nothing for a general M (it does for P- and
+    # copositive-plus matrices): where it ends without a solution, enumeration decides.
+    # Its max_iter is left at its own default (all 2**m bases).
+    def enumerate_(_):
+        return enumeration(M, q, tol=tol)
+
+    def keep(_):
+        return sol
+
+    return jax.lax.cond(sol.status == STATUS.NO_SOLUTION, enumerate_, keep, None)
