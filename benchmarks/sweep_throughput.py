@@ -44,7 +44,7 @@ def _members(distinct: int):
     return scs, (time.perf_counter() - t0) / distinct
 
 
-def _batch_call(scs, batch: int):
+def _batch_call(scs, batch: int, backend: str | None = None):
     """A function running one batched call of ``batch`` members (tiled from ``scs``)."""
     import jax
     import numpy as np
@@ -61,7 +61,8 @@ def _batch_call(scs, batch: int):
     def call():
         _, saved = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
                                                n_steps=n_steps, controllers=ctrls,
-                                               batched_controller=True, save_every=SAVE_EVERY)
+                                               batched_controller=True, save_every=SAVE_EVERY,
+                                               backend=backend)
         jax.block_until_ready(saved)
         bad = int(np.max(np.asarray(saved["status"])))
         return bad
@@ -75,12 +76,13 @@ def _timed(fn):
     return time.perf_counter() - t0, out
 
 
-def bench_batch(scs, batch: int, repeats: int) -> dict:
-    call, n_steps = _batch_call(scs, batch)
+def bench_batch(scs, batch: int, repeats: int, backend: str | None = None) -> dict:
+    call, n_steps = _batch_call(scs, batch, backend)
     first, bad = _timed(call)
     times = [_timed(call)[0] for _ in range(repeats)]
     med = median(times)
-    return {"batch": batch, "steps": n_steps, "first_call_s": first,
+    return {"batch": batch, "backend": backend or "auto", "steps": n_steps,
+            "first_call_s": first,
             "compile_s": first - med, "median_s": med, "times_s": times,
             "runs_per_s": batch / med, "us_per_step": 1e6 * med / (batch * n_steps),
             "worst_step_status": bad, "peak_rss_mib_after": _peak_rss_mib()}
@@ -178,6 +180,8 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--backends", nargs="+", default=["xla", "c"], choices=["xla", "c"],
+                    help="backends of the batched runs (Dask workers use the default)")
     ap.add_argument("--distinct", type=int, default=4,
                     help="distinct scenarios built per batch (tiled to the batch size)")
     ap.add_argument("--dask-batch", type=int, default=64, help="runs per Dask chunk")
@@ -196,10 +200,12 @@ def main() -> None:
            "save_every": SAVE_EVERY, "distinct_members": args.distinct,
            "scenario_build_s": build_s, "repeats": args.repeats, "batch": []}
     for b in args.batches:
-        r = bench_batch(scs, b, args.repeats)
-        res["batch"].append(r)
-        print(f"B={b:5d}: {r['runs_per_s']:8.2f} runs/s  {r['us_per_step']:8.3f} us/step  "
-              f"compile {r['compile_s']:6.1f} s  (median {r['median_s']:.3f} s)", flush=True)
+        for backend in args.backends:  # side by side, in one sitting
+            r = bench_batch(scs, b, args.repeats, backend)
+            res["batch"].append(r)
+            print(f"B={b:5d} {backend:>4}: {r['runs_per_s']:8.2f} runs/s  "
+                  f"{r['us_per_step']:8.3f} us per run-step  compile {r['compile_s']:6.1f} s  "
+                  f"(median {r['median_s']:.3f} s)", flush=True)
     if not args.no_dask:
         res["single"] = bench_single(scs, args.dask_batch, args.distinct, args.repeats)
         res["dask"] = bench_dask(args.dask_batch, args.distinct, args.repeats, args.jax_cache)

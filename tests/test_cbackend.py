@@ -181,3 +181,37 @@ def test_save_every_and_chunks_give_the_same_run():
     np.testing.assert_array_equal(b.records["V"], a.records["V"][::3])
     np.testing.assert_array_equal(b.impulses[1:], a.impulses[1:].reshape(200, 3, -1).sum(1))
     assert b.u.shape == (201, 2) and np.array_equal(b.u, a.u[::3])
+
+
+@pytest.mark.parametrize("name, batched_controller", [("bouncing-ball", False),
+                                                       ("paper-8.1", True)])
+def test_batches_agree_with_the_xla_path(name, batched_controller):
+    """simulate_batch through C (members as C loops on threads) against the vmapped XLA
+    program: same saved arrays up to round-off, same statuses and iterations."""
+    from flexcontact.integrate import simulate_batch, stack_trees
+
+    if name == "bouncing-ball":
+        members = [fc.scenarios.load(name, e=e) for e in (0.0, 0.4, 0.8)]
+    else:
+        members = [fc.scenarios.load(name, gamma1=g, K=k) for g, k in ((10.0, 2000.0),
+                                                                       (12.0, 1500.0))]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=1200, save_every=4)
+    if batched_controller:
+        kw.update(controllers=stack_trees([m.controller for m in members]),
+                  batched_controller=True)
+    elif members[0].controller is not None:
+        kw.update(controllers=members[0].controller)
+    _, c = simulate_batch(systems, q0, v0, backend="c", **kw)
+    _, x = simulate_batch(systems, q0, v0, backend="xla", **kw)
+    for key in ("q", "v", "gap", "impulse", "ke", "normal_velocity", "u"):
+        np.testing.assert_allclose(np.asarray(c[key]), np.asarray(x[key]), rtol=1e-9,
+                                   atol=1e-9, err_msg=key)
+    for key in ("status", "iterations", "active"):
+        np.testing.assert_array_equal(np.asarray(c[key]), np.asarray(x[key]), err_msg=key)
+    for key in x["rec"]:
+        np.testing.assert_allclose(np.asarray(c["rec"][key], float),
+                                   np.asarray(x["rec"][key], float), rtol=1e-8, atol=1e-9,
+                                   err_msg=key)

@@ -151,51 +151,67 @@ class CChunk:
 
     def run(self, params: np.ndarray, carry, n_windows: int, save_every: int):
         """(new carry, saved dict) after ``n_windows`` windows of ``save_every`` steps."""
-        c_dyn = eqx.filter(carry, eqx.is_array)
-        c_leaves = jax.tree_util.tree_leaves(c_dyn)
-        cbuf = np.ascontiguousarray(np.concatenate(
+        cbuf = self.carry_buffer(carry)
+        saved = self.run_buffers(params, cbuf, n_windows, save_every)
+        return self.carry_from_buffer(cbuf), self.unpack(saved)
+
+    def carry_buffer(self, carry) -> np.ndarray:
+        c_leaves = jax.tree_util.tree_leaves(eqx.filter(carry, eqx.is_array))
+        return np.ascontiguousarray(np.concatenate(
             [np.asarray(x, np.float64).reshape(-1) for x in c_leaves]))
+
+    def carry_from_buffer(self, cbuf: np.ndarray, batch: tuple = ()):
+        """The carry pytree from ``cbuf`` (shape ``batch + (n_carry,)``)."""
+        new_leaves, pos = [], 0
+        for a in self._carry_avals:
+            size = int(np.prod(a.shape))
+            new_leaves.append(_cast(cbuf[..., pos:pos + size].reshape((*batch, *a.shape)),
+                                    a.dtype))
+            pos += size
+        return eqx.combine(jax.tree_util.tree_unflatten(self._carry_tree, new_leaves),
+                           self._carry_static)
+
+    def run_buffers(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
+                    save_every: int) -> np.ndarray:
+        """Run from the flat carry ``cbuf`` (updated in place); the raw saved rows.
+        Releases the GIL (ctypes), so members of a batch run on several threads."""
         pbuf = np.ascontiguousarray(params, dtype=np.float64)
         saved = np.zeros((n_windows, self._row))
         dp = ctypes.POINTER(ctypes.c_double)
         self._run(pbuf.ctypes.data_as(dp), cbuf.ctypes.data_as(dp), n_windows, save_every,
                   saved.ctypes.data_as(dp))
-        new_leaves, pos = [], 0
-        for a in self._carry_avals:
-            size = int(np.prod(a.shape))
-            new_leaves.append(_cast(cbuf[pos:pos + size].reshape(a.shape), a.dtype))
-            pos += size
-        new_carry = eqx.combine(jax.tree_util.tree_unflatten(self._carry_tree, new_leaves),
-                                self._carry_static)
+        return saved
+
+    def unpack(self, saved: np.ndarray) -> dict:
+        """The saved dict of the XLA path from raw rows (shape ``batch + (n_windows, row)``)."""
+        lead = saved.shape[:-1]
         first_t, slots = self._first
-        firsts = [_cast(saved[:, o:o + int(np.prod(a.shape))].reshape((n_windows, *a.shape)),
+        firsts = [_cast(saved[..., o:o + int(np.prod(a.shape))].reshape((*lead, *a.shape)),
                         a.dtype) for o, a in slots]
         u, rec = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(first_t), firsts)
         accs, pos = [], self._n_first
         for a in self._acc_avals:
             size = int(np.prod(a.shape))
-            accs.append(saved[:, pos:pos + size].reshape((n_windows, *a.shape)))
+            accs.append(saved[..., pos:pos + size].reshape((*lead, *a.shape)))
             pos += size
         imp, act, it, st = accs
-        base = self._n_first + self._n_acc
-        ends, pos = {}, base
+        ends = {}
         for name in ("q", "v", "gap"):
             a = self._carry_fields[name][1]
             size = int(np.prod(a.shape))
-            ends[name] = _cast(saved[:, pos:pos + size].reshape((n_windows, *a.shape)), a.dtype)
+            ends[name] = _cast(saved[..., pos:pos + size].reshape((*lead, *a.shape)), a.dtype)
             pos += size
-        o = base + self._n_end
-        nv = saved[:, o:o + self._n_state - 1]
-        ke = saved[:, o + self._n_state - 1]
+        nv = saved[..., pos:pos + self._n_state - 1]
+        ke = saved[..., pos + self._n_state - 1]
         status = st.astype(np.int32)
         # as on the XLA path: a finite state whose energy, gap or gap velocity overflows
         finite = np.isfinite(ke) & np.all(np.isfinite(ends["gap"]), axis=-1) & \
             np.all(np.isfinite(nv), axis=-1)
         status = np.where((status == STEP_STATUS.OK) & ~finite, int(STEP_STATUS.NONFINITE),
                           status).astype(np.int32)
-        return new_carry, dict(u=u, rec=rec, impulse=imp, active=act != 0,
-                               iterations=it.astype(np.int32), status=status,
-                               normal_velocity=nv, ke=ke, **ends)
+        return dict(u=u, rec=rec, impulse=imp, active=act != 0,
+                    iterations=it.astype(np.int32), status=status,
+                    normal_velocity=nv, ke=ke, **ends)
 
 
 # ----- choosing and caching ---------------------------------------------------------------
@@ -252,3 +268,46 @@ def chunk_runner(system, stepper, controller, t0, carry, k_end) -> CChunk:
     if key is not None:
         _CHUNKS[key] = runner
     return runner
+
+
+def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carries,
+              n_steps: int, save_every: int, workers: int):
+    """``simulate_batch`` through C: one compiled step for the batch's structure, each
+    member a C loop with its own parameters and carry, the members split over
+    ``workers`` threads (the C calls release the GIL). Returns (final carries, saved
+    dict) with a leading batch axis, as the XLA path does."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    n_batch = int(np.shape(jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))[0])[0])
+    k_end = jnp.asarray(n_steps, jnp.int64)
+
+    def member(tree, b):
+        return jax.tree_util.tree_map(lambda x: x[b] if eqx.is_array(x) else x, tree)
+
+    system0 = member(systems, 0)
+    ctrl0 = member(controllers, 0) if batched_controller else controllers
+    carry0 = member(carries, 0)
+    runner = chunk_runner(system0, stepper, ctrl0, t0, carry0, k_end)
+    # the parameters of every member: the batched leaves indexed, the shared ones as they are
+    flags = (True, False, bool(batched_controller), False, False)
+    columns = []
+    for tree, batched in zip((systems, stepper, controllers, t0, k_end), flags, strict=True):
+        for leaf in jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array)):
+            a = np.asarray(leaf, np.float64)
+            columns.append(a.reshape(n_batch, -1) if batched else
+                           np.broadcast_to(a.reshape(1, -1), (n_batch, a.size)))
+    params = np.ascontiguousarray(np.concatenate(columns, axis=1))
+    c_leaves = jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))
+    cbuf = np.ascontiguousarray(np.concatenate(
+        [np.asarray(x, np.float64).reshape(n_batch, -1) for x in c_leaves], axis=1))
+    n_windows = n_steps // save_every
+    rows = [None] * n_batch
+
+    def one(b):
+        buf = np.ascontiguousarray(cbuf[b])
+        rows[b] = runner.run_buffers(params[b], buf, n_windows, save_every)
+        cbuf[b] = buf
+
+    with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
+        list(pool.map(one, range(n_batch)))
+    return runner.carry_from_buffer(cbuf, (n_batch,)), runner.unpack(np.stack(rows))

@@ -22,7 +22,7 @@ from .._checks import (
     check_scalar,
     check_spd,
 )
-from ._cbackend import CBackendUnsupported, chunk_runner, resolve_backend
+from ._cbackend import CBackendUnsupported, chunk_runner, resolve_backend, run_batch
 from ._controller import ContactInfo, Controller, ZeroInput
 from ._stepper import STEP_STATUS, MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
@@ -409,6 +409,12 @@ def _batched_run(system, stepper, controller, t0, q0, v0, n_steps, save_every):
     return carry, saved
 
 
+_BATCHED_INIT = {
+    batched_controller: eqx.filter_jit(eqx.filter_vmap(
+        _initial_carry, in_axes=(0, None, 0 if batched_controller else None, None, 0, 0)))
+    for batched_controller in (False, True)
+}
+
 _BATCHED = {
     batched_controller: eqx.filter_jit(eqx.filter_vmap(
         _batched_run,
@@ -419,7 +425,8 @@ _BATCHED = {
 
 def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_steps: int,
                    controllers: Controller | None = None, batched_controller: bool = False,
-                   t0: float = 0.0, save_every: int | None = None):
+                   t0: float = 0.0, save_every: int | None = None,
+                   backend: str | None = None):
     """Run a batch of simulations with ``vmap``: one compiled program for the whole batch.
 
     Args:
@@ -430,6 +437,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         controllers: one controller for all runs, or (``batched_controller=True``) one
             whose array leaves carry the batch axis.
         save_every: keep one point every ``save_every`` steps (default: only the end).
+        backend: as for ``simulate``; with "c" (or "auto" on a CPU with a C compiler)
+            each member runs as a C loop, the members split over the cores.
 
     Returns:
         (final carry, dict of saved arrays with leading axes ``(B, n_saved)``).
@@ -452,8 +461,20 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     fn = _BATCHED[batched_controller]
     t0 = jnp.asarray(t0, jnp.float64)
     n_batch = q0.shape[0]
+    requested = backend
+    backend = resolve_backend(backend)
+    tracing = _tracing((systems, controllers, q0, v0))
+    if backend == "c" and not tracing:
+        init = _BATCHED_INIT[batched_controller]
+        carries = init(systems, stepper, controllers, t0, q0, v0)
+        try:
+            return run_batch(systems, stepper, controllers, batched_controller, t0, carries,
+                             n_steps, save_every, _n_workers())
+        except CBackendUnsupported as exc:
+            if requested == "c":
+                raise ConfigError(f"backend = 'c': {exc}") from exc
     # Threads only for concrete inputs (a call traced inside the caller's jit stays one).
-    n_parts = 1 if _tracing((systems, controllers, q0, v0)) else _n_parts(n_batch)
+    n_parts = 1 if tracing else _n_parts(n_batch)
     if n_parts == 1:
         return fn(systems, stepper, controllers, t0, q0, v0, n_steps, save_every)
 
