@@ -313,3 +313,30 @@ def test_penetration_beyond_the_bound_is_its_own_status():
     for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
         traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)
         assert traj.first_failure() is None and np.min(traj.gaps) < 0
+
+
+def test_fastest_mode_and_the_coarse_step_warning():
+    """omega_max of a link (inertia m) on a flexible joint (K) driven by a motor (J):
+    omega^2 = K (1/m + 1/J) (the two-mass oscillator); a step with h omega > 1 warns
+    before the run, naming h, omega and the step that would do; h omega < 1 does not."""
+    import warnings
+
+    import jax.numpy as jnp
+
+    from flexcontact.integrate._simulate import _initial_quantities_jit, fastest_mode
+    from flexcontact.model import ContactSystem, FlexibleJointModel, LagrangianModel
+
+    m, k, j = 0.3, 800.0, 0.05
+    rigid = LagrangianModel(lambda q, p: jnp.array([[p["m"]]]), lambda q, p: 0.0 * q[0],
+                            n=1, params={"m": m})
+    system = ContactSystem(FlexibleJointModel(rigid, stiffness=[k], motor_inertia=[j]), [])
+    q0, v0 = jnp.zeros(2), jnp.zeros(2)
+    init = _initial_quantities_jit(system, q0, v0)
+    omega = np.sqrt(k * (1 / m + 1 / j))
+    assert fastest_mode(init["mass"], init["stiffness"]) == pytest.approx(omega, rel=1e-10)
+    coarse = fc.integrate.MoreauJean(h=2.0 / omega)
+    with pytest.warns(RuntimeWarning, match=r"h omega = 2 > 1"):
+        fc.simulate(system, q0, v0, stepper=coarse, n_steps=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fc.simulate(system, q0, v0, stepper=fc.integrate.MoreauJean(h=0.5 / omega), n_steps=3)

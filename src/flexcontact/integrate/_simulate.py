@@ -131,7 +131,41 @@ _init_jit = eqx.filter_jit(_initial_carry)
 def _initial_quantities(system, q0, v0):
     return dict(mass=system.model.mass_matrix(q0), gap=system.gap(q0),
                 normal_velocity=system.gap_jacobian(q0) @ v0,
-                ke=system.model.kinetic_energy(q0, v0))
+                ke=system.model.kinetic_energy(q0, v0),
+                stiffness=jax.hessian(system.model.potential_energy)(q0))
+
+
+#: ``simulate`` warns when h omega_max exceeds this (omega_max: the fastest mode).
+COARSE_STEP = 1.0
+
+
+def fastest_mode(mass, stiffness) -> float:
+    """omega_max (rad/s) of the linearized free system M x'' + H x = 0 at a state:
+    the square root of the largest generalized eigenvalue of (H, M), H the Hessian of
+    the potential energy (joint springs, gravity), M the inertia (0 if none is > 0)."""
+    mass = np.asarray(mass, dtype=float)
+    hess = np.asarray(stiffness, dtype=float)
+    try:
+        low = np.linalg.cholesky(mass)
+    except np.linalg.LinAlgError:
+        return 0.0
+    inv = np.linalg.inv(low)
+    lam = np.linalg.eigvalsh(inv @ (0.5 * (hess + hess.T)) @ inv.T)
+    top = float(np.max(lam)) if lam.size else 0.0
+    return math.sqrt(top) if top > 0 and math.isfinite(top) else 0.0
+
+
+def _warn_coarse_step(init, h: float) -> None:
+    omega = fastest_mode(init["mass"], init["stiffness"])
+    if omega * h > COARSE_STEP:
+        import warnings
+
+        warnings.warn(
+            f"h = {h:g} s is coarse for this system: its fastest mode at the initial state "
+            f"has omega = {omega:.4g} rad/s (period {2 * math.pi / omega:.3g} s), so "
+            f"h omega = {omega * h:.3g} > {COARSE_STEP:g}; the Moreau-Jean scheme damps or "
+            f"distorts that mode (h <= {COARSE_STEP / omega:.2g} s keeps h omega <= "
+            f"{COARSE_STEP:g})", RuntimeWarning, stacklevel=3)
 
 
 # One compiled call instead of a few hundred dispatched operations per simulate().
@@ -251,6 +285,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     requested = backend
     backend = resolve_backend(backend)
     q0, v0, init = _check_initial_state(system, q0, v0)
+    _warn_coarse_step(init, float(stepper.h))
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
