@@ -215,3 +215,35 @@ def test_batches_agree_with_the_xla_path(name, batched_controller):
         np.testing.assert_allclose(np.asarray(c["rec"][key], float),
                                    np.asarray(x["rec"][key], float), rtol=1e-8, atol=1e-9,
                                    err_msg=key)
+
+
+def test_warm_start_reuses_the_emitted_program(monkeypatch, tmp_path):
+    """A new chunk runner for a structure another one emitted loads the program from the
+    cache (no trace) and gives the same run; a model with functions of the user's own
+    has no warm key (its functions cannot be identified across processes)."""
+    from flexcontact.integrate import _cbackend
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    sc = fc.scenarios.load("flexible-arm-corner")
+    first = fc.simulate(sc, n_steps=500, backend="c")
+    (runner,) = _cbackend._CHUNKS.values()
+    assert not runner.warm and "trace_s" in runner.timings
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    again = fc.simulate(fc.scenarios.load("flexible-arm-corner", K=1500.0), n_steps=500,
+                        backend="c")
+    (runner,) = _cbackend._CHUNKS.values()
+    assert runner.warm and "trace_s" not in runner.timings
+    ref = fc.simulate(fc.scenarios.load("flexible-arm-corner", K=1500.0), n_steps=500,
+                      backend="xla")
+    np.testing.assert_allclose(again.q, ref.q, atol=1e-9, rtol=0)
+    assert not np.allclose(again.q, first.q)  # the parameter change reached the program
+
+    from flexcontact.model import ContactSystem, HalfPlane, LagrangianModel
+
+    def mass(q, p):
+        return jnp.eye(2) * p["m"]
+
+    model = LagrangianModel(mass, lambda q, p: 9.81 * p["m"] * q[1], n=2, params={"m": 1.0})
+    system = ContactSystem(model, [HalfPlane([0.0, 1.0], 0.0)])
+    assert _cbackend.warm_key((system,)) is None

@@ -14,15 +14,26 @@ program, so a change of parameters reuses the compiled object; a change of struc
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
+import pickle
+import tempfile
 import time
+from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._scalarize import CBackendUnsupported, build, compiler, direct_emission, emit_function
+from .._scalarize import (
+    CBackendUnsupported,
+    build,
+    cache_dir,
+    compiler,
+    direct_emission,
+    emit_function,
+)
 from .._scalarize._c import _PRELUDE, _Aval, _cast
 from ._stepper import STEP_STATUS
 
@@ -93,9 +104,18 @@ class CChunk:
             return new_leaves, first, (imp, act, it, st)
 
         self.timings: dict = {}
-        with direct_emission():
-            src, n_in, n_out, out_tree, out_avals = emit_function(
-                step, (self._par_leaves, c_leaves), timings=self.timings)
+        key = warm_key((system, stepper, controller, t0, k_end, carry))
+        meta = _load_meta(key)
+        self.warm = meta is not None
+        if meta is None:
+            with direct_emission():
+                src, n_in, n_out, out_tree, out_avals = emit_function(
+                    step, (self._par_leaves, c_leaves), timings=self.timings)
+            out_avals = [_Aval(a.shape, a.dtype) for a in out_avals]
+        else:
+            src, n_in, n_out, out_tree = meta["src"], meta["n_in"], meta["n_out"], \
+                meta["out_tree"]
+            out_avals = [_Aval(shape, dtype) for shape, dtype in meta["out_avals"]]
         self._n_par = sum(int(np.prod(np.shape(x))) for x in self._par_leaves)
         self._n_carry = sum(int(np.prod(np.shape(x))) for x in c_leaves)
         new_t, first_t, acc_t = jax.tree_util.tree_unflatten(
@@ -118,8 +138,14 @@ class CChunk:
 
         q_aval = self._carry_fields["q"][1]
         zeros = np.zeros(q_aval.shape, q_aval.dtype)
-        st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
-                                              name="fc_state", timings=self.timings)
+        if meta is None:
+            st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
+                                                  name="fc_state", timings=self.timings)
+            _save_meta(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
+                                 out_tree=out_tree,
+                                 out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
+        else:
+            st_src, n_st = meta["st_src"], meta["n_st"]
         self._n_state = n_st
         n_g = int(np.prod(self._carry_fields["gap"][1].shape))
         self._n_end = 2 * n_q + n_g
@@ -212,6 +238,93 @@ class CChunk:
         return dict(u=u, rec=rec, impulse=imp, active=act != 0,
                     iterations=it.astype(np.int32), status=status,
                     normal_velocity=nv, ke=ke, **ends)
+
+
+# ----- warm starts: the emitted program cached by the structure ---------------------------
+_SOURCE_HASH: list = []
+
+
+def _package_hash() -> str:
+    """A hash of flexcontact's own source (any change of the code is a new key)."""
+    if not _SOURCE_HASH:
+        import flexcontact
+
+        h = hashlib.sha256()
+        root = Path(flexcontact.__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+        _SOURCE_HASH.append(h.hexdigest())
+    return _SOURCE_HASH[0]
+
+
+def _stable(leaf) -> str | None:
+    """A text for a static leaf that is the same in every process, or None."""
+    if callable(leaf) and not isinstance(leaf, type):
+        module = getattr(leaf, "__module__", "") or ""
+        name = getattr(leaf, "__qualname__", "") or ""
+        if module.split(".")[0] not in ("flexcontact", "jax", "numpy") or "<" in name \
+                or getattr(leaf, "__closure__", None):
+            return None  # a user's function, a lambda or a closure: not cacheable
+        return f"{module}.{name}"
+    text = repr(leaf)
+    return None if " at 0x" in text or "<" in text else text
+
+
+def warm_key(tree) -> str | None:
+    """A key from the structure of ``tree`` (static parts, leaf shapes and dtypes), the
+    package source and the versions, under which a process may reuse the program another
+    one emitted (no trace); None where a part of the structure is not reproducible across
+    processes (functions of the user's own, lambdas, closures)."""
+    dyn, static = eqx.partition(tree, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    s_leaves, s_def = jax.tree_util.tree_flatten(static)
+    parts = []
+    for leaf in s_leaves:
+        text = _stable(leaf)
+        if text is None:
+            return None
+        parts.append(text)
+    defs = str(treedef) + "|" + str(s_def)
+    if " at 0x" in defs:
+        return None
+    shapes = ";".join(f"{np.shape(x)}:{np.asarray(x).dtype}" for x in leaves)
+    import platform
+
+    text = "\0".join([_package_hash(), jax.__version__, np.__version__,
+                      platform.python_version(), defs, shapes, *parts])
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _meta_path(key: str) -> Path:
+    return cache_dir() / f"fc_{key}.program.pkl"
+
+
+def _load_meta(key: str | None):
+    if key is None or os.environ.get("FLEXCONTACT_C_WARM", "1") == "0":
+        return None
+    path = _meta_path(key)
+    if not path.exists():
+        return None
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except Exception:  # noqa: BLE001  (a damaged entry is re-emitted)
+        return None
+
+
+def _save_meta(key: str | None, meta: dict) -> None:
+    if key is None:
+        return
+    path = _meta_path(key)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pkl")
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(meta, f)
+        os.replace(tmp, path)  # atomic: never a half-written entry under the key
+    except OSError:
+        pass
 
 
 # ----- choosing and caching ---------------------------------------------------------------
