@@ -75,7 +75,9 @@ class MoreauJean(eqx.Module):
         h: time step, s, > 0.
         theta: theta-method parameter in (0, 1] (0.5 + tiny is the report's 0.500001).
         newton_tol: relative tolerance on the velocity update of Newton's method.
-        newton_max_iter: cap on Newton iterations per step.
+        newton_max_iter: full Newton iterations per step; where they do not converge (an
+            active set cycling between iterates), as many again with the step halved
+            (damped Newton) before the step is recorded NEWTON_NOT_CONVERGED.
         gamma: index-set prediction, active when F + gamma h U <= 0 (in [0, 1]).
         lcp_method: solver of ``flexcontact.lcp`` used at every Newton iterate.
     """
@@ -194,9 +196,12 @@ def _step(system, stepper: MoreauJean, q0, v0, u, staged: bool) -> StepResult:
         impulse, lcp_status = stage((jnp.where(active, sol.z, 0.0), sol.status))
         return v_free + w_inv_ht @ impulse, impulse, lcp_status
 
+    # Newton's iterations; where ``newton_max_iter`` full steps have not converged (the
+    # active set of the LCP may cycle between iterates), as many again with the step
+    # halved (damped Newton), before the failure is recorded.
     def cond(carry):
         _, _, _, it, converged = carry
-        return (it < stepper.newton_max_iter) & ~converged
+        return (it < 2 * stepper.newton_max_iter) & ~converged
 
     def body(carry):
         v, _, _, it, _ = carry
@@ -204,7 +209,9 @@ def _step(system, stepper: MoreauJean, q0, v0, u, staged: bool) -> StepResult:
         dv = jnp.max(jnp.abs(v_new - v))
         scale = 1.0 + jnp.max(jnp.abs(v_new))
         converged = (dv <= stepper.newton_tol * scale) | ~jnp.isfinite(dv)
-        return v_new, impulse, lcp_status, it + 1, converged
+        damping = jnp.where(it < stepper.newton_max_iter, 1.0, 0.5)
+        v_next = jnp.where(converged, v_new, v + damping * (v_new - v))
+        return v_next, impulse, lcp_status, it + 1, converged
 
     init = (v0, jnp.zeros((m,)), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
             jnp.asarray(False))
