@@ -353,3 +353,18 @@ def test_newton_retries_with_damping_before_failing():
     it = np.asarray(traj.newton_iterations)
     assert it[1201] > sc.stepper.newton_max_iter      # the retried step (it failed before)
     assert it.max() <= 2 * sc.stepper.newton_max_iter
+
+
+def test_trajectory_energy_of_a_falling_ball():
+    """Trajectory.energy: in free flight the total energy is m g h0 (released at rest from
+    h0), and the kinetic part is (m g t)^2 / (2 m) at time t."""
+    sc = fc.scenarios.load("bouncing-ball")
+    traj = fc.simulate(sc, n_steps=200)
+    energy = traj.energy(sc.system)
+    m = float(np.asarray(sc.system.model.mass_matrix(sc.q0))[1, 1])
+    g = sc.params["g"]
+    h0 = float(sc.q0[1])
+    assert float(np.min(traj.gaps[:, 0])) > 0  # no impact within these steps
+    np.testing.assert_allclose(energy["total"], m * g * h0, rtol=1e-6)
+    np.testing.assert_allclose(energy["kinetic"], 0.5 * m * (g * traj.t) ** 2, rtol=1e-6,
+                               atol=1e-9)

@@ -102,6 +102,21 @@ class Trajectory(eqx.Module):
         return (f"step {k * self.save_every} (t = {float(np.asarray(self.t)[k]):.6g} s): "
                 f"{STEP_STATUS(code).name}{what}")
 
+    def energy(self, model) -> dict:
+        """Kinetic, potential and total energy at the saved points, ``(N+1,)`` each (J).
+
+        ``model``: the run's ``ContactSystem`` or its mechanical model (a trajectory does
+        not carry its model). For a flexible-joint model the potential holds the joint
+        springs and gravity. Work done by the input u is not subtracted.
+        """
+        import jax
+
+        model = getattr(model, "model", model)
+        f = jax.jit(jax.vmap(lambda q, v: (model.kinetic_energy(q, v),
+                                           model.potential_energy(q))))
+        ke, pe = (np.asarray(a) for a in f(np.asarray(self.q), np.asarray(self.v)))
+        return {"kinetic": ke, "potential": pe, "total": ke + pe}
+
     def save(self, path, attrs: dict | None = None) -> None:
         """Write to an HDF5 file (atomically: a temporary file renamed at the end)."""
         from ..io import save_trajectory
