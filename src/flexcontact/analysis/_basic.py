@@ -55,6 +55,9 @@ def basic_summary(traj, scenario=None) -> dict:
         "newton_iterations": {"mean": float(np.mean(traj.newton_iterations[1:])),
                               "max": int(np.max(traj.newton_iterations))},
         "kinetic_energy_final": float(traj.kinetic_energy[-1]),
+        "backend": traj.meta.get("backend"),
     }
+    if traj.meta.get("backend_note"):
+        summary["backend_note"] = traj.meta["backend_note"]
     summary["n_impacts"] = len(summary["impacts"])
     return summary

@@ -126,6 +126,11 @@ def summary_lines(summary: dict) -> list[str]:
     """Human-readable lines of a closed-loop ``summary.json``: the transitions, the
     constrained phases and the Proposition 2 verdicts (for ``flexcontact run``)."""
     lines = []
+    if summary.get("backend"):
+        wall = summary.get("wall_time_s")
+        lines.append(f"simulated through the {summary['backend'].upper()} backend"
+                     + (f" in {wall:.2f} s" if isinstance(wall, (int, float)) else "")
+                     + (f" ({summary['backend_note']})" if summary.get("backend_note") else ""))
     for tr in summary.get("transitions", []):
         lines.append(
             f"transition {tr['index']} (round {tr['round']}) to {tr['constraints']}: tau0 = "
