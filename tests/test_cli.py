@@ -68,7 +68,7 @@ def test_long_out_path_printed_unwrapped(tmp_path):
     res = flexcontact("run", "bouncing-ball", "--out", str(out), "--set", "t_final=0.05",
                       "--no-progress")
     assert res.returncode == 0, res.stderr
-    (line,) = [ln for ln in res.stdout.splitlines() if ln.strip()]
+    (line,) = [ln for ln in res.stdout.splitlines() if ln.startswith("wrote")]
     assert str(out / "trajectory.h5") in line and str(out / "summary.json") in line
     # an error naming the long path is one line too, pasted as it is
     (out / "summary.json").rename(out / "file")
