@@ -1,4 +1,6 @@
-"""Command line: ``flexcontact run | reproduce | sweep | bench``."""
+"""Command line: ``flexcontact run | reproduce | sweep | plot-sweep``.
+
+Benchmarks are the scripts in ``benchmarks/``, not a command."""
 
 from __future__ import annotations
 
