@@ -247,3 +247,22 @@ def test_warm_start_reuses_the_emitted_program(monkeypatch, tmp_path):
     model = LagrangianModel(mass, lambda q, p: 9.81 * p["m"] * q[1], n=2, params={"m": 1.0})
     system = ContactSystem(model, [HalfPlane([0.0, 1.0], 0.0)])
     assert _cbackend.warm_key((system,)) is None
+
+
+def test_an_unusable_c_cache_falls_back_to_xla(monkeypatch, tmp_path):
+    """With the C cache folder under a file (not creatable), "auto" runs through XLA and
+    says why; "c" refuses with the folder named."""
+    from flexcontact.integrate import _cbackend
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(blocker / "cache"))
+    monkeypatch.setenv("FLEXCONTACT_C_WARM", "0")
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    monkeypatch.setattr(_cbackend, "_FAILED", {})
+    sc = fc.scenarios.load("bouncing-ball", e=0.37)
+    traj = fc.simulate(sc, n_steps=50, backend="auto")
+    assert traj.meta["backend"] == "xla" and "cannot be used" in traj.meta["backend_note"]
+    monkeypatch.setattr(_cbackend, "_FAILED", {})
+    with pytest.raises(fc.ConfigError, match="C cache folder"):
+        fc.simulate(sc, n_steps=50, backend="c")

@@ -482,19 +482,24 @@ def build(source: str) -> ctypes.CDLL:
     key = hashlib.sha256("\0".join([source, cc, version, *CFLAGS, _cpu_model()]).encode()
                          ).hexdigest()[:24]
     d = cache_dir()
-    d.mkdir(parents=True, exist_ok=True)
     so = d / f"fc_{key}.so"
-    if not so.exists():
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            c_file = Path(tmp) / "step.c"
-            c_file.write_text(source)
-            out = Path(tmp) / "step.so"
-            res = subprocess.run([cc, *CFLAGS, "-o", str(out), str(c_file), "-lm"],
-                                 capture_output=True, text=True)
-            if res.returncode != 0:
-                raise CBackendUnsupported(f"the C compiler failed: {res.stderr[-2000:]}")
-            os.replace(out, so)  # atomic: a half-written object is never loaded
-    return ctypes.CDLL(str(so))
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        if not so.exists():
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                c_file = Path(tmp) / "step.c"
+                c_file.write_text(source)
+                out = Path(tmp) / "step.so"
+                res = subprocess.run([cc, *CFLAGS, "-o", str(out), str(c_file), "-lm"],
+                                     capture_output=True, text=True)
+                if res.returncode != 0:
+                    raise CBackendUnsupported(
+                        f"the C compiler failed: {res.stderr[-2000:]}")
+                os.replace(out, so)  # atomic: a half-written object is never loaded
+        return ctypes.CDLL(str(so))
+    except OSError as exc:  # an unwritable cache folder, a full disk, a bad object
+        raise CBackendUnsupported(f"the C cache folder {d} cannot be used "
+                                  f"(FLEXCONTACT_C_CACHE picks another): {exc}") from exc
 
 
 class _Aval:
