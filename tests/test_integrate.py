@@ -305,10 +305,10 @@ def test_penetration_beyond_the_bound_is_its_own_status():
     vn = np.array([[-1.0], [-1.0], [0.0], [0.0], [0.0], [0.5]])
     bound = penetration_bound(gaps, vn, h)
     np.testing.assert_allclose(bound[:, 0], 1e-6 + 10 * h * np.array([1, 1, 1, 1, 1, 0.5]))
-    status = _penetration_status(np.zeros(6, np.int32), gaps, vn, h, 1)
+    status = _penetration_status(np.zeros(6, np.int32), gaps, vn, h)
     assert status.tolist() == [0, 0, 0, 0, STEP_STATUS.PENETRATION, 0]
     # a worse status is kept
-    worse = _penetration_status(np.full(6, STEP_STATUS.NONFINITE, np.int32), gaps, vn, h, 1)
+    worse = _penetration_status(np.full(6, STEP_STATUS.NONFINITE, np.int32), gaps, vn, h)
     assert np.all(worse == STEP_STATUS.NONFINITE)
     for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
         traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)

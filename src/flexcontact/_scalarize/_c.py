@@ -166,24 +166,9 @@ class _CEmitter(_Scalarizer):
         raise CBackendUnsupported(f"primitive {eqn.primitive.name!r} "
                                   f"({', '.join(str(v.aval) for v in eqn.invars)})")
 
-    # ---- scalar operations
-    def op(self, prim, args, params, dtypes, out_dtype):
-        name = prim.name
-        args = [np.asarray(a, d)[()] if isinstance(a, (bool, int, float)) else a
-                for a, d in zip(args, dtypes, strict=True)]
-        if all(_is_const(a) for a in args):
-            return super().op(prim, args, params, dtypes, out_dtype)
-        folded = self._fold(name, args, out_dtype)
-        if folded is not None:
-            return folded
-        key = (name, tuple((a.dtype.str, a.item()) if _is_const(a) else id(a) for a in args),
-               tuple(sorted((k, repr(v)) for k, v in params.items())))
-        hit = self._memo.get(key)
-        if hit is not None:
-            return hit[0]
-        out = self.define(self._expr(name, args, params, dtypes, out_dtype), out_dtype)
-        self._memo[key] = (out, args)
-        return out
+    # ---- scalar operations (folding and sharing are the evaluator's)
+    def emit_op(self, prim, args, params, dtypes, out_dtype):
+        return self.define(self._expr(prim.name, args, params, dtypes, out_dtype), out_dtype)
 
     def _expr(self, name, args, params, dtypes, out_dtype) -> str:
         r = [self.ref(a, d) for a, d in zip(args, dtypes, strict=True)]

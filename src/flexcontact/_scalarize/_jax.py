@@ -33,6 +33,9 @@ _EXPENSIVE = frozenset({
     "div", "exp", "exp2", "expm1", "log", "log1p", "logistic", "pow", "rsqrt", "sin", "sinh",
     "sqrt", "tan", "tanh",
 })
+# Reductions written out as chains of the binary operation (left to right).
+_REDUCTIONS = {"reduce_sum": lax.add_p, "reduce_prod": lax.mul_p, "reduce_max": lax.max_p,
+               "reduce_min": lax.min_p, "reduce_and": lax.and_p, "reduce_or": lax.or_p}
 _CALLS = frozenset({"jit", "pjit", "closed_call", "core_call"})
 # Constant folding done by NumPy (IEEE arithmetic and comparisons, as in XLA); other
 # primitives on constants are evaluated by JAX.
@@ -170,6 +173,8 @@ class _Scalarizer:
         name = prim.name
         if not params:
             params = default_params(prim, dtypes)
+        args = [np.asarray(a, d)[()] if isinstance(a, (bool, int, float)) else a
+                for a, d in zip(args, dtypes, strict=True)]
         if all(_is_const(a) for a in args):
             args = [np.asarray(a, d)[()] for a, d in zip(args, dtypes, strict=True)]
             fold = _NUMPY.get(name)
@@ -191,11 +196,17 @@ class _Scalarizer:
         hit = self._memo.get(key)
         if hit is not None:
             return hit[0]
+        out = self.emit_op(prim, args, params, dtypes, out_dtype)
+        self._memo[key] = (out, args)  # args kept alive: their ids stay unique
+        return out
+
+    def emit_op(self, prim, args, params, dtypes, out_dtype):
+        """The target's scalar operation (not constant, not folded, not seen before):
+        here bound again in the current JAX trace."""
         out = prim.bind(*[jnp.asarray(a, d) if _is_const(a) else a
                           for a, d in zip(args, dtypes, strict=True)], **params)
-        if name in _EXPENSIVE:
+        if prim.name in _EXPENSIVE:
             out = lax.optimization_barrier(out)
-        self._memo[key] = (out, args)  # args kept alive: their ids stay unique
         return out
 
     def _fold(self, name, args, dtype):
@@ -254,6 +265,8 @@ class _Scalarizer:
         rule = getattr(self, "rule_" + name, None)
         if name in _ELEMENTWISE:
             return [self.elementwise(eqn, ins)]
+        if name in _REDUCTIONS:
+            return self._reduce(ins[0], tuple(params["axes"]), _REDUCTIONS[name], out_aval)
         sub = params.get("jaxpr", params.get("call_jaxpr")) if name in _CALLS else None
         if isinstance(sub, jcore.ClosedJaxpr):
             return self.eval(sub.jaxpr, [self.split(c) for c in sub.consts], ins)
@@ -414,24 +427,6 @@ class _Scalarizer:
                 acc = self.op(prim, [acc, xt[(*idx, t)]], {}, [dt, dt], dt)
             out[idx] = acc
         return [out]
-
-    def rule_reduce_sum(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.add_p, aval)
-
-    def rule_reduce_prod(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.mul_p, aval)
-
-    def rule_reduce_max(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.max_p, aval)
-
-    def rule_reduce_min(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.min_p, aval)
-
-    def rule_reduce_and(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.and_p, aval)
-
-    def rule_reduce_or(self, eqn, ins, aval, axes, **_):
-        return self._reduce(ins[0], tuple(axes), lax.or_p, aval)
 
     def _cumulative(self, x, axis, reverse, prim, aval):
         dt = aval.dtype

@@ -165,15 +165,9 @@ class CChunk:
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
                               ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(ctypes.c_double)]
-        self._params = np.concatenate(
-            [np.asarray(x, np.float64).reshape(-1) for x in self._par_leaves]
-        ) if self._par_leaves else np.zeros(0)
-        self._gap_index = None
 
     def parameters_of(self, system, stepper, controller, t0, k_end) -> np.ndarray:
-        dyn, _ = eqx.partition((system, stepper, controller, t0, k_end), eqx.is_array)
-        leaves = jax.tree_util.tree_leaves(dyn)
-        return np.concatenate([np.asarray(x, np.float64).reshape(-1) for x in leaves])
+        return flat_leaves((system, stepper, controller, t0, k_end))
 
     def run(self, params: np.ndarray, carry, n_windows: int, save_every: int):
         """(new carry, saved dict) after ``n_windows`` windows of ``save_every`` steps."""
@@ -182,9 +176,7 @@ class CChunk:
         return self.carry_from_buffer(cbuf), self.unpack(saved)
 
     def carry_buffer(self, carry) -> np.ndarray:
-        c_leaves = jax.tree_util.tree_leaves(eqx.filter(carry, eqx.is_array))
-        return np.ascontiguousarray(np.concatenate(
-            [np.asarray(x, np.float64).reshape(-1) for x in c_leaves]))
+        return flat_leaves(carry)
 
     def carry_from_buffer(self, cbuf: np.ndarray, batch: tuple = ()):
         """The carry pytree from ``cbuf`` (shape ``batch + (n_carry,)``)."""
@@ -383,6 +375,18 @@ def chunk_runner(system, stepper, controller, t0, carry, k_end) -> CChunk:
     return runner
 
 
+def flat_leaves(tree, batch: int | None = None) -> np.ndarray:
+    """The array leaves of ``tree`` as one float64 buffer, in flattening order (the C
+    program's input order): shape (n,), or (batch, n) for leaves with a leading batch
+    axis."""
+    lead = () if batch is None else (batch,)
+    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
+    if not leaves:
+        return np.zeros((*lead, 0))
+    return np.ascontiguousarray(np.concatenate(
+        [np.asarray(x, np.float64).reshape((*lead, -1)) for x in leaves], axis=-1))
+
+
 def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carries,
               n_steps: int, save_every: int, workers: int):
     """``simulate_batch`` through C: one compiled step for the batch's structure, each
@@ -402,17 +406,12 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
     carry0 = member(carries, 0)
     runner = chunk_runner(system0, stepper, ctrl0, t0, carry0, k_end)
     # the parameters of every member: the batched leaves indexed, the shared ones as they are
-    flags = (True, False, bool(batched_controller), False, False)
-    columns = []
-    for tree, batched in zip((systems, stepper, controllers, t0, k_end), flags, strict=True):
-        for leaf in jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array)):
-            a = np.asarray(leaf, np.float64)
-            columns.append(a.reshape(n_batch, -1) if batched else
-                           np.broadcast_to(a.reshape(1, -1), (n_batch, a.size)))
-    params = np.ascontiguousarray(np.concatenate(columns, axis=1))
-    c_leaves = jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))
-    cbuf = np.ascontiguousarray(np.concatenate(
-        [np.asarray(x, np.float64).reshape(n_batch, -1) for x in c_leaves], axis=1))
+    parts = [flat_leaves(tree, n_batch if batched else None) for tree, batched in
+             zip((systems, stepper, controllers, t0, k_end),
+                 (True, False, bool(batched_controller), False, False), strict=True)]
+    params = np.ascontiguousarray(np.concatenate(
+        [p if p.ndim == 2 else np.broadcast_to(p, (n_batch, p.size)) for p in parts], axis=1))
+    cbuf = flat_leaves(carries, n_batch)
     n_windows = n_steps // save_every
     rows = [None] * n_batch
 

@@ -341,22 +341,20 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     m = system.n_constraints
     h = float(stepper.h)
     t = float(t0) + h * save_every * np.arange(n_saved + 1)
+    gaps = np.concatenate([init["gap"][None], saved["gap"]])
+    normal_velocity = np.concatenate([init["normal_velocity"][None], saved["normal_velocity"]])
     traj = Trajectory(
         t=t,
         q=np.concatenate([q0n[None], saved["q"]]),
         v=np.concatenate([v0n[None], saved["v"]]),
         impulses=np.concatenate([np.zeros((1, m)), saved["impulse"]]),
-        gaps=np.concatenate([init["gap"][None], saved["gap"]]),
-        normal_velocity=np.concatenate([init["normal_velocity"][None],
-                                        saved["normal_velocity"]]),
+        gaps=gaps,
+        normal_velocity=normal_velocity,
         active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
         kinetic_energy=np.concatenate([[float(init["ke"])], saved["ke"]]),
         newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
-        status=_penetration_status(
-            np.concatenate([[0], saved["status"]]).astype(np.int32),
-            np.concatenate([init["gap"][None], saved["gap"]]),
-            np.concatenate([init["normal_velocity"][None], saved["normal_velocity"]]),
-            h, save_every).astype(np.int32),
+        status=_penetration_status(np.concatenate([[0], saved["status"]]).astype(np.int32),
+                                   gaps, normal_velocity, h).astype(np.int32),
         u=u_all,
         records=records,
         h=h,
@@ -378,18 +376,20 @@ def penetration_bound(gaps, normal_velocity, h: float):
     order of h |v_n^-|, stays while the contact persists."""
     gaps = np.asarray(gaps, dtype=float)
     vn = np.abs(np.asarray(normal_velocity, dtype=float))
-    speed = np.empty_like(vn)
+    speed = vn.copy()  # open points: their own speed
     for i in range(vn.shape[1]):
-        run = 0.0
-        g, v = gaps[:, i].tolist(), vn[:, i].tolist()
-        out = speed[:, i]
-        for k in range(len(g)):
-            run = v[k] if g[k] > 0 else max(run, v[k])
-            out[k] = run
+        closed = np.concatenate([[False], gaps[:, i] <= 0, [False]])
+        starts = np.flatnonzero(~closed[:-1] & closed[1:])
+        ends = np.flatnonzero(closed[:-1] & ~closed[1:])
+        for a, b in zip(starts, ends, strict=True):  # each contact episode
+            run = vn[a:b, i].copy()
+            if a > 0:
+                run[0] = max(run[0], vn[a - 1, i])  # the approach before it closed
+            speed[a:b, i] = np.maximum.accumulate(run)
     return PENETRATION_TOLERANCE + 10.0 * h * speed
 
 
-def _penetration_status(status, gaps, normal_velocity, h, save_every):
+def _penetration_status(status, gaps, normal_velocity, h):
     """``status`` with PENETRATION where a constraint is beyond its bound (OK points
     only: a worse status stays)."""
     gaps = np.asarray(gaps, dtype=float)
