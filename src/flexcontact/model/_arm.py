@@ -20,7 +20,6 @@ from .._checks import ConfigError, as_array, check_int, check_positive, is_concr
 from ._flexible import FlexibleJointModel
 from ._lagrangian import RigidModel
 
-#: Numbers of the report's arm (Section 8 and the scenario notes).
 PAPER_ARM = {
     "lengths": (0.5, 0.5),
     "masses": (1.0, 1.0),
@@ -30,6 +29,9 @@ PAPER_ARM = {
     "motor_inertia": (0.1, 0.1),
     "stiffness": (2000.0, 2000.0),
 }
+"""Numbers of the report's arm (Section 8 and the scenario notes), SI units: link lengths
+(m), masses (kg), centre-of-mass distances (m), link inertias (kg m^2), gravity (m/s^2),
+motor inertias (kg m^2) and joint stiffnesses (N m / rad), two of each."""
 
 
 class PlanarArm(RigidModel):
@@ -44,10 +46,15 @@ class PlanarArm(RigidModel):
     """
 
     lengths: jax.Array
+    """Link lengths l_i, shape ``(n,)``, m."""
     masses: jax.Array
+    """Link masses m_i, shape ``(n,)``, kg."""
     com: jax.Array
+    """Distance from joint i to the centre of mass of link i, shape ``(n,)``, m."""
     inertias: jax.Array
+    """Link inertias about their centres of mass, shape ``(n,)``, kg m^2."""
     gravity: jax.Array
+    """Gravitational acceleration along -y, scalar, m/s^2."""
 
     def __init__(self, lengths, masses, com=None, inertias=None, gravity=9.81):
         if is_concrete((lengths, masses, com, inertias, gravity)):
@@ -73,9 +80,11 @@ class PlanarArm(RigidModel):
 
     @property
     def ndof(self) -> int:
+        """Number of links (and joint angles) n."""
         return self.lengths.shape[0]
 
     def absolute_angles(self, q):
+        """Angles of the links to the x axis, cumsum(q), shape ``(n,)``, rad."""
         return jnp.cumsum(q)
 
     def joint_positions(self, q):
@@ -99,9 +108,11 @@ class PlanarArm(RigidModel):
         return jax.jacfwd(self.end_effector)(q)
 
     def end_effector_velocity(self, q, v):
+        """Tip velocity (dx/dt, dy/dt) = J(q) v, shape ``(2,)``, m/s."""
         return jax.jvp(self.end_effector, (q,), (v,))[1]
 
     def mass_matrix(self, q):
+        """M(q) = sum_i m_i Jc_i^T Jc_i + I_i w_i w_i^T, shape ``(n, n)`` (module docstring)."""
         n = self.ndof
         jc = jax.jacfwd(self.com_positions)(q)  # (n, 2, n)
         w = jnp.tril(jnp.ones((n, n)))  # row i: link i turns with joints 0..i
@@ -110,6 +121,7 @@ class PlanarArm(RigidModel):
         return trans + rot
 
     def potential_energy(self, q):
+        """Gravity potential g sum_i m_i y_i of the centres of mass, scalar, J."""
         return self.gravity * jnp.sum(self.masses * self.com_positions(q)[:, 1])
 
     def inverse_kinematics(self, point, elbow: float = -1.0):
@@ -155,8 +167,11 @@ class PointMass(RigidModel):
     """
 
     mass: jax.Array
+    """Mass, scalar, kg."""
     gravity: jax.Array
+    """Gravitational acceleration along -q[1], scalar, m/s^2."""
     dim: int = eqx.field(static=True)
+    """Number of coordinates (>= 2; static)."""
 
     def __init__(self, mass=1.0, gravity=9.81, dim: int = 2):
         check_positive("mass", mass)
@@ -168,10 +183,13 @@ class PointMass(RigidModel):
 
     @property
     def ndof(self) -> int:
+        """``dim``."""
         return self.dim
 
     def mass_matrix(self, q):
+        """m I, shape ``(dim, dim)``."""
         return self.mass * jnp.eye(self.dim)
 
     def potential_energy(self, q):
+        """m g q[1], scalar, J."""
         return self.mass * self.gravity * q[1]

@@ -26,13 +26,15 @@ class Constraint(eqx.Module):
 
     @property
     @abc.abstractmethod
-    def size(self) -> int: ...
+    def size(self) -> int:
+        """Number of scalar constraints (gaps) this object gives."""
 
     @abc.abstractmethod
     def __call__(self, x: jax.Array) -> jax.Array:
         """Gap values, shape ``(size,)``; >= 0 is admissible."""
 
     def describe(self) -> str:
+        """A name for summaries and records (the class name by default)."""
         return type(self).__name__
 
 
@@ -40,18 +42,25 @@ class FunctionConstraint(Constraint):
     """F(X) given by a user function ``fn(X, params) -> (m,)``."""
 
     fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    """``fn(X, params)``: the gaps F(X), m values (any shape reshaped to ``(m,)``; static)."""
     m: int = eqx.field(static=True)
+    """Number of scalar constraints (static)."""
     params: Any = None
+    """Pytree of arrays passed to ``fn`` (traced)."""
     name: str = eqx.field(static=True, default="constraint")
+    """Name in summaries and records (static)."""
 
     @property
     def size(self) -> int:
+        """``m``."""
         return self.m
 
     def __call__(self, x):
+        """F(X) = ``fn(X, params)``, shape ``(m,)``; >= 0 is admissible."""
         return jnp.reshape(self.fn(x, self.params), (self.m,))
 
     def describe(self) -> str:
+        """``name``."""
         return self.name
 
 
@@ -63,9 +72,17 @@ class HalfPlane(Constraint):
     """
 
     normal: jax.Array
+    """Normal n of the half-plane, shape ``(d,)``, pointing to the admissible side (any
+    non-zero length: the gap is then in units of |n| m).
+    """
     offset: jax.Array
+    """Offset c of n . p >= c, scalar, m (times |n|)."""
     point: Any = None
+    """The constrained point p(X): a callable, a model with ``end_effector`` (its tip),
+    or None for p(X) = X[:d].
+    """
     name: str = eqx.field(static=True, default="half-plane")
+    """Name in summaries and records (static)."""
 
     def __init__(self, normal, offset, point=None, name: str = "half-plane"):
         if is_concrete((normal, offset)):
@@ -81,6 +98,7 @@ class HalfPlane(Constraint):
 
     @property
     def size(self) -> int:
+        """1: one scalar gap."""
         return 1
 
     def _point(self, x):
@@ -91,9 +109,11 @@ class HalfPlane(Constraint):
         return self.point(x)
 
     def __call__(self, x):
+        """The gap n . p(X) - c, shape ``(1,)``; >= 0 is admissible."""
         return jnp.reshape(self.normal @ self._point(x) - self.offset, (1,))
 
     def describe(self) -> str:
+        """``name``."""
         return self.name
 
 
@@ -119,8 +139,15 @@ class ContactSystem(eqx.Module):
     """
 
     model: MechanicalModel
+    """The mechanical model (rigid or flexible-joint) the constraints act on."""
     constraints: tuple[Constraint, ...]
+    """The constraints, acting on ``model.configuration(q)``; their gaps are
+    concatenated in this order.
+    """
     restitution: jax.Array
+    """Newton's restitution coefficients e, one per scalar constraint, shape ``(m,)``, in
+    [0, 1].
+    """
 
     def __init__(self, model: MechanicalModel, constraints: Sequence[Constraint] = (),
                  restitution=0.0):
@@ -147,13 +174,18 @@ class ContactSystem(eqx.Module):
 
     @property
     def ndof(self) -> int:
+        """Number of generalized coordinates of the model."""
         return self.model.ndof
 
     @property
     def n_constraints(self) -> int:
+        """m: the number of scalar constraints (the length of ``gap(q)``)."""
         return sum(c.size for c in self.constraints)
 
     def constraint_names(self) -> list[str]:
+        """One name per scalar constraint, in the order of ``gap(q)`` (``name[j]`` for a
+        constraint of several gaps).
+        """
         names = []
         for c in self.constraints:
             names += [c.describe()] * c.size if c.size == 1 else [

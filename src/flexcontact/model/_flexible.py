@@ -30,8 +30,11 @@ class FlexibleJointModel(MechanicalModel):
     """
 
     rigid: RigidModel
+    """The rigid link model M(X), V(X) (n coordinates X)."""
     stiffness: jax.Array
+    """Joint stiffness K, shape ``(n, n)``, symmetric positive definite, N m / rad."""
     motor_inertia: jax.Array
+    """Motor inertia J, shape ``(n, n)``, symmetric positive definite, kg m^2."""
 
     def __init__(self, rigid: RigidModel, stiffness, motor_inertia):
         if not isinstance(rigid, RigidModel):
@@ -44,30 +47,40 @@ class FlexibleJointModel(MechanicalModel):
 
     @property
     def n(self) -> int:
+        """Number of links n (half of ``ndof``)."""
         return self.rigid.ndof
 
     @property
     def ndof(self) -> int:
+        """2n: the link angles X, then the motor angles theta."""
         return 2 * self.rigid.ndof
 
     @property
     def n_inputs(self) -> int:
+        """n: one motor torque u per joint (through E = (0, I_n))."""
         return self.rigid.ndof
 
     def links(self, q: jax.Array) -> jax.Array:
+        """The link coordinates X = q[:n], shape ``(n,)``."""
         return q[: self.n]
 
     def motors(self, q: jax.Array) -> jax.Array:
+        """The motor angles theta = q[n:], shape ``(n,)``."""
         return q[self.n :]
 
     def configuration(self, q):
+        """The link coordinates X, shape ``(n,)``: the constraints F(X) act on them."""
         return q[: self.n]
 
     @property
     def n_configuration(self) -> int:
+        """n: constraints see the links only."""
         return self.n
 
     def mass_matrix(self, q):
+        """Block inertia diag(M(X), J), shape ``(2n, 2n)`` (Section 2.2; no link/motor
+        coupling, as in (1)).
+        """
         n = self.n
         top = jnp.concatenate([self.rigid.mass_matrix(q[:n]), jnp.zeros((n, n))], axis=1)
         bottom = jnp.concatenate([jnp.zeros((n, n)), self.motor_inertia], axis=1)
@@ -79,17 +92,22 @@ class FlexibleJointModel(MechanicalModel):
         return self.stiffness @ (q[n:] - q[:n])
 
     def free_force(self, q, v):
+        """(-C(X, X') X' - G(X) + K (theta - X), -K (theta - X)), shape ``(2n,)``: the
+        non-input forces of (1).
+        """
         n = self.n
         spring = self.spring_torque(q)
         link = self.rigid.free_force(q[:n], v[:n]) + spring
         return jnp.concatenate([link, -spring])
 
     def potential_energy(self, q):
+        """V(X) + 1/2 (X - theta)^T K (X - theta), scalar, J."""
         n = self.n
         d = q[:n] - q[n:]
         return self.rigid.potential_energy(q[:n]) + 0.5 * d @ self.stiffness @ d
 
     def input_matrix(self):
+        """E = (0, I_n), shape ``(2n, n)``: the torques act on the motors."""
         n = self.n
         return jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=0)
 

@@ -36,10 +36,12 @@ class MechanicalModel(eqx.Module):
 
     @property
     @abc.abstractmethod
-    def ndof(self) -> int: ...
+    def ndof(self) -> int:
+        """Number of generalized coordinates q."""
 
     @property
     def n_inputs(self) -> int:
+        """Number of inputs u (columns of ``input_matrix()``); ``ndof`` unless overridden."""
         return self.ndof
 
     @abc.abstractmethod
@@ -55,19 +57,26 @@ class MechanicalModel(eqx.Module):
         """Total potential energy (gravity and springs), scalar, J."""
 
     def input_matrix(self) -> jax.Array:
+        """E, shape ``(ndof, n_inputs)``: how the inputs u enter the dynamics (identity here)."""
         return jnp.eye(self.ndof)
 
     def configuration(self, q: jax.Array) -> jax.Array:
+        """The coordinates X the constraints act on, shape ``(n_configuration,)`` (q here)."""
         return q
 
     @property
     def n_configuration(self) -> int:
+        """Length of ``configuration(q)``."""
         return self.ndof
 
     def kinetic_energy(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """Kinetic energy 1/2 v^T M(q) v, scalar, J."""
         return 0.5 * v @ self.mass_matrix(q) @ v
 
     def total_energy(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """Kinetic plus potential energy, scalar, J (the energy of (1); conserved without input,
+        damping or impacts).
+        """
         return self.kinetic_energy(q, v) + self.potential_energy(q)
 
 
@@ -113,6 +122,7 @@ class RigidModel(MechanicalModel):
         return jax.grad(self.potential_energy)(q)
 
     def free_force(self, q: jax.Array, v: jax.Array) -> jax.Array:
+        """-(C(q, v) v + G(q)), shape ``(n,)``: Coriolis/centripetal and gravity forces of (1)."""
         return -(self.coriolis_force(q, v) + self.gravity_force(q))
 
 
@@ -132,9 +142,19 @@ class LagrangianModel(RigidModel):
     """
 
     mass_fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    """``mass_fn(q, params)``: the inertia matrix M(q), shape ``(n, n)``, symmetric positive
+    definite (static).
+    """
     potential_fn: Callable[[jax.Array, Any], jax.Array] = eqx.field(static=True)
+    """``potential_fn(q, params)``: the potential energy V(q), scalar, J (static); gravity
+    G(q) = dV/dq is its gradient.
+    """
     n: int = eqx.field(static=True)
+    """Number of coordinates q (static)."""
     params: Any = None
+    """Pytree of arrays passed to both functions (traced: changing a value does not
+    recompile).
+    """
 
     def __check_init__(self):
         check_int("LagrangianModel n (number of coordinates)", self.n)
@@ -148,12 +168,15 @@ class LagrangianModel(RigidModel):
 
     @property
     def ndof(self) -> int:
+        """Number of coordinates, ``n``."""
         return self.n
 
     def mass_matrix(self, q):
+        """M(q) = ``mass_fn(q, params)``, shape ``(n, n)``."""
         return self.mass_fn(q, self.params)
 
     def potential_energy(self, q):
+        """V(q) = ``potential_fn(q, params)``, scalar, J."""
         return self.potential_fn(q, self.params)
 
 
