@@ -1,7 +1,7 @@
 """Linear complementarity problems: find z >= 0 with w = M z + q >= 0 and z^T w = 0.
 
 Methods (all ``jit``- and ``vmap``-compatible, float64, failures reported as
-:class:`STATUS` codes rather than exceptions):
+[`STATUS`][] codes rather than exceptions):
 
 ``"lemke"`` (default)
     Complementary pivoting; exact up to round-off, robust on degenerate problems.
@@ -45,11 +45,11 @@ __all__ = [
     "solve",
 ]
 
-#: Names accepted by :func:`solve`'s ``method`` argument.
 METHODS = ("enumeration", "lemke", "pgs")
+"""Names accepted by [`solve`][]'s ``method`` argument."""
 
-#: Method used when ``method=None``: the most robust for general M.
 DEFAULT_METHOD = "lemke"
+"""Method used when ``method=None``: the most robust for general M."""
 
 _SOLVERS = {"enumeration": enumeration, "lemke": lemke, "pgs": pgs}
 
@@ -60,7 +60,7 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
     Args:
         M: (m, m) array-like (NumPy or JAX), converted to float64.
         q: (m,) array-like, converted to float64.
-        method: one of :data:`METHODS`, or None for :data:`DEFAULT_METHOD` ("lemke"),
+        method: one of [`METHODS`][], or None for [`DEFAULT_METHOD`][] ("lemke"),
             falling back to enumeration (m <= ``MAX_ENUMERATION_SIZE``) where Lemke ends
             on a ray without a solution: then NO_SOLUTION means that none exists.
         tol: relative tolerance (> 0); see the method's docstring.
@@ -72,7 +72,7 @@ def solve(M, q, method: str | None = None, *, tol: float = 1e-12, max_iter: int 
     changing them does not trigger recompilation.
 
     Returns:
-        :class:`LCPSolution` with ``z`` (m,), ``w = M z + q`` (m,), ``status``,
+        [`LCPSolution`][] with ``z`` (m,), ``w = M z + q`` (m,), ``status``,
         ``residual`` and ``iterations``.
 
     Raises:

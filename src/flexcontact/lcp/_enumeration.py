@@ -25,8 +25,8 @@ from ._solution import (
     sanitize,
 )
 
-#: Largest m accepted by :func:`enumeration` (2**12 = 4096 linear solves of size 12).
 MAX_ENUMERATION_SIZE = 12
+"""Largest m accepted by [`enumeration`][] (2**12 = 4096 linear solves of size 12)."""
 
 #: Up to this m the 2**m principal solves are unrolled into scalar code (no LAPACK
 #: calls; about 30 times cheaper for m = 2), above it they are a vmapped ``solve``.

@@ -22,49 +22,44 @@ from .._checks import ConfigError, is_concrete
 
 
 class STATUS(enum.IntEnum):
-    """Termination status stored (as an int32 array) in :attr:`LCPSolution.status`.
-
-    SOLVED
-        ``z`` passed the residual check against the original ``M`` and ``q``.
-    NO_SOLUTION
-        The method proved or concluded that it cannot produce a solution: Lemke's
-        ray termination, no feasible complementary basis among the subsets
-        enumerated, PGS asked to iterate on a matrix whose diagonal is not
-        positive, or a method that terminated but whose answer failed the
-        residual check.
-    MAX_ITERATIONS
-        The iteration cap (``max_iter``) was reached before the residual check passed.
-    NONFINITE
-        ``M`` or ``q`` contains NaN/inf, or the iterate became non-finite.
-    """
+    """Termination status stored (as an int32 array) in [`LCPSolution.status`][]."""
 
     SOLVED = 0
+    """``z`` passed the residual check against the original ``M`` and ``q``."""
     NO_SOLUTION = 1
+    """The method proved or concluded that it cannot produce a solution: Lemke's ray
+    termination, no feasible complementary basis among the subsets enumerated, PGS asked
+    to iterate on a matrix whose diagonal is not positive, or a method that terminated
+    but whose answer failed the residual check.
+    """
     MAX_ITERATIONS = 2
+    """The iteration cap (``max_iter``) was reached before the residual check passed."""
     NONFINITE = 3
+    """``M`` or ``q`` contains NaN/inf, or the iterate became non-finite."""
 
 
 class LCPSolution(eqx.Module):
     """Outcome of an LCP solve. All fields are JAX arrays, so the result can be
     returned from ``jax.jit`` and batched by ``jax.vmap`` (each field then gains the
     leading batch dimensions).
-
-    Attributes:
-        z: shape (m,), float64. The complementary variable (units of ``z``).
-        w: shape (m,), float64. ``M @ z + q`` recomputed from the *original* data
-            (units of ``q``), never taken from a solver's internal state.
-        status: int32 scalar, a :class:`STATUS` value.
-        residual: float64 scalar, the natural-map residual ``max_i |min(z_i, w_i)|``
-            (see :func:`natural_residual`). NaN when the input was non-finite.
-        iterations: int32 scalar. Method-specific count: pivots for Lemke, sweeps
-            for PGS, subsets examined for enumeration.
     """
 
     z: Array
+    """Shape (m,), float64: the complementary variable (units of ``z``)."""
     w: Array
+    """Shape (m,), float64: ``M @ z + q`` recomputed from the *original* data (units of
+    ``q``), never taken from a solver's internal state.
+    """
     status: Array
+    """int32 scalar, a [`STATUS`][] value."""
     residual: Array
+    """float64 scalar, the natural-map residual ``max_i |min(z_i, w_i)|`` (see
+    [`natural_residual`][]). NaN when the input was non-finite.
+    """
     iterations: Array
+    """int32 scalar. Method-specific count: pivots for Lemke, sweeps for PGS, subsets
+    examined for enumeration.
+    """
 
 
 def as_problem(M, q) -> tuple[Array, Array]:
