@@ -11,6 +11,7 @@ from ._constraints import (
 )
 from ._flexible import FlexibleJointModel
 from ._lagrangian import LagrangianModel, MechanicalModel, RigidModel
+from ._mjcf import MjcfModel, from_mjcf, from_urdf
 
 __all__ = [
     "PAPER_ARM",
@@ -21,10 +22,13 @@ __all__ = [
     "HalfPlane",
     "LagrangianModel",
     "MechanicalModel",
+    "MjcfModel",
     "PlanarArm",
     "PointMass",
     "RigidModel",
     "floor",
+    "from_mjcf",
+    "from_urdf",
     "paper_arm",
     "paper_flexible_arm",
     "wall",
