@@ -27,9 +27,9 @@ from ._controller import ContactInfo, Controller, ZeroInput
 from ._stepper import STEP_STATUS, MoreauJean, _tracing, moreau_jean_step, scalarized_call
 from ._trajectory import Trajectory
 
-#: Longest run simulate() and simulate_batch() accept, in steps (1e8: about 80 GB of saved
-#: states for paper-8.1 with save_every = 1, and hours of computing).
 MAX_STEPS = 100_000_000
+"""Longest run simulate() and simulate_batch() accept, in steps (1e8: about 80 GB of saved
+states for paper-8.1 with save_every = 1, and hours of computing)."""
 
 #: Tolerance on the initial gaps: an initial state may touch a constraint, not cross it.
 INITIAL_GAP_TOLERANCE = 1e-9
@@ -173,7 +173,20 @@ _initial_quantities_jit = eqx.filter_jit(_initial_quantities)
 
 
 def check_initial_state(system, q0, v0):
-    """Shapes, finiteness, an SPD inertia and admissible gaps at the initial state."""
+    """Check an initial state before a run: shapes, finiteness, an SPD inertia and
+    admissible gaps (>= -1e-9).
+
+    Args:
+        system: the ``ContactSystem``.
+        q0: initial positions, ``(ndof,)``.
+        v0: initial velocities, ``(ndof,)``.
+
+    Returns:
+        ``(q0, v0)`` as float64 NumPy arrays.
+
+    Raises:
+        ConfigError: naming the first check that failed.
+    """
     q0, v0, _ = _check_initial_state(system, q0, v0)
     return q0, v0
 
@@ -246,15 +259,17 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
 
     Args:
         target: a ``flexcontact.scenarios.Scenario`` or a ``ContactSystem``.
-        q0, v0: initial positions and velocities, ``(ndof,)`` (from the scenario if omitted).
+        q0: initial positions, ``(ndof,)`` (from the scenario if omitted).
+        v0: initial velocities, ``(ndof,)`` (from the scenario if omitted).
         stepper: ``MoreauJean`` parameters (default h = 1e-3, theta = 0.500001).
-        t_final / n_steps: length of the run (s / number of steps, at most ``MAX_STEPS``
-            = 1e8 steps).
-        t0: time at the start (finite).
+        t_final: length of the run in s (give it or ``n_steps``; a scenario gives its own).
+        n_steps: length of the run in steps, at most ``MAX_STEPS`` = 1e8 (or ``t_final``).
         controller: the input hook (default: no input).
+        t0: time at the start (finite).
         save_every: keep one point every ``save_every`` steps.
         progress: show a progress bar (default: when more than 20,000 steps).
         chunk: saved points per compiled chunk (progress granularity).
+        meta: entries added to ``Trajectory.meta`` (over the scenario's own).
         backend: "c" (the step emitted as C and compiled by the system C compiler,
             docs/performance.md), "xla" (compiled by JAX), or "auto" (C on a CPU with a
             C compiler, XLA otherwise; also where the step uses something the C emitter
@@ -428,7 +443,11 @@ def _progress_bar(enabled: bool, total: int):
 
 
 def stack_trees(trees):
-    """Stack a list of pytrees with identical structure along a new leading axis."""
+    """Stack a list of pytrees with identical structure along a new leading axis.
+
+    ``stack_trees([system_1, ..., system_B])`` gives the batched ``ContactSystem`` of
+    ``simulate_batch`` (array leaves ``(B, ...)``; static fields must agree).
+    """
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
@@ -467,10 +486,14 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     Args:
         systems: a ``ContactSystem`` whose array leaves carry a leading batch axis
             (build it with ``stack_trees([system_1, ..., system_B])``).
-        q0, v0: initial states, ``(B, ndof)``.
+        q0: initial positions, ``(B, ndof)``.
+        v0: initial velocities, ``(B, ndof)``.
         stepper: shared by the whole batch.
+        n_steps: number of steps of every run, at most ``MAX_STEPS``.
         controllers: one controller for all runs, or (``batched_controller=True``) one
             whose array leaves carry the batch axis.
+        batched_controller: whether ``controllers`` carries the batch axis.
+        t0: time at the start (finite), shared by the batch.
         save_every: keep one point every ``save_every`` steps (default: only the end).
         backend: as for ``simulate``; with "c" (or "auto" on a CPU with a C compiler)
             each member runs as a C loop, the members split over the cores.

@@ -51,17 +51,22 @@ class STEP_STATUS(enum.IntEnum):
     """Per-step outcome recorded in ``Trajectory.status``."""
 
     OK = 0
+    """The step ended well."""
     LCP_FAILED = 1
+    """The LCP of a Newton iterate was not solved (its ``lcp.STATUS`` was not SOLVED)."""
     NEWTON_NOT_CONVERGED = 2
+    """Newton's method did not converge in ``newton_max_iter`` full and as many damped
+    iterations."""
     NONFINITE = 3
-    #: The controller could not evaluate its law at this step (reported by a controller
-    #: through its ``controller_status`` record: for the switching controller, task
-    #: coordinates whose Jacobian dQ/dX is singular, or a non-finite input).
+    """The state, the energy or the gaps became NaN or inf."""
     CONTROLLER_FAILED = 4
-    #: A constraint penetrated beyond ``penetration_bound`` (10 h max|v_n| over the last
-    #: ``PENETRATION_WINDOW`` saved points, plus ``PENETRATION_TOLERANCE``): the step
-    #: is too coarse for the approach speed, or the contact law failed.
+    """The controller could not evaluate its law at this step (reported by a controller
+    through its ``controller_status`` record: for the switching controller, task
+    coordinates whose Jacobian dQ/dX is singular, or a non-finite input)."""
     PENETRATION = 5
+    """A constraint penetrated beyond ``penetration_bound`` (``PENETRATION_TOLERANCE`` =
+    1e-6 plus 10 h |v_n| of the impact that closed the contact): the step is too coarse
+    for the approach speed, or the contact law failed."""
 
 
 #: Cap on ``MoreauJean.newton_max_iter`` (the default is 20).
@@ -83,11 +88,19 @@ class MoreauJean(eqx.Module):
     """
 
     h: jax.Array
+    """Time step h, scalar, s."""
     theta: jax.Array
+    """theta of the theta-method, scalar in (0, 1]."""
     newton_tol: jax.Array
+    """Relative tolerance on Newton's velocity update, scalar."""
     gamma: jax.Array
+    """Index-set prediction: constraint i enters the LCP when F_i + gamma h U_i <= 0,
+    scalar in [0, 1].
+    """
     newton_max_iter: int = eqx.field(static=True)
+    """Full Newton iterations per step (as many damped ones follow; static)."""
     lcp_method: str = eqx.field(static=True)
+    """Name of the ``flexcontact.lcp`` method solved at every Newton iterate (static)."""
 
     def __init__(self, h=1e-3, theta=0.500001, newton_tol=1e-8, newton_max_iter=20,
                  gamma=0.5, lcp_method="enumeration"):
@@ -110,16 +123,34 @@ class MoreauJean(eqx.Module):
 
 
 class StepResult(eqx.Module):
+    """The state after one ``moreau_jean_step`` and how the step went."""
     q: jax.Array
+    """Positions q_{k+1}, shape ``(ndof,)``."""
     v: jax.Array
+    """Velocities v_{k+1}, shape ``(ndof,)``."""
     impulse: jax.Array
+    """Contact percussions P of the step, shape ``(m,)``, N s (zero off the index set)."""
     active: jax.Array
+    """Constraints in the step's index set, shape ``(m,)``, bool."""
     newton_iterations: jax.Array
+    """Newton iterations used, int scalar."""
     status: jax.Array
+    """A ``STEP_STATUS`` code, int scalar."""
 
 
 def moreau_jean_step(system, stepper: MoreauJean, q0, v0, u) -> StepResult:
-    """Advance one step; ``u`` is held constant over the step."""
+    """Advance one Moreau–Jean step of length ``stepper.h``; ``u`` is held constant over it.
+
+    Args:
+        system: the ``ContactSystem``.
+        stepper: the scheme's parameters.
+        q0: positions q_k, shape ``(ndof,)``.
+        v0: velocities v_k, shape ``(ndof,)``.
+        u: input, shape ``(n_inputs,)``, entering through ``input_matrix()``.
+
+    Returns:
+        a ``StepResult`` with q_{k+1}, v_{k+1}, the impulses and the step's status.
+    """
     if (_tracing((system, stepper, q0, v0, u)) and v0.shape[0] <= UNROLL_MAX_ORDER
             and system.n_constraints <= UNROLL_MAX_SIZE):
         out = _scalarized(lambda q, v, w: _step(system, stepper, q, v, w, staged=True), q0, v0, u)

@@ -13,39 +13,44 @@ from ._stepper import STEP_STATUS
 class Trajectory(eqx.Module):
     """Arrays over the saved time points k = 0..N (index 0 is the initial state).
 
-    Attributes:
-        t: times, s, ``(N+1,)``.
-        q, v: generalized positions and velocities, ``(N+1, ndof)``.
-        impulses: contact percussions P accumulated over the step(s) ending at t_k,
-            N s, ``(N+1, m)`` (zero at k = 0).
-        gaps: F(X(q_k)), ``(N+1, m)``.
-        normal_velocity: U_k = dF/dq(q_k) v_k, the gap velocities, ``(N+1, m)``.
-        active: constraint in the index set of the step ending at t_k, ``(N+1, m)``.
-        kinetic_energy: 1/2 v^T M(q) v, J, ``(N+1,)``.
-        newton_iterations: Newton iterations of the step ending at t_k (max over a
-            saving window), ``(N+1,)``.
-        status: ``STEP_STATUS`` of the step ending at t_k (worst over a window), ``(N+1,)``.
-        u: input computed at t_k and held over [t_k, t_k + h], ``(N+1, n_inputs)``.
-        records: controller outputs computed at t_k, name -> ``(N+1, ...)``.
-        h: the time step; ``save_every``: steps between saved points.
-        meta: free-form metadata (scenario name, parameters, constraint names).
+    N + 1 points, m scalar constraints (in the order of ``ContactSystem.gap``), ndof
+    coordinates (for a flexible-joint model the link angles X, then the motor angles
+    theta). JAX arrays as returned by ``simulate``, NumPy after ``to_numpy()`` or
+    ``flexcontact.io.load_trajectory``.
     """
 
     t: Any
+    """Times t_k, s, ``(N+1,)``."""
     q: Any
+    """Generalized positions q_k, ``(N+1, ndof)`` (rad or m)."""
     v: Any
+    """Generalized velocities v_k, ``(N+1, ndof)``."""
     impulses: Any
+    """Contact percussions P accumulated over the step(s) ending at t_k, N s, ``(N+1, m)``
+    (zero at k = 0)."""
     gaps: Any
+    """F(X(q_k)), ``(N+1, m)`` (>= 0 admissible)."""
     normal_velocity: Any
+    """U_k = dF/dq(q_k) v_k, the gap velocities, ``(N+1, m)``."""
     active: Any
+    """Constraint in the index set of the step ending at t_k, ``(N+1, m)``, bool."""
     kinetic_energy: Any
+    """1/2 v^T M(q) v, J, ``(N+1,)``."""
     newton_iterations: Any
+    """Newton iterations of the step ending at t_k (max over a saving window), ``(N+1,)``."""
     status: Any
+    """``STEP_STATUS`` of the step ending at t_k (worst over a window), ``(N+1,)``."""
     u: Any
+    """Input computed at t_k and held over [t_k, t_k + h], ``(N+1, n_inputs)``."""
     records: dict
+    """Controller outputs computed at t_k, name -> ``(N+1, ...)`` (for the switching
+    controller see ``SwitchingController``; empty without a recording controller)."""
     h: float = eqx.field(static=True)
+    """The time step, s (static)."""
     save_every: int = eqx.field(static=True, default=1)
+    """Steps between saved points (static)."""
     meta: dict = eqx.field(static=True, default_factory=dict)
+    """Free-form metadata: scenario name, parameters, constraint names, backend (static)."""
 
     @property
     def lam(self):
@@ -54,6 +59,7 @@ class Trajectory(eqx.Module):
 
     @property
     def n_steps(self) -> int:
+        """Number of steps simulated, N ``save_every``."""
         return (np.shape(self.t)[0] - 1) * self.save_every
 
     def to_numpy(self) -> Trajectory:
