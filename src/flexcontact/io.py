@@ -17,7 +17,9 @@ from typing import Any
 import numpy as np
 
 FORMAT = "flexcontact-trajectory"
+"""Value of the ``format`` attribute of every trajectory file (checked on reading)."""
 FORMAT_VERSION = 1
+"""Version of the trajectory file layout, the ``format_version`` attribute."""
 
 _ARRAYS = ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active", "kinetic_energy",
            "newton_iterations", "status", "u")
@@ -45,9 +47,15 @@ def _new_temp(folder: Path, prefix: str, suffix: str) -> Path:
 def atomic_path(path: str | os.PathLike, suffix: str = "", *, exclusive: bool = False):
     """Yield a temporary path next to ``path``; rename it to ``path`` on success.
 
-    ``exclusive``: ``path`` must not exist yet; it is created with its full content in
-    one step (a hard link of the temporary), and ``FileExistsError`` is raised if another
-    writer created it first.
+    A context manager: write to the yielded path inside the ``with`` block; on an
+    exception the temporary is removed and ``path`` is left as it was.
+
+    Args:
+        path: the final file (its folder is created if missing).
+        suffix: ending of the temporary's name (before ``.tmp``), e.g. ``".h5"``.
+        exclusive: ``path`` must not exist yet; it is created with its full content in
+            one step (a hard link of the temporary), and ``FileExistsError`` is raised if
+            another writer created it first.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -95,14 +103,30 @@ def _jsonable(x: Any) -> Any:
 def write_json(path, data: dict, *, exclusive: bool = False) -> None:
     """Write ``data`` as indented JSON, atomically (NaN/inf become null).
 
-    ``exclusive``: refuse (``FileExistsError``) if ``path`` exists (see ``atomic_path``).
+    Args:
+        path: the JSON file.
+        data: a dict of JSON-able values, NumPy/JAX scalars and arrays (written as lists).
+        exclusive: refuse (``FileExistsError``) if ``path`` exists (see ``atomic_path``).
     """
     with atomic_path(path, exclusive=exclusive) as tmp:
         tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
 
 
 def save_trajectory(traj, path, attrs: dict | None = None) -> None:
-    """Write a ``Trajectory`` to HDF5 (datasets per field, ``records/`` group, JSON attrs)."""
+    """Write a ``Trajectory`` to HDF5, atomically.
+
+    One gzip dataset per array field (``t``, ``q``, ``v``, ``impulses``, ``gaps``,
+    ``normal_velocity``, ``active``, ``kinetic_energy``, ``newton_iterations``,
+    ``status``, ``u``; shapes as in ``Trajectory``), the controller records in the group
+    ``records/``, and the attributes ``format``, ``format_version``,
+    ``flexcontact_version``, ``h``, ``save_every`` and ``meta`` (JSON).
+
+    Args:
+        traj: the ``Trajectory``.
+        path: the ``.h5`` file.
+        attrs: further file attributes, each written as JSON (read back by
+            ``read_attrs``).
+    """
     import h5py
 
     from . import __version__
@@ -128,7 +152,14 @@ def save_trajectory(traj, path, attrs: dict | None = None) -> None:
 
 
 def load_trajectory(path):
-    """Read a trajectory written by ``save_trajectory`` (or ``Trajectory.save``)."""
+    """Read a trajectory written by ``save_trajectory`` (or ``Trajectory.save``).
+
+    Returns:
+        the ``Trajectory``, with NumPy arrays.
+
+    Raises:
+        ValueError: where the file is not a flexcontact trajectory file.
+    """
     import h5py
 
     from .integrate import Trajectory
@@ -145,7 +176,8 @@ def load_trajectory(path):
 
 
 def read_attrs(path) -> dict:
-    """The JSON attributes of a trajectory file, decoded."""
+    """The attributes of a trajectory file as a dict, JSON values decoded (``meta`` and
+    those ``save_trajectory`` was given as ``attrs``)."""
     import h5py
 
     out = {}

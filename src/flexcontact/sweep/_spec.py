@@ -47,8 +47,8 @@ import numpy as np
 
 from .._checks import ConfigError
 
-#: Above this many runs a sweep needs an explicit confirmation (``--yes``).
 MAX_RUNS = 10_000
+"""Above this many runs a sweep needs an explicit confirmation (``--yes``)."""
 
 #: Most runs a sweep may have even with ``--yes`` (checked before any list is built).
 HARD_MAX_RUNS = 1_000_000
@@ -62,8 +62,8 @@ MAX_DEPTH = 8
 MAX_NAME = 200
 MAX_DESCRIPTION = 2_000
 
-#: Default number of runs per batched call.
 DEFAULT_CHUNK_SIZE = 64
+"""Default number of runs per batched call (``chunk_size`` of a spec)."""
 
 _TOP_KEYS = {"scenario", "name", "description", "chunk_size", "save_every", "t_final",
              "fixed", "grid", "zip", "random"}
@@ -80,9 +80,13 @@ class Run:
     """One run of a sweep: the values of the varied parameters and the resolved parameters."""
 
     run_id: str
+    """Stable hash id of the run (``run_id(scenario, params, settings)``)."""
     varied: dict
+    """The varied parameters of this run, name -> value."""
     params: dict
+    """All parameters of the scenario, resolved (defaults, fixed and varied)."""
     index: int
+    """Position of the run in ``expand(spec)``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,21 +94,37 @@ class SweepSpec:
     """A validated sweep specification (see the module docstring for the TOML form)."""
 
     scenario: str
+    """Name of the scenario every run builds."""
     fixed: dict
+    """Overrides shared by every run, name -> value (``[fixed]``)."""
     grid: dict
+    """Axes of the cartesian product, name -> list of values (``[grid]``)."""
     zip: dict
+    """Lists advanced together, name -> list of values, equal lengths (``[zip]``)."""
     random: dict
+    """Random parameters, name -> (kind, lo, hi) with kind "uniform" or
+    "log_uniform" (``[random]``).
+    """
     samples: int
+    """Number of random draws (0 without ``[random]``)."""
     seed: int | None
+    """Seed of numpy's ``default_rng`` for the draws."""
     chunk_size: int
+    """Runs per batched (vmapped) call."""
     save_every: int
+    """Steps between saved points the metrics are computed from."""
     t_final: float | None
+    """Run length in s, or None for the scenario's own."""
     name: str
+    """Name of the sweep (the scenario's by default)."""
     description: str
+    """Free text."""
     source: dict
+    """The spec as given, as plain JSON data (for the manifest and ``spec_hash``)."""
 
     @property
     def varied_names(self) -> list[str]:
+        """Names of the varied parameters: grid, then zip, then random."""
         return [*self.grid, *self.zip, *self.random]
 
     def settings(self) -> dict:
@@ -112,6 +132,7 @@ class SweepSpec:
         return {"t_final": self.t_final, "save_every": self.save_every}
 
     def spec_hash(self) -> str:
+        """A 16-hex-digit hash of ``source``."""
         return _hash(self.source)
 
 
@@ -145,6 +166,11 @@ def examples() -> list[str]:
 
 
 def example_path(name: str):
+    """The TOML file of the shipped example spec ``name`` (an importlib resource path).
+
+    Raises:
+        ConfigError: for an unknown name (the message lists ``examples()``).
+    """
     if name not in examples():
         raise ConfigError(f"unknown example spec {name!r}; available: {', '.join(examples())}")
     return resources.files(__package__).joinpath("examples", f"{name}.toml")
@@ -203,6 +229,18 @@ def _check_depth(data, origin: str) -> None:
 
 
 def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
+    """Validate a parsed spec (the TOML table as a dict) into a ``SweepSpec``.
+
+    Args:
+        data: the spec's top-level table (keys ``scenario``, ``name``, ``description``,
+            ``chunk_size``, ``save_every``, ``t_final`` and the blocks ``fixed``, ``grid``,
+            ``zip``, ``random``; docs/sweeps.md gives the form).
+        origin: where the spec came from, prefixed to every error message.
+
+    Raises:
+        ConfigError: naming the key at fault (unknown keys, parameters the scenario lacks,
+            bad ranges or distributions, unequal ``zip`` lengths).
+    """
     from .. import scenarios
 
     if not isinstance(data, dict):
@@ -376,6 +414,7 @@ def _distribution(where: str, value: Any, default: Any) -> tuple[str, float, flo
 
 
 def count_runs(spec: SweepSpec) -> int:
+    """Number of runs of a spec (grid x zip x random), without expanding it."""
     n = math.prod(len(v) for v in spec.grid.values())
     if spec.zip:
         n *= len(next(iter(spec.zip.values())))
@@ -462,9 +501,13 @@ class Chunk:
     """Runs executed as one batched call, padded to ``batch_size`` with copies of the last."""
 
     chunk_id: str
+    """Hash of the run ids of the chunk (its file ``chunks/chunk-<id>.parquet``)."""
     structure: str
+    """The ``structure_key`` its runs share."""
     runs: tuple[Run, ...]
+    """The runs of the chunk."""
     batch_size: int
+    """Batch size of the call (>= ``len(runs)``; the rest padded)."""
 
 
 def make_chunks(spec: SweepSpec, runs: list[Run], n_workers: int = 1) -> list[Chunk]:

@@ -67,6 +67,7 @@ def chunk_path(out: Path, chunk_id: str) -> Path:
 
 
 def chunk_files(out) -> list[Path]:
+    """The result files ``OUT/chunks/chunk-*.parquet`` of a sweep folder, sorted."""
     folder = Path(out) / CHUNK_DIR
     if not folder.is_dir():
         return []
@@ -85,6 +86,11 @@ def clean_temporaries(out) -> list[Path]:
 
 
 def read_manifest(out) -> dict | None:
+    """The sweep's ``OUT/manifest.json`` as a dict, or None where there is none.
+
+    Raises:
+        ConfigError: for a file that is not valid JSON or not a flexcontact sweep manifest.
+    """
     path = Path(out) / "manifest.json"
     if not path.is_file():
         return None
