@@ -15,10 +15,13 @@ from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Simulate and control flexible-joint systems with impacts.")
+"""The Typer application of the ``flexcontact`` command (``app()`` runs it on sys.argv)."""
 # Messages are never wrapped or reflowed (users grep and paste them, paths included); no
 # emoji codes either (a path may hold ":name:").
 console = Console(soft_wrap=True, emoji=False)
+"""Rich console of the commands' results (stdout)."""
 err_console = Console(stderr=True, soft_wrap=True, emoji=False)
+"""Rich console of warnings and progress (stderr)."""
 
 
 @app.callback()
@@ -238,6 +241,7 @@ def plot_sweep(
 
 
 def main() -> None:  # pragma: no cover - entry point
+    """Entry point of the ``flexcontact`` console script (``flexcontact --help``)."""
     app()
 
 

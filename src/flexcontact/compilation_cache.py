@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import os
 
-#: Environment variable naming the cache folder ("none" disables the cache).
 ENV_CACHE = "FLEXCONTACT_JAX_CACHE"
+"""Environment variable naming the cache folder ("none" disables the cache)."""
 
 
 def default_cache_dir() -> str:
