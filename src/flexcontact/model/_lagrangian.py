@@ -129,7 +129,7 @@ class RigidModel(MechanicalModel):
 class LagrangianModel(RigidModel):
     """A rigid model from two user functions of ``(q, params)``.
 
-    Example::
+    For example:
 
         def mass(q, p):
             return jnp.diag(p["m"])
