@@ -120,6 +120,14 @@ def _sub(a, b):
     return _xp(a, b).subtract(a, b)
 
 
+def _inertia_factor(inertia) -> np.ndarray:
+    """L^T with L L^T = I (symmetric positive semi-definite, 3 x 3): w^T I w = |L^T w|^2."""
+    lam, vec = np.linalg.eigh(np.asarray(inertia, dtype=float))
+    if np.allclose(vec, np.diag(np.diag(vec)), rtol=0, atol=0):  # diagonal: keep exact zeros
+        return np.diag(np.sqrt(np.maximum(np.diag(inertia), 0.0)))
+    return np.sqrt(np.maximum(lam, 0.0))[:, None] * vec.T
+
+
 def _skew(v) -> np.ndarray:
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -173,9 +181,12 @@ class MjcfModel(RigidModel):
                 if j.kind == "slide":
                     x = jnp.add(x, jnp.multiply(_matmul(r, axis), angle))
                     continue
-                k = _skew(axis)
-                rj = jnp.add(np.eye(3), jnp.add(jnp.sin(angle) * jnp.asarray(k),
-                                                (1.0 - jnp.cos(angle)) * jnp.asarray(k @ k)))
+                # Rot(a, t) = a a^T + (I - a a^T) cos t + [a]x sin t: entries with constant
+                # coefficients 0 or 1 fold (an axis along z gives [[c, -s, 0], [s, c, 0],
+                # [0, 0, 1]] exactly, with a zero derivative where the entry is constant).
+                aat = np.outer(axis, axis)
+                rj = jnp.add(jnp.add(aat, jnp.cos(angle) * jnp.asarray(np.eye(3) - aat)),
+                             jnp.sin(angle) * jnp.asarray(_skew(axis)))
                 jpos = np.asarray(j.pos)
                 if np.any(jpos):
                     anchor = _add(x, _matmul(r, jpos))
@@ -228,26 +239,33 @@ class MjcfModel(RigidModel):
 
     # ----- the rigid model --------------------------------------------------------------
     def mass_matrix(self, q: jax.Array) -> jax.Array:
-        """M(q) = sum_b m_b Jc^T Jc + Jw^T I_b Jw + diag(armature), shape (n, n)."""
+        """M(q) = sum_b m_b Jc^T Jc + Jw^T I_b Jw + diag(armature), shape (n, n).
+
+        Assembled as A^T A + diag(armature), A the rows sqrt(m_b) Jc_b and L_b^T Jw_b
+        (I_b = L_b L_b^T, constant): one product per entry, exactly symmetric.
+        """
         q = jnp.asarray(q, dtype=jnp.float64)
         idx = self._massive()
+        n = self.ndof
         out = jnp.diag(jnp.asarray(self.armature, dtype=jnp.float64))
         if not idx:
             return out
-        masses = np.array([self.bodies[i].mass for i in idx])
-        inertia = np.array([self.bodies[i].inertia for i in idx])
+        root_m = np.sqrt([self.bodies[i].mass for i in idx])
+        factors = np.stack([_inertia_factor(self.bodies[i].inertia) for i in idx])
 
         def fk(x):
             val = self._com_and_rot(x)
             return val, val
 
         (jc, jr), (_, rot) = jax.jacfwd(fk, has_aux=True)(q)  # (k,3,n), (k,3,3,n)
-        s = jnp.einsum("bki,bkjn->bijn", rot, jr)  # R^T dR/dq_n (skew)
-        jw = jnp.stack([s[:, 2, 1], s[:, 0, 2], s[:, 1, 0]], axis=1)  # (k, 3, n)
-        trans = jnp.einsum("b,bkn,bkm->nm", masses, jc, jc)
-        rotational = jnp.einsum("bkn,bkl,blm->nm", jw, inertia, jw)
-        m = trans + rotational
-        return 0.5 * (m + m.T) + out
+        # body-frame angular velocity: the axial vector of R^T dR/dq_n (skew-symmetric),
+        # only the three entries it needs: (R^T dR)_21, _02, _10
+        jw = jnp.stack([jnp.einsum("bk,bkn->bn", rot[:, :, a], jr[:, :, b])
+                        for a, b in ((2, 1), (0, 2), (1, 0))], axis=1)  # (k, 3, n)
+        rows = jnp.concatenate([
+            jnp.reshape(jnp.asarray(root_m)[:, None, None] * jc, (-1, n)),
+            jnp.reshape(jnp.einsum("bij,bjn->bin", factors, jw), (-1, n))])
+        return rows.T @ rows + out
 
     def potential_energy(self, q: jax.Array) -> jax.Array:
         """-sum_b m_b g . c_b(q) + 1/2 sum_j k_j (q_j - q_spring,j)^2, J."""
