@@ -8,10 +8,14 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.py"))
+#: Examples that need an optional extra: skipped where its package is missing.
+NEEDS = {"arm_from_mjcf.py": "mujoco"}
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_example_runs(path):
+    if path.name in NEEDS:
+        pytest.importorskip(NEEDS[path.name])
     res = subprocess.run([sys.executable, str(path)], capture_output=True, text=True,
                          timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
