@@ -3,12 +3,20 @@
 For a rigid model with configuration X (n coordinates) and m task constraints
 F_1 .. F_m, the task coordinates are
 
-    q = Q(X) = (F_1(X), ..., F_m(X), c(X)),
+    q = Q(X) = S^-1 (F_1(X), ..., F_m(X), c(X)),
 
 with c(X) n - m complementary coordinates chosen so that dQ/dX is invertible on
-the region the task visits. The report's change of coordinates (12) is the
-special case Q(X) = (X_1 - xi(X_2), X_2). Everything the controller needs of the
-change is computed from X, where the model is given:
+the region the task visits, and S = diag(scale) the unit in which each coordinate
+is counted (default 1). The report's change of coordinates (12) is the special
+case Q(X) = (X_1 - xi(X_2), X_2): coordinates in the units of X, with
+dQ/dX unit upper triangular: one unit of the constraint coordinate q_1 moves the
+links by one radian (the first column of Pi = dX/dq is e_1). With F in metres and
+X in radians, K (q - theta) of (17)-(18) compares metres with radians;
+``scale="links"`` counts each coordinate in the units of the links as (12) does:
+scale_i = 1 / |Pi e_i| at a reference configuration, so that every column of Pi
+has unit norm there (docs/theory.md, "Units of the task coordinates").
+Everything the controller needs of the change is computed from X, where the model
+is given:
 
 - Pi = dX/dq = (dQ/dX)^-1 (the report's Pi), and its time derivative
   Pi' = -Pi (dQ/dX)' Pi;
@@ -86,17 +94,25 @@ class TaskCoordinates(eqx.Module):
             ``PlanarArm`` with tip half-planes: the tip's coordinate along the surface
             (one constraint) and the absolute angles of links 3..n. Not needed when m = n.
         names: optional names of the n coordinates (for records and plots).
+        scale: the unit of each coordinate, q_i = (F_i(X) or c_i(X)) / scale_i: None (1),
+            a positive number or shape (n,), or ``"links"``: 1 / |column i of
+            d(X)/d(F, c)| at ``reference`` (link angles, shape (n,)), so that a unit of
+            q_i moves the links by one unit there. Desired motions,
+            distances (nu1, the target depth) and forces stay in the units of F; the
+            law (19)-(21) and V are evaluated in the scaled coordinates.
+        reference: the configuration X at which ``scale="links"`` is evaluated.
     """
 
     rigid: RigidModel
     constraints: tuple[Constraint, ...]
     complement: Callable | None
+    scale: jax.Array
     n: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(self, rigid: RigidModel, constraints, complement: Callable | None = None,
-                 names=None):
+                 names=None, scale=None, reference=None):
         if not isinstance(rigid, RigidModel):
             raise ConfigError(f"TaskCoordinates needs a RigidModel (the links); got "
                               f"{type(rigid).__name__}")
@@ -132,7 +148,42 @@ class TaskCoordinates(eqx.Module):
         if len(names) != n:
             raise ConfigError(f"names: expected {n} names; got {len(names)}")
         self.names = names
+        self.scale = jnp.ones(n)
         self._check_shapes()
+        self.scale = jnp.asarray(self._resolve_scale(scale, reference), jnp.float64)
+
+    def _resolve_scale(self, scale, reference):
+        n = self.n
+        if scale is None:
+            return np.ones(n)
+        if isinstance(scale, str):
+            if scale != "links":
+                raise ConfigError(f"scale = {scale!r}: expected None, a positive number, "
+                                  f"{n} positive numbers or 'links'")
+            if reference is None:
+                raise ConfigError("scale = 'links' needs reference=X (link angles, shape "
+                                  f"({n},)) at which Pi is evaluated")
+            ref = np.asarray(reference, dtype=float)
+            if ref.shape != (n,) or not np.all(np.isfinite(ref)):
+                raise ConfigError(f"reference: expected {n} finite link angles; got "
+                                  f"{np.array2string(ref, precision=4)}")
+            jac = np.asarray(self.jacobian(jnp.asarray(ref)))
+            try:
+                cols = np.linalg.norm(np.linalg.inv(jac), axis=0)
+            except np.linalg.LinAlgError:
+                cols = np.full(n, np.inf)
+            if not np.all(np.isfinite(cols)) or not np.all(cols > 0):
+                raise ConfigError(f"scale = 'links': the task coordinates are singular at the "
+                                  f"reference X = {ref} (dQ/dX not invertible)")
+            return 1.0 / cols
+        try:
+            arr = np.broadcast_to(np.asarray(scale, dtype=float), (n,)).copy()
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"scale: expected a positive number or {n} of them; got "
+                              f"{scale!r}") from exc
+        if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+            raise ConfigError(f"scale: every entry must be finite and > 0; got {arr}")
+        return arr
 
     def _check_shapes(self):
         x = jnp.full((self.n,), 0.1)
@@ -148,12 +199,16 @@ class TaskCoordinates(eqx.Module):
                     f"{self.m}); got {getattr(c, 'shape', c)}")
 
     # ----- the map and its Jacobians ---------------------------------------------------
-    def __call__(self, x):
-        """q = Q(X), shape (n,)."""
+    def raw(self, x):
+        """(F(X), c(X)) before the scale, shape (n,)."""
         parts = [c(x) for c in self.constraints]
         if self.complement is not None:
             parts.append(jnp.reshape(self.complement(x), (self.n - self.m,)))
         return jnp.concatenate(parts)
+
+    def __call__(self, x):
+        """q = Q(X) = (F(X), c(X)) / scale, shape (n,)."""
+        return self.raw(x) / self.scale
 
     def jacobian(self, x):
         """dQ/dX, shape (n, n)."""
@@ -261,7 +316,10 @@ class TaskCoordinates(eqx.Module):
                               "(absolute angles of links 3..n); give rest=fn(t)")
         if extra == 0:
             rest = None
-        return TipPath(point_path, jnp.asarray(np.vstack(rows)), jnp.asarray(offs), rest)
+        scale = np.asarray(self.scale)
+        return TipPath(point_path, jnp.asarray(np.vstack(rows) / scale[:k, None]),
+                       jnp.asarray(np.asarray(offs) / scale[:k]), rest,
+                       None if extra == 0 else jnp.asarray(scale[k:]))
 
     # ----- checks before a run ----------------------------------------------------------
     def check_invertible(self, xs: np.ndarray, times: np.ndarray, what: str,

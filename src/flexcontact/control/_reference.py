@@ -161,7 +161,7 @@ def hermite(t, t0, t1, start, end):
 class TipPath(eqx.Module):
     """q_nc(t) = (A p(t) - c, rest(t)): a point path p(t) of a planar tip mapped to task
     coordinates that are affine in the tip (half-planes and the tip's coordinate along a
-    surface), followed by the remaining coordinates ``rest(t)`` (None: none).
+    surface), followed by the remaining coordinates ``rest(t) / rest_scale`` (None: none).
 
     ``TaskCoordinates.tip_path`` builds it from the coordinates' own rows.
     """
@@ -170,12 +170,16 @@ class TipPath(eqx.Module):
     a: jax.Array
     c: jax.Array
     rest: object = None
+    rest_scale: jax.Array | None = None
 
     def __call__(self, t):
         q = self.a @ self.point(t) - self.c
         if self.rest is None:
             return q
-        return jnp.concatenate([q, jnp.atleast_1d(self.rest(t))])
+        rest = jnp.atleast_1d(self.rest(t))
+        if self.rest_scale is not None:
+            rest = rest / self.rest_scale
+        return jnp.concatenate([q, rest])
 
 
 class ConstantPath(eqx.Module):

@@ -190,6 +190,12 @@ class SwitchingController(Controller):
         coordinate_names: names of the task coordinates (records, plots).
         force_law: "27" (the report's (27), default) or "30" ((30) with the whole F of (26),
             including the terms that vanish on the constraint; measured in docs/theory.md).
+        coordinate_scale: the unit of each task coordinate (``scale`` of
+            ``TaskCoordinates``; the task's q_nc must be given in the same scaled
+            coordinates: ``controller.coords.tip_path`` or ``TaskCoordinates`` built with
+            the same scale). Records keep the unscaled units (q, q_d, q_star, q_tilde,
+            lambda_d); V is that of the scaled coordinates.
+        scale_reference: the configuration X for ``coordinate_scale="links"``.
     """
 
     system: object
@@ -205,7 +211,8 @@ class SwitchingController(Controller):
 
     def __init__(self, system, task: Task, gains: Gains, constraints, complement=None,
                  flexible: bool = True, rigid_feedback: str = "motors",
-                 coordinate_names=None, force_law: str = "27"):
+                 coordinate_names=None, force_law: str = "27", coordinate_scale=None,
+                 scale_reference=None):
         model = system.model
         if force_law not in ("27", "30"):
             raise ConfigError(f"force_law = {force_law!r}: expected '27' or '30'")
@@ -233,7 +240,8 @@ class SwitchingController(Controller):
                                   f"{system.constraints[i].size}; task constraints are scalar")
         self.system = system
         self.coords = TaskCoordinates(model.rigid, [system.constraints[i] for i in constraints],
-                                      complement, coordinate_names)
+                                      complement, coordinate_names, scale=coordinate_scale,
+                                      reference=scale_reference)
         self.task = task
         self.gains = gains
         self.sys_index = tuple(int(offsets[i]) for i in constraints)
@@ -310,13 +318,16 @@ class SwitchingController(Controller):
         force_mask = active & ~self._tab("new", cs.phase)[: self.m]
         ramp = self._tab("ramp", cs.phase)[: self.m]
         span = cs.cycle_end - cs.phase_start
-        lam_meas = jnp.where(force_mask, self._task_values(lam_state), 0.0)
+        # Forces in the units of the task coordinates: lambda_q = scale * lambda for
+        # q_i = F_i / scale_i (the generalized force of F_i on q_i).
+        sp = self.coords.scale[: self.m]
+        lam_meas = jnp.where(force_mask, sp * self._task_values(lam_state), 0.0)
 
         def nu_level(tt):
             # A ramp over a phase of (nearly) zero length is already at zero.
             frac = jnp.where(span > 1e-6, unit_clip((cs.cycle_end - tt) / jnp.maximum(span, 1e-6)),
                              0.0)
-            return g.contact_force * jnp.where(ramp, frac, 1.0)
+            return sp * g.contact_force * jnp.where(ramp, frac, 1.0)
 
         return mode, force_mask, lam_meas, nu_level
 
@@ -354,7 +365,7 @@ class SwitchingController(Controller):
             # constraints already active keep -P_d only.
             lam_fb = jnp.where(post, lam_d, lam_meas)
             u_r = u_nc + force_terms_20(lam_d, lam_fb, g.kf, self.n)
-            return jnp.concatenate([u_r, lam_d])
+            return jnp.concatenate([u_r, lam_d / coords.scale[: self.m]])
 
         return fn
 
@@ -480,7 +491,7 @@ class SwitchingController(Controller):
         dwell = t - cs.phase_start
         imp = self._task_values(contact.impulse)
         force = self._task_values(contact.force)
-        qp, qp1 = qnc[:m], qnc1[:m]
+        qp, qp1 = qnc[:m] * self.coords.scale[:m], qnc1[:m]
         approach = jnp.all(jnp.where(es, (qp <= g.nu1) & (qp1 < 0), True)) & (dwell >= arg)
         reentry = jnp.all(jnp.where(es, (qp >= 0) & (qp1 > 0), True)) & (dwell >= arg)
         if self.task.periodic:
@@ -527,11 +538,12 @@ class SwitchingController(Controller):
         else:
             depth = g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0))
         depth = jnp.minimum(depth, g.max_depth)
+        depth_q = depth / self.coords.scale  # the target depth is a distance in units of F
         if g.smooth_start:
-            end = jnp.where(new, -depth, qd0 + 0.5 * ttime * qd1)
+            end = jnp.where(new, -depth_q, qd0 + 0.5 * ttime * qd1)
             star_p = hermite_coeffs(ttime, (qd0, qd1, qd2, qd3), (end,))
         else:
-            star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, jnp.full(n, -depth)),
+            star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, -depth_q),
                                constant_coeffs(qd0))
         star = cs.q_star.replace(everything, t_, ttime, star_p, zeros_p)
         from_free = mode == MODE.FREE
@@ -579,7 +591,7 @@ class SwitchingController(Controller):
         eps = jnp.maximum(jnp.where(dur > 0, dur, cycle_end - t_), 1e-3)
         p1, v1, a1, j1 = time_derivatives(self.q_nc, t_ + eps, 3)
         zero = jnp.zeros(n)
-        rise = hermite_coeffs(eps, (zero, zero, jnp.full(n, g.detach_acceleration)),
+        rise = hermite_coeffs(eps, (zero, zero, g.detach_acceleration / self.coords.scale),
                               (p1, v1, a1, j1))
         leave = on_set.replace(rel, t_, eps, rise, zeros_p)
         release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.cycle_end, s.q_d, s.q_star),
@@ -613,10 +625,14 @@ class SwitchingController(Controller):
                                              STEP_STATUS.OK).astype(jnp.int32)
         rec["lambda_d"] = self._to_system(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
+        scale = self.coords.scale
+        for key in ("q", "q_tilde", "q_tilde_dot"):
+            rec[key] = rec[key] * scale
         target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]
         record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),
                       B_target=self._to_system(target_set),
-                      V=v_val, q_d=q_d, q_star=q_star, t_impact=cs.t_impact, t_f=cs.t_f,
+                      V=v_val, q_d=q_d * scale, q_star=q_star * scale, t_impact=cs.t_impact,
+                      t_f=cs.t_f,
                       t_d=cs.t_d, t_end=cs.t_end, cycle_end=cs.cycle_end,
                       transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
                       **rec, **self._points(q, q_d, q_star))

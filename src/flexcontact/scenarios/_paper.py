@@ -57,10 +57,23 @@ def _controller(system, circle, events, p, gains, names) -> SwitchingController:
     from ..control import TaskCoordinates
 
     indices = list(range(len(system.constraints)))
-    coords = TaskCoordinates(system.model.rigid, system.constraints)
+    scale = task_scale(p)
+    coords = TaskCoordinates(system.model.rigid, system.constraints, scale=scale,
+                             reference=p["X0"])
     task = Task(coords.tip_path(circle), events, period=p["period"])
     return SwitchingController(system, task, gains, indices, flexible=not p["rigid"],
-                               rigid_feedback=p["rigid_feedback"], coordinate_names=names)
+                               rigid_feedback=p["rigid_feedback"], coordinate_names=names,
+                               coordinate_scale=coords.scale)
+
+
+def task_scale(p: dict):
+    """The unit of the task coordinates from the ``task_scale`` parameter: "unit" (the
+    constraint functions in metres) or "links" (in the units of the links at X0: a unit
+    of each coordinate moves the links by one radian, as in the report's (12))."""
+    mode = p.get("task_scale", "unit")
+    if mode not in ("unit", "links"):
+        raise ConfigError(f"task_scale = {mode!r}: expected 'unit' or 'links'")
+    return None if mode == "unit" else "links"
 
 
 @register("paper-8.1")
