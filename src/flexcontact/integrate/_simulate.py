@@ -129,10 +129,41 @@ _init_jit = eqx.filter_jit(_initial_carry)
 
 
 def _initial_quantities(system, q0, v0):
-    return dict(mass=system.model.mass_matrix(q0), gap=system.gap(q0),
-                normal_velocity=system.gap_jacobian(q0) @ v0,
+    mass = system.model.mass_matrix(q0)
+    # The free acceleration (no input, no contact) and the gaps' second derivative along
+    # it: the gaps' Taylor expansion g + g' t + g'' t^2 / 2 estimates when a first contact
+    # comes (``time_to_contact``).
+    acc = jnp.linalg.solve(mass, system.model.free_force(q0, v0))
+    _, gap_acc = jax.jvp(lambda q, v: system.gap_jacobian(q) @ v, (q0, v0), (v0, acc))
+    return dict(mass=mass, gap=system.gap(q0),
+                normal_velocity=system.gap_jacobian(q0) @ v0, normal_acceleration=gap_acc,
                 ke=system.model.kinetic_energy(q0, v0),
                 stiffness=jax.hessian(system.model.potential_energy)(q0))
+
+
+#: ``simulate`` warns when h exceeds this fraction of the time to the first contact.
+COARSE_CONTACT_STEP = 0.1
+
+
+def time_to_contact(gap, normal_velocity, normal_acceleration) -> np.ndarray:
+    """Per constraint, the first t > 0 at which g + g' t + g'' t^2 / 2 = 0 (inf if none,
+    0 for a closed constraint): the time to the first contact of the free motion from
+    a state, to second order."""
+    g = np.asarray(gap, float)
+    v = np.asarray(normal_velocity, float)
+    a = np.asarray(normal_acceleration, float)
+    out = np.full(g.shape, np.inf)
+    for i, (gi, vi, ai) in enumerate(zip(g, v, a, strict=True)):
+        if gi <= 0:
+            out[i] = 0.0
+            continue
+        roots = np.roots([0.5 * ai, vi, gi]) if abs(ai) > 1e-300 else (
+            np.array([-gi / vi]) if vi != 0 else np.array([]))
+        real = [float(r.real) for r in np.atleast_1d(roots)
+                if abs(r.imag) <= 1e-12 * max(1.0, abs(r.real)) and r.real > 0]
+        if real:
+            out[i] = min(real)
+    return out
 
 
 #: ``simulate`` warns when h omega_max exceeds this (omega_max: the fastest mode).
@@ -166,6 +197,22 @@ def _warn_coarse_step(init, h: float) -> None:
             f"h omega = {omega * h:.3g} > {COARSE_STEP:g}; the Moreau-Jean scheme damps or "
             f"distorts that mode (h <= {COARSE_STEP / omega:.2g} s keeps h omega <= "
             f"{COARSE_STEP:g})", RuntimeWarning, stacklevel=3)
+
+
+def _warn_coarse_contact(system, init, h: float) -> None:
+    t_c = time_to_contact(init["gap"], init["normal_velocity"], init["normal_acceleration"])
+    coarse = (t_c > 0) & np.isfinite(t_c) & (h > COARSE_CONTACT_STEP * t_c)
+    if np.any(coarse):
+        import warnings
+
+        i = int(np.argmin(np.where(coarse, t_c, np.inf)))
+        names = system.constraint_names()
+        warnings.warn(
+            f"h = {h:g} s is coarse for the motion: the free motion from the initial state "
+            f"reaches constraint {i + 1} ({names[i]}) after about {t_c[i]:.3g} s, fewer than "
+            f"{1 / COARSE_CONTACT_STEP:g} steps; the impact then falls inside one step and the "
+            f"contact point may sink by about h |v_n| (h <= {COARSE_CONTACT_STEP * t_c[i]:.2g}"
+            " s resolves it)", RuntimeWarning, stacklevel=3)
 
 
 # One compiled call instead of a few hundred dispatched operations per simulate().
@@ -301,6 +348,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     backend = resolve_backend(backend)
     q0, v0, init = _check_initial_state(system, q0, v0)
     _warn_coarse_step(init, float(stepper.h))
+    _warn_coarse_contact(system, init, float(stepper.h))
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
