@@ -109,7 +109,14 @@ def _xp(*args):
 
 
 def _matmul(a, b):
-    return _xp(a, b).matmul(a, b)
+    """a @ b for 3 x 3 matrices and 3-vectors. Traced, as products and sums (XLA fuses
+    them; a 3 x 3 dot_general is a library call of its own on a CPU)."""
+    if _xp(a, b) is np:
+        return np.matmul(a, b)
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    if b.ndim == 1:
+        return jnp.sum(a * b[None, :], axis=-1)
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
 def _add(a, b):
