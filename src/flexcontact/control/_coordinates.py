@@ -60,8 +60,12 @@ class PlanarArmComplement(eqx.Module):
     second (link 3 onwards)."""
 
     arm: PlanarArm
+    """The planar arm whose tip the half-planes constrain."""
     tangent: jax.Array | None
+    """t = (n_y, -n_x) / |n| of the single constraint's normal n, shape ``(2,)``; None with
+    more than one constraint."""
     size: int = eqx.field(static=True)
+    """n - m, the number of complementary coordinates (static)."""
 
     def __init__(self, arm: PlanarArm, constraints):
         n, m = arm.ndof, len(constraints)
@@ -75,6 +79,8 @@ class PlanarArmComplement(eqx.Module):
         self.size = n - m
 
     def __call__(self, x):
+        """c(X), shape ``(n - m,)``: t . p(X) (m, one constraint), then the absolute angles
+        X_1 + ... + X_j of links j = 3..n (rad)."""
         parts = []
         if self.tangent is not None:
             parts.append(jnp.reshape(self.tangent @ self.arm.end_effector(x), (1,)))
@@ -104,12 +110,21 @@ class TaskCoordinates(eqx.Module):
     """
 
     rigid: RigidModel
+    """The rigid link model (M(X), G(X) of (1)); n = ``rigid.ndof``."""
     constraints: tuple[Constraint, ...]
+    """The task's constraints F_1..F_m, in order: q_i = F_i(X) / scale_i, i < m."""
     complement: Callable | None
+    """c(X) -> ``(n - m,)``, the complementary coordinates (the last n - m entries of q);
+    None when m = n."""
     scale: jax.Array
+    """S = diag(scale), shape ``(n,)``: the unit of each coordinate, q = S^-1 (F(X), c(X))
+    (1 by default; ``"links"``: 1 / |Pi e_i| at the reference configuration)."""
     n: int = eqx.field(static=True)
+    """Number of coordinates n (= degrees of freedom of the links) (static)."""
     m: int = eqx.field(static=True)
+    """Number of task constraints m <= n, the first m coordinates (static)."""
     names: tuple[str, ...] = eqx.field(static=True)
+    """Names of the n coordinates (default ``F1..Fm``, ``c1..c(n-m)``) (static)."""
 
     def __init__(self, rigid: RigidModel, constraints, complement: Callable | None = None,
                  names=None, scale=None, reference=None):
@@ -259,6 +274,8 @@ class TaskCoordinates(eqx.Module):
         return x
 
     def inverse_residual(self, q, x):
+        """|Q(X) - q|_inf: how far ``x`` (shape ``(n,)``) is from solving Q(X) = q (shape
+        ``(n,)``), in the units of q; use it to check ``to_links``."""
         return jnp.max(jnp.abs(self(x) - q))
 
     def inverse_series(self, x, q_derivs):

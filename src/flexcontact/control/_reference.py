@@ -20,9 +20,13 @@ class Circle(eqx.Module):
     """
 
     centre: jax.Array
+    """The centre of the circle, m, shape ``(2,)``."""
     radius: jax.Array
+    """The radius, m (scalar, > 0)."""
     period: jax.Array
+    """Time of one turn, s (scalar, > 0)."""
     phase: jax.Array
+    """The angle at t = 0, rad (scalar)."""
 
     def __init__(self, centre=(0.7, 0.0), radius=0.5, period=10.0, phase=jnp.pi / 2):
         check_positive("radius", radius)
@@ -33,6 +37,7 @@ class Circle(eqx.Module):
         self.phase = jnp.asarray(phase, dtype=jnp.float64)
 
     def __call__(self, t):
+        """The point p(t) at time t (s, scalar), m, shape ``(2,)``."""
         a = 2 * jnp.pi * t / self.period + self.phase
         return self.centre + self.radius * jnp.stack([jnp.cos(a), jnp.sin(a)])
 
@@ -167,12 +172,22 @@ class TipPath(eqx.Module):
     """
 
     point: object
+    """The tip's path, t (s) -> p(t), shape ``(2,)``, m (e.g. ``Circle``)."""
     a: jax.Array
+    """A, shape ``(k, 2)``: row i maps the tip to task coordinate i (a half-plane's normal,
+    or the tangent of the surface), divided by the coordinate's scale."""
     c: jax.Array
+    """c, shape ``(k,)``: the half-planes' offsets divided by the scale (0 for the
+    tangential coordinate), so that A p - c is the first k task coordinates."""
     rest: object = None
+    """The remaining n - k coordinates, t (s) -> ``(n - k,)`` (absolute link angles, rad,
+    e.g. ``ConstantPath``), or None when k = n."""
     rest_scale: jax.Array | None = None
+    """The scale of the remaining coordinates, shape ``(n - k,)``, or None (1)."""
 
     def __call__(self, t):
+        """q_nc(t) = (A p(t) - c, rest(t) / rest_scale) at time t (s, scalar), shape
+        ``(n,)`` (``(k,)`` without ``rest``)."""
         q = self.a @ self.point(t) - self.c
         if self.rest is None:
             return q
@@ -186,11 +201,14 @@ class ConstantPath(eqx.Module):
     """q(t) = value (for coordinates held constant along a task)."""
 
     value: jax.Array
+    """The constant value, shape ``(k,)`` (at least one dimension), in the coordinates'
+    units."""
 
     def __init__(self, value):
         self.value = jnp.atleast_1d(jnp.asarray(value, jnp.float64))
 
     def __call__(self, t):
+        """``value`` at time t (s, scalar), shape ``(k,)``."""
         return self.value + 0.0 * t
 
 
@@ -198,9 +216,13 @@ class Harmonic(eqx.Module):
     """q(t) = offset + a cos(2 pi t / period) + b sin(2 pi t / period), per coordinate."""
 
     offset: jax.Array
+    """The mean value per coordinate, shape ``(k,)``, in the coordinates' units."""
     a: jax.Array
+    """The cosine amplitudes, shape ``(k,)`` (broadcast from a scalar)."""
     b: jax.Array
+    """The sine amplitudes, shape ``(k,)`` (broadcast from a scalar)."""
     period: jax.Array
+    """The period, s (scalar, > 0)."""
 
     def __init__(self, offset, a, b, period):
         check_positive("period", period)
@@ -210,5 +232,6 @@ class Harmonic(eqx.Module):
         self.period = jnp.asarray(period, jnp.float64)
 
     def __call__(self, t):
+        """q(t) at time t (s, scalar), shape ``(k,)``."""
         w = 2 * jnp.pi * t / self.period
         return self.offset + self.a * jnp.cos(w) + self.b * jnp.sin(w)

@@ -71,18 +71,42 @@ class Gains(eqx.Module):
     """
 
     gamma1: jax.Array
+    """gamma_1 > 0 of (19)-(21): the damping of s_1 in U_r (20) and of s_2 in U (19)
+    (scalar)."""
     gamma2: jax.Array
+    """gamma_2 > 0 of (19)-(21), 1/s: s_1 = q~' + gamma_2 q~, s_2 = theta~' + gamma_2 theta~
+    (scalar)."""
     kf: jax.Array
+    """K_f > 0 of (20): the contact-force feedback K_f (P_q - P_d) (dimensionless)."""
     nu: jax.Array
+    """nu >= 0 of (22): the depth nu V^(1/3)(tau_0) of the target of q_d* beyond the
+    surface (units of F per J^(1/3)); 0: a tangential approach (Section 8.3)."""
     nu1: jax.Array
+    """nu_1 > 0 of (25): a transition starts when the path is within nu_1 of the new
+    surfaces and approaching (units of F, m for a half-plane)."""
     contact_force: jax.Array
+    """nu_p > 0 of (27)/(30): the desired contact force level (N for F in metres; the unit
+    of F times N/m otherwise)."""
     cubic_time: jax.Array
+    """tau_1 - tau_0 of (22)-(23), s (``Reach.duration`` overrides it per transition)."""
     blend_time: jax.Array
+    """After t_f, the time over which the components off the new set join the path
+    q_nc (a degree-7 polynomial in the error), s."""
     detach_acceleration: jax.Array
+    """a > 0, the initial acceleration of the released coordinates on the take-off
+    polynomial (34) (units of F per s^2)."""
     max_depth: jax.Array
+    """Cap on the depth of the target of (22) (units of F), which keeps q_d* inside the
+    workspace when V(tau_0) is large."""
     persist_steps: int = eqx.field(static=True)
+    """Consecutive steps of positive contact force on the whole set that end a transition
+    (t_f) (static)."""
     smooth_start: bool = eqx.field(static=True)
+    """False: (22) as the report writes it (q_d' and q_d'' jump at tau_0); True: a C^3
+    degree-7 start (static; see the class docstring)."""
     depth_law: str = eqx.field(static=True)
+    """``"cbrt_V"`` (the report's nu V^(1/3)(tau_0)) or ``"sqrt_V1"`` (nu sqrt(V1(tau_0)),
+    the authors' implementation) (static)."""
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
@@ -119,12 +143,20 @@ class Segment(eqx.Module):
     differentiates in time has no branch.
     """
 
-    t0: jax.Array        # (n,)
-    duration: jax.Array  # (n,)
-    p: jax.Array         # (n, N_COEFFS)
-    w: jax.Array         # (n, N_COEFFS)
+    t0: jax.Array
+    """Start time t0_i of each component's segment, s, shape ``(n,)``."""
+    duration: jax.Array
+    """Length of each component's segment, s, shape ``(n,)`` (> 0)."""
+    p: jax.Array
+    """Coefficients of P_i in ascending powers of s_i, shape ``(n, 8)`` (degree 7), in the
+    task coordinates' units."""
+    w: jax.Array
+    """Coefficients of W_i, the weight of the path q_nc,i, shape ``(n, 8)``
+    (dimensionless)."""
 
     def __call__(self, t, path_value):
+        """q(t), shape ``(n,)``, at time t (s), with ``path_value`` = q_nc(t), shape
+        ``(n,)``."""
         return segment_value(t, self.t0, self.duration, self.p, self.w, path_value)
 
     def replace(self, mask, t0, duration, p, w) -> Segment:
@@ -150,24 +182,46 @@ def _on_path(seg: Segment, mask, t):
 class SupervisorState(eqx.Module):
     """The controller's memory (all arrays, carried through the scan)."""
 
-    phase: jax.Array        # index into the task's phase program
+    phase: jax.Array
+    """Index of the current phase in the task's program (``phase_labels()``), int32."""
     phase_start: jax.Array
-    transitions: jax.Array  # transitions I_k started so far
+    """When the current phase began, s."""
+    transitions: jax.Array
+    """Number of transitions I_k started so far, int32."""
     cycle_start: jax.Array
+    """Start of the current cycle, s (the tau_0 of a transition from free motion)."""
     cycle_end: jax.Array
+    """End of the current cycle, s: the next multiple of ``Task.period`` (1e9 s after its
+    start for a task without a period)."""
     tau0: jax.Array
+    """tau_0^k, the start of the last transition, s."""
     tau1: jax.Array
+    """tau_1^k = tau_0^k + the transition time of (22), s."""
     v_tau0: jax.Array
-    target: jax.Array       # -nu V^(1/3)(tau0), capped at max_depth
+    """V(tau_0^k) of (21) (from the step before the switch)."""
+    target: jax.Array
+    """The target of (22) on the new constraints, -nu V^(1/3)(tau_0^k) (or -nu
+    sqrt(V1(tau_0^k))) capped at ``Gains.max_depth``, in the units of F."""
     t_impact: jax.Array
+    """t_0^k, the first impact of the last transition, s."""
     t_f: jax.Array
+    """t_f^k, the end of the last transition (persistent contact reached), s."""
     t_d: jax.Array
-    t_end: jax.Array        # end of the current (34) polynomial
+    """t_d^k, the start of the last release (detachment, Section 6), s."""
+    t_end: jax.Array
+    """t_d^k + epsilon, the end of the current take-off polynomial (34), s."""
     persist: jax.Array
-    v_prev: jax.Array       # V at the previous step (V(tau0) is taken from it)
-    v1_prev: jax.Array      # its rigid velocity part s1^T M_q s1 / 2 (depth_law sqrt_V1)
-    q_d: Segment            # the signal entering V
-    q_star: Segment         # the signal entering the control input
+    """Consecutive steps of positive contact force on the whole set so far (POST), int32."""
+    v_prev: jax.Array
+    """V of (21) at the previous step (V(tau_0) is taken from it)."""
+    v1_prev: jax.Array
+    """Its rigid velocity part V1 = s_1^T M(q) s_1 / 2 at the previous step (for
+    ``depth_law="sqrt_V1"``)."""
+    q_d: Segment
+    """The desired signal q_d(t) in task coordinates, the one entering V (21)."""
+    q_star: Segment
+    """q_d*(t) of (22)-(24), the signal entering the control input (s_1 bar of U_t in
+    (20)); equal to q_d outside the transitions."""
 
 
 _NO_PERIOD_END = 1e9
@@ -199,15 +253,31 @@ class SwitchingController(Controller):
     """
 
     system: object
+    """The ``ContactSystem`` (its model a ``FlexibleJointModel``)."""
     coords: TaskCoordinates
+    """The task coordinates q = Q(X) of Section 3 ((12) generalised) on the model's rigid
+    links, with the task's constraints first."""
     task: Task
+    """The ``Task``: q_nc(t) and its Reach/Leave events."""
     gains: Gains
+    """The ``Gains``."""
     sys_index: tuple[int, ...] = eqx.field(static=True)
+    """For each task constraint, its row in the system's stacked constraint vector (the
+    order of ``ContactSystem.gap``) (static)."""
     flexible: bool = eqx.field(static=True)
+    """True: the flexible-joint law (19)-(20); False: the rigid-joint controller of Section
+    8.4 (static)."""
     rigid_feedback: str = eqx.field(static=True)
+    """What the rigid-joint controller reads: ``"motors"`` (theta, theta') or ``"links"``
+    (X, X') (static)."""
     force_law: str = eqx.field(static=True)
+    """The desired contact force: ``"27"`` ((27)) or ``"30"`` ((30) with F of (26))
+    (static)."""
     tables: tuple = eqx.field(static=True)
+    """The task's phase program (``Task.program``) as ``(field, per-phase values)`` pairs
+    of the ``Phase`` fields, indexed by the ``phase`` record (static)."""
     labels: tuple[str, ...] = eqx.field(static=True)
+    """The label of each phase of the program (static; see ``phase_labels``)."""
 
     def __init__(self, system, task: Task, gains: Gains, constraints, complement=None,
                  flexible: bool = True, rigid_feedback: str = "motors",
@@ -268,10 +338,12 @@ class SwitchingController(Controller):
     # ----- helpers ---------------------------------------------------------------------
     @property
     def n(self) -> int:
+        """Number of links n (= task coordinates, = motor torques)."""
         return self.system.model.n
 
     @property
     def m(self) -> int:
+        """Number of task constraints m (the first m task coordinates)."""
         return self.coords.m
 
     @property
@@ -293,6 +365,8 @@ class SwitchingController(Controller):
         return out.at[jnp.asarray(self.sys_index)].set(task_values)
 
     def q_nc(self, t):
+        """The task's unconstrained desired motion q_nc(t) at time t (s), in task
+        coordinates, shape ``(n,)``, float64."""
         return jnp.asarray(self.task.q_nc(t), jnp.float64)
 
     def desired(self, t, cs: SupervisorState):
@@ -301,6 +375,8 @@ class SwitchingController(Controller):
         return cs.q_d(t, path), cs.q_star(t, path)
 
     def phase_labels(self) -> list[str]:
+        """The labels of the task's phases, indexed by the ``phase`` record ("free motion",
+        "transition to {floor}, before its first impact", ...)."""
         return list(self.labels)
 
     # ----- the law ---------------------------------------------------------------------
@@ -467,6 +543,9 @@ class SwitchingController(Controller):
 
     # ----- supervisor ------------------------------------------------------------------
     def init(self, t0, q0, v0, system):
+        """The initial ``SupervisorState`` at t0 (s): phase 0 (free motion), every
+        switching instant at t0, q_d = q_d* = q_nc, the cycle ending at the next multiple
+        of the period. ``q0``, ``v0`` and ``system`` are not used."""
         n = self.n
         z = jnp.asarray(t0, jnp.float64)
         end = (jnp.floor(z / self.period) + 1.0) * self.period if self.task.periodic else (
@@ -611,6 +690,33 @@ class SwitchingController(Controller):
         return pick(fire, entered, stay)
 
     def __call__(self, t, q, v, cs, contact):
+        """One step of the supervisor and of the law at time t (s).
+
+        The phase change due at t is applied (at most one per step), then U of (19)
+        (the rigid-joint law when ``flexible`` is False) and V of (21) are evaluated.
+
+        Args:
+            t: the time, s.
+            q: (X, theta), shape ``(2n,)``.
+            v: (X', theta'), shape ``(2n,)``.
+            cs: the ``SupervisorState``.
+            contact: the ``ContactInfo`` of the step that just ended.
+
+        Returns:
+            ``(u, state, record)``: the motor torques U, shape ``(n,)`` (N m on hinge
+            joints); the new ``SupervisorState``; the record, saved in
+            ``Trajectory.records``: ``phase``, ``mode`` (``MODE``), ``B`` and ``B_target``
+            (the set under force control and the set being reached, masks over the
+            system's constraints), ``V`` (21), ``V1``, ``q``, ``q_d``, ``q_star``,
+            ``q_tilde``, ``q_tilde_dot`` (task coordinates, unscaled), ``theta_d``,
+            ``theta_d_dot``, ``theta_d_ddot``, ``theta_tilde``, ``theta_tilde_dot`` (NaN
+            for the rigid law), ``lambda_d`` (the desired force, over the system's
+            constraints, N), the instants ``tau0``, ``t_impact``, ``t_f``, ``t_d``,
+            ``t_end``, ``cycle_end``, ``transitions``, ``v_tau0``, ``task_condition``
+            (the condition bound of dQ/dX), ``controller_status`` (``STEP_STATUS``) and,
+            for a model with an end effector, ``x_d`` = psi(q_d), ``p_d`` and ``p_star``
+            (the tip points of q_d and q_d*).
+        """
         cs = self._switch(t, cs, contact)
         u, v_val, rec = self._terms(t, q, v, cs, contact)
         cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev), cs, (v_val, rec["V1"]))

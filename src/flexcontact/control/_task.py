@@ -31,11 +31,30 @@ from .._checks import ConfigError
 
 
 class MODE(enum.IntEnum):
+    """The kind of a phase of the task's program (the ``mode`` record of the switching
+    controller, one code per saved point): the phases of the task representation (5),
+    Omega_{2k} (free motion), the impacting transition I_k = [tau_0^k, t_f^k] split at
+    its first impact t_0^k, and Omega_{2k+1} (constrained), plus the detachment of
+    Section 6."""
+
     FREE = 0
+    """Free motion (Omega_{2k} with B = {}: no task constraint under force control); U_r
+    is U_nc of (20)."""
     PRE = 1
+    """A transition I_k before its first impact, [tau_0^k, t_0^k): q_d = q_d* of (22)-(24)
+    (started by (25) or another ``Reach.when``); U_r is U_c of the set before the
+    transition (20)."""
     POST = 2
+    """A transition after its first impact, [t_0^k, t_f^k]: (q_d)_p = 0 on the new
+    constraints, U_r is U_t of (20) (s_1 bar from q_d*, no contact-force feedback; the
+    constraints active before the transition keep -P_d); ends at t_f^k after
+    ``Gains.persist_steps`` steps of positive contact force on the whole set."""
     CONSTRAINED = 3
+    """Constrained motion on the set B_k (Omega_{2k+1}): (q_d)_p = 0, U_r is U_c of (20)
+    with the desired contact force of (27) (or (30))."""
     RELEASE = 4
+    """Detachment (Section 6): the released coordinates on their take-off polynomial
+    (34), the rest of the set still constrained (or free when none is left)."""
 
 
 MODE_LABELS = {
@@ -45,20 +64,39 @@ MODE_LABELS = {
     MODE.CONSTRAINED: "constrained",
     MODE.RELEASE: "release (detached coordinates on their take-off polynomial)",
 }
+"""``MODE`` -> a short description of the mode (for plots and summaries); the labels of
+the individual phases of a task are ``SwitchingController.phase_labels()``."""
 
 
 class EXIT(enum.IntEnum):
     """How a phase ends (the start rule of the next event, or the phase's own end)."""
 
     NEVER = 0
-    APPROACH = 1      # (25): the path comes within nu1 of the new surfaces, approaching
-    TIME = 2          # at a given time within the cycle (t - cycle start >= arg)
-    REENTRY = 3       # the path re-enters the domain of the released constraints
-    NOW = 4           # at once (arg: minimum dwell, s)
-    CYCLE_END = 5     # at the end of the cycle (cycle start + period)
-    FIRST_IMPACT = 6  # PRE -> POST
-    PERSIST = 7       # POST -> CONSTRAINED (t_f: persistent contact)
-    RELEASED = 8      # RELEASE -> next (the polynomial has ended)
+    """The phase never ends (the last phase of a task whose events end on a constrained
+    set)."""
+    APPROACH = 1
+    """(25): every constraint of the exit set has q_nc,i <= ``Gains.nu1`` (in the units of
+    F) and q_nc,i' < 0 (the path approaching the surface), after ``exit_arg`` s of the
+    phase (``Reach.earliest``); this instant is tau_0^k."""
+    TIME = 2
+    """At ``exit_arg`` s into the cycle: t >= k P + ``exit_arg`` with k P the last
+    multiple of the period P = ``Task.period`` at the phase's start (without a period,
+    t >= ``exit_arg``)."""
+    REENTRY = 3
+    """The path re-enters the domain of the constraints to release: q_nc,i >= 0 and
+    q_nc,i' > 0 on the exit set, after ``exit_arg`` s of the phase (``Leave.when =
+    "reentry"``)."""
+    NOW = 4
+    """At once, after a dwell of ``exit_arg`` s in the phase (``when="now"``)."""
+    CYCLE_END = 5
+    """At the end of the current cycle (its start + ``Task.period``)."""
+    FIRST_IMPACT = 6
+    """PRE -> POST: the first positive impulse on a constraint being reached (t_0^k)."""
+    PERSIST = 7
+    """POST -> CONSTRAINED: ``Gains.persist_steps`` consecutive steps of positive contact
+    force on the whole set (t_f^k, the end of the transition I_k)."""
+    RELEASED = 8
+    """RELEASE -> next: the take-off polynomial (34) has ended (t >= t_d^k + epsilon)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,9 +114,16 @@ class Reach:
     """
 
     constraints: Sequence[int]
+    """0-based indices into the task's constraints (``TaskCoordinates.constraints``, the
+    first m task coordinates) to add to the active set; a tuple of int after
+    construction."""
     when: str | float = "approach"
+    """What starts the transition: ``"approach"`` ((25), ``EXIT.APPROACH``), ``"now"``
+    (``EXIT.NOW``) or a time within the cycle, s (``EXIT.TIME``)."""
     earliest: float = 0.0
+    """Minimum time in the phase before the start rule is checked, s."""
     duration: float | None = None
+    """tau_1^k - tau_0^k of this transition's signal (22), s; None: ``Gains.cubic_time``."""
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", _index_tuple(self.constraints))
@@ -96,9 +141,17 @@ class Leave:
     """
 
     constraints: Sequence[int]
+    """0-based indices into the task's constraints to release (all active when the event
+    starts); a tuple of int after construction."""
     when: str | float = "reentry"
+    """What starts the release (t_d^k): ``"reentry"`` (``EXIT.REENTRY``), ``"now"``
+    (``EXIT.NOW``), ``"cycle_end"`` (``EXIT.CYCLE_END``) or a time in the cycle, s
+    (``EXIT.TIME``)."""
     duration: float | str = 0.5
+    """Length epsilon of the take-off polynomial (34), s, or ``"cycle_end"`` (until the end
+    of the cycle)."""
     earliest: float = 0.0
+    """Minimum time in the phase before the start rule is checked, s."""
 
     def __post_init__(self):
         object.__setattr__(self, "constraints", _index_tuple(self.constraints))
@@ -113,18 +166,44 @@ def _index_tuple(idx) -> tuple[int, ...]:
 
 @dataclasses.dataclass(frozen=True)
 class Phase:
+    """One phase of a task's flattened program (``Task.program``): its mode, its sets and
+    how it ends.
+
+    The masks are tuples of n bools over the task coordinates (the first m are the task
+    constraints; the complementary coordinates are always False). The switching
+    controller stores the program as static tables, indexed by the ``phase`` record.
+    """
+
     mode: MODE
-    active: tuple[bool, ...]      # B of the phase (task coordinates under force control)
-    new: tuple[bool, ...]         # coordinates being reached (PRE/POST)
-    released: tuple[bool, ...]    # coordinates on their release polynomial (RELEASE)
+    """The kind of phase (``MODE``)."""
+    active: tuple[bool, ...]
+    """B_k of the phase, the constraints under force control, ``(n,)`` bools: in PRE the
+    set before the transition, from POST on the set with the new constraints, in RELEASE
+    the constraints that stay."""
+    new: tuple[bool, ...]
+    """The constraints being reached in this transition (PRE/POST), ``(n,)`` bools."""
+    released: tuple[bool, ...]
+    """The constraints on their take-off polynomial (34) (RELEASE), ``(n,)`` bools."""
     exit: EXIT
+    """The rule that ends the phase (``EXIT``)."""
     exit_arg: float
-    exit_set: tuple[bool, ...]    # coordinates the exit rule looks at
+    """The rule's argument: a minimum dwell in the phase (APPROACH, REENTRY, NOW) or a time
+    within the cycle (TIME), s; 0 otherwise."""
+    exit_set: tuple[bool, ...]
+    """The constraints the exit rule looks at (the next event's, or the phase's own set),
+    ``(n,)`` bools."""
     next: int
-    release_duration: float       # for RELEASE: epsilon (s), or -1 for "until the cycle end"
-    ramp: tuple[bool, ...]        # force decreasing to zero at the cycle end
+    """Index of the phase that follows in the program."""
+    release_duration: float
+    """For RELEASE: epsilon of (34), s, or -1 for "until the cycle end"; 0 otherwise."""
+    ramp: tuple[bool, ...]
+    """Constraints whose desired force decreases linearly to zero over the phase (those
+    released at the cycle end: the C1 term of (33)), ``(n,)`` bools."""
     label: str
-    transition_time: float = -1.0  # for PRE: tau_1 - tau_0 (s), or -1 for the gains' value
+    """A readable description ("constrained on {floor}", ...)."""
+    transition_time: float = -1.0
+    """For PRE: tau_1^k - tau_0^k of (22), s (``Reach.duration``), or -1 for
+    ``Gains.cubic_time``."""
 
 
 class Task(eqx.Module):
@@ -141,12 +220,19 @@ class Task(eqx.Module):
     """
 
     q_nc: Any
+    """The desired unconstrained motion, t (s) -> ``(n,)`` in task coordinates (the
+    q^nc(t) of Section 4.3; the first m entries are the constraint coordinates, in the
+    units of F, or of the scaled coordinates when ``TaskCoordinates.scale`` is not 1)."""
     events: tuple = eqx.field(static=True)
+    """The cycle of ``Reach`` / ``Leave`` events, in order (static)."""
     period: jax.Array | None
+    """Length of one cycle, s (a float64 scalar), or None (the events happen once)."""
     names: tuple | None = eqx.field(static=True)
+    """Names of the task constraints (for phase labels), or None (static)."""
 
     @property
     def periodic(self) -> bool:
+        """Whether the task repeats (``period`` is not None)."""
         return self.period is not None
 
     def __init__(self, q_nc: Callable, events: Sequence[Reach | Leave], period: float | None = None,
