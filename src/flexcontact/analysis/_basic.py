@@ -6,8 +6,11 @@ import numpy as np
 
 from ..integrate import STEP_STATUS
 
-#: Approach speed (m/s or rad/s, in gap units per second) above which a contact is an impact.
 IMPACT_SPEED = 1e-6
+"""Approach speed above which a positive impulse counts as an impact, in gap units per
+second (m/s for a half-plane): U_{k-1} < -IMPACT_SPEED at the step before (the default of
+``impact_events`` and of the ``impact_speed`` of ``weak_stability`` in
+``closed_loop_summary``)."""
 
 
 def impact_events(traj, speed: float = IMPACT_SPEED) -> list[dict]:

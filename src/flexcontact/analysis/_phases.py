@@ -14,8 +14,9 @@ import numpy as np
 
 from ._basic import impact_events
 
-#: How long after the start of a phase the force error is measured from (s).
 FORCE_SETTLE = 0.2
+"""How long after the start of a constrained phase the force error
+``force_rms_relative_error`` of ``constrained_phases`` is measured from, s."""
 _CONSTRAINED, _RELEASE = 3, 4
 
 

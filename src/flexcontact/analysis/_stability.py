@@ -137,15 +137,37 @@ class WeakStability(_Dict):
     """
 
     a: ConditionA
+    """Hypothesis (a): every transition has a finite length t_f^k - tau_0^k (``lengths``,
+    s, ``n_started``, ``n_ended``, ``max_length``, ``holds``)."""
     b: ConditionB
+    """Hypothesis (b): dV/dt <= -gamma V outside the impact accumulation phases
+    [t_0^k, t_inf^k]; ``gamma_hat`` (1/s) is the smallest decay rate
+    -d(log V)/dt measured over a step, with where it occurs (``worst_t``,
+    ``worst_interval``, ``worst_mode``), ``holds`` when gamma_hat > 0."""
     c: ConditionC
+    """Hypothesis (c): V(tau_0^0) <= 1 (``V_tau0``, ``tau0``, ``holds``)."""
     d: ConditionD
+    """Hypothesis (d): V(t_inf^k) <= rho* V(tau_0^k) + xi, with the values per completed
+    transition (``V_tau0``, ``V_inf``, ``t_inf``), the Theorem-2 pair (``rho_theorem`` = 1,
+    ``xi_theorem`` = max_k (V(t_inf^k) - V(tau_0^k)), >= 0), the pair that minimises
+    rho* + xi (``rho_lp``, ``xi_lp``); ``holds`` when some transition completed."""
     delta: float | None
+    """delta(gamma, xi) = max_k exp(-gamma_hat (t_f^k - t_inf^k)) (rho* + xi), the bound
+    Proposition 2 gives on V(tau_0^k), k >= 1 (None without a completed transition or
+    without a checked step)."""
     delta_holds: bool | None
+    """V(tau_0^k) <= delta for every k >= 1 (None when there is no k >= 1 or no delta)."""
     V_tau0_max_later: float | None
+    """max over k >= 1 of V(tau_0^k) (None with fewer than two transitions)."""
     R: float | None
+    """R = alpha^-1(delta) = sqrt(delta / rho_bar), the radius of practical weak stability
+    of Proposition 2 with alpha(r) = rho_bar r^2, when ``rho_bar`` was given; else None."""
     verdict: str
+    """One line: "Proposition 2 met (gamma = ..., xi = ...)" (with a note if delta does
+    not hold), or "Proposition 2 not met: " and the hypotheses that fail."""
     transitions: tuple[TransitionTimes, ...]
+    """The transitions I_k = [tau_0^k, t_f^k] found in the ``mode`` record, in order, with
+    tau_0, t_0 (``t_impact``), t_inf and t_f (s) and V(tau_0^k), V(t_inf^k)."""
 
     @property
     def holds(self) -> bool:
