@@ -23,28 +23,55 @@ class Scenario:
     """A ready-to-run simulation. ``params`` are the values it was built from."""
 
     name: str
+    """The scenario's name (``names()``)."""
     description: str
+    """One line on what it simulates (from its TOML)."""
     params: dict
+    """Every parameter it was built from, name -> value: the defaults with the overrides
+    applied (``resolve_params``)."""
     system: Any
+    """The ``ContactSystem``: the model, its unilateral constraints and the restitution."""
     q0: Any
+    """The initial generalized positions, shape ``(ndof,)`` (for a flexible-joint model the
+    link angles X, then the motor angles theta)."""
     v0: Any
+    """The initial generalized velocities, shape ``(ndof,)``."""
     stepper: Any
+    """The time-stepper (``MoreauJean``: the step h, theta)."""
     t_final: float
+    """The length of the run, s."""
     controller: Any = None
+    """The ``Controller`` (a ``SwitchingController`` for the report's studies), or None
+    (no input)."""
     extras: dict = dataclasses.field(default_factory=dict)
+    """Scenario-specific values for the analysis, e.g. ``rounds`` and ``period`` (s) of a
+    periodic task."""
 
     def meta(self) -> dict:
+        """The metadata a run of it carries (``Trajectory.meta``): ``scenario`` (the name),
+        ``params`` and ``constraints`` (the names of the system's constraints)."""
         return {"scenario": self.name, "params": dict(self.params),
                 "constraints": self.system.constraint_names()}
 
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioSpec:
+    """A registered scenario before it is built: its defaults (``NAME.toml`` in the
+    package) and its builder."""
+
     name: str
+    """The scenario's name."""
     description: str
+    """One line on what it simulates (``[scenario] description`` of its TOML)."""
     defaults: dict
+    """The parameters and their default values (``[params]`` of its TOML); an override
+    must have the type of its default."""
     builder: Callable[[dict], Scenario]
+    """``builder(params) -> Scenario``, called with the resolved parameters (it may carry
+    a ``runner`` attribute: its own ``flexcontact run``)."""
     help: dict
+    """Parameter name -> a one-line description, with its unit where it has one (``[help]``
+    of its TOML)."""
 
 
 _REGISTRY: dict[str, ScenarioSpec] = {}
@@ -70,10 +97,16 @@ def register(name: str):
 
 
 def names() -> list[str]:
+    """The names of the registered scenarios, sorted."""
     return sorted(_REGISTRY)
 
 
 def spec(name: str) -> ScenarioSpec:
+    """The ``ScenarioSpec`` of scenario ``name``.
+
+    Raises:
+        ConfigError: no scenario of that name (the message lists the available ones).
+    """
     if name not in _REGISTRY:
         raise ConfigError(f"unknown scenario {name!r}; available: {', '.join(names())}")
     return _REGISTRY[name]
@@ -145,6 +178,24 @@ def _parse_literal(text: str) -> Any:
 
 
 def resolve_params(name: str, overrides: dict) -> dict:
+    """The parameters scenario ``name`` is built from: its defaults with ``overrides``.
+
+    Each override is converted to the type of its default (a string is parsed as a TOML
+    value first, as ``--set`` gives it): booleans stay booleans, integers must be whole
+    and at most 1,000,000 in magnitude, numbers finite and at most 1e12, lists of the
+    default's length, strings at most 200 characters.
+
+    Args:
+        name: a scenario name (``names()``).
+        overrides: parameter name -> value.
+
+    Returns:
+        A new dict with every parameter of the scenario.
+
+    Raises:
+        ConfigError: an unknown scenario or parameter, or a value of the wrong type or
+            out of range.
+    """
     sp = spec(name)
     unknown = sorted(set(overrides) - set(sp.defaults))
     if unknown:
