@@ -512,6 +512,11 @@ CLAIMS: list[Claim] = [
     Claim("8.5-V-decreasing", "8.5", "For e = 0.7 V is almost decreasing (Figure 19 left).",
           c_v_almost_decreasing, ("e0.7",)),
 ]
+"""The claims of Section 8, in order, each a ``Claim``: its ``id`` (such as
+``"8.1-first-floor-impact"``), its ``section`` (``"8.1"`` to ``"8.5"``), the claim in words
+(with the report's numbers: Tables 1-3, Figures 1-19), the function that measures it on the
+runs (``(measured, expected, ok, reason)``) and the ids of the runs it needs; ``evaluate``
+checks them."""
 
 
 def evaluate(runs: dict, sections=None) -> list[dict]:

@@ -54,11 +54,25 @@ STUDIES: dict[str, Study] = {s.id: s for s in [
           "bounce grow with e (Table 3); V has several positive jumps in a transition but is "
           "almost decreasing (Figure 19)."),
 ]}
+"""The studies of Section 8, id -> ``Study``: ``"8.1"`` to ``"8.5"`` (the report's
+subsections), each with its title, the ids of its runs (``RUNS``), the numbers of its
+figures and tables, and the report's claim in words."""
 
 TABLES = {1: table1, 2: table2, 3: table3}
 
 
 def check_ids(only) -> list[str]:
+    """The study ids to run, in the order of ``STUDIES``.
+
+    Args:
+        only: study ids (``"8.1"`` ... ``"8.5"``), or None / empty for all of them.
+
+    Returns:
+        The ids of ``only`` that are studies, in ``STUDIES`` order.
+
+    Raises:
+        ConfigError: an id that is not a study (the message lists the available ones).
+    """
     if not only:
         return list(STUDIES)
     bad = [i for i in only if i not in STUDIES]

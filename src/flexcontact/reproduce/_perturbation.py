@@ -23,9 +23,13 @@ class TorquePulse(Controller):
     """
 
     inner: Controller
+    """The wrapped controller (its state, inputs and records are passed through)."""
     t_on: jax.Array
+    """Start of the pulse, s (scalar)."""
     duration: jax.Array
+    """Length of the pulse, s (scalar; 0: no pulse)."""
     torque: jax.Array
+    """Torque added to the motors during the pulse, N m, shape ``(n_inputs,)``."""
 
     def __init__(self, inner: Controller, t_on=0.0, duration=0.0, torque=(0.0, 0.0)):
         self.inner = inner
@@ -34,12 +38,18 @@ class TorquePulse(Controller):
         self.torque = jnp.asarray(torque, jnp.float64)
 
     def init(self, t0, q0, v0, system):
+        """The inner controller's initial state."""
         return self.inner.init(t0, q0, v0, system)
 
     def n_inputs(self, system) -> int:
+        """The inner controller's number of inputs."""
         return self.inner.n_inputs(system)
 
     def __call__(self, t, q, v, state, contact):
+        """``(u + du, state, record)``: the inner controller's output with du = ``torque``
+        on [t_on, t_on + duration) while its ``phase`` record is 0 (free motion; always
+        without a ``phase`` record), 0 otherwise, recorded as ``record["perturbation"]``,
+        shape ``(n_inputs,)``."""
         u, state, rec = self.inner(t, q, v, state, contact)
         free = rec["phase"] == 0 if "phase" in rec else True
         on = (t >= self.t_on) & (t < self.t_on + self.duration) & free

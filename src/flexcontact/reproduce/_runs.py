@@ -19,21 +19,37 @@ class RunSpec:
     """One simulation: a scenario with overrides, its length (full / quick), a perturbation."""
 
     id: str
+    """The run's id: its key in ``RUNS`` and its file ``data/<id>.h5``."""
     label: str
+    """What it simulates, for figures and tables."""
     scenario: str
+    """The scenario it loads (``flexcontact.scenarios.names()``)."""
     params: dict
+    """Overrides of the scenario's parameters."""
     t_full: float
+    """Length of the run, s (the full reproduction)."""
     t_quick: float
-    perturb_round: int | None = None  # full run; the quick run uses ``perturb_round_quick``
+    """Length of the run with ``quick`` (``--quick``), s."""
+    perturb_round: int | None = None
+    """The round (1-based) whose free motion gets the velocity perturbation in the full run
+    (``TorquePulse``); None: no perturbation."""
     perturb_round_quick: int | None = None
-    perturb_offset: float = 1.0  # s after the start of the round (in free motion)
+    """The same for the quick run."""
+    perturb_offset: float = 1.0
+    """Start of the pulse after the start of its round, s (in free motion)."""
     perturb_duration: float = 0.05
+    """Length of the pulse, s."""
     perturb_torque: tuple = (1.0, 1.0)
+    """Torque added to each motor during the pulse, N m (one per motor)."""
 
     def t_final(self, quick: bool) -> float:
+        """Length of the run, s: ``t_quick`` if ``quick`` else ``t_full``."""
         return self.t_quick if quick else self.t_full
 
     def perturbation(self, quick: bool) -> dict | None:
+        """The pulse of this run as a JSON-ready dict, or None without one: ``round``,
+        ``t_on`` = (round - 1) period + ``perturb_offset`` (s; period from ``params``,
+        default 10 s), ``duration`` (s), ``torque`` (N m per motor) and ``kind``."""
         rnd = self.perturb_round_quick if quick else self.perturb_round
         if rnd is None:
             return None
@@ -81,6 +97,10 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     _r("rigid-K200", "rigid controller (motor angles), K = 200", t_full=30.0, t_quick=15.0,
        K=200.0, rigid=True),
 ]}
+"""The simulations of the reproduction, id -> ``RunSpec``: ``base`` (paper-8.1, K = 2000,
+e = 0), ``corner-aim``, ``perturbed`` (Table 1), ``flex-K200`` and ``flex-K1000`` (Table 2),
+``e0.5``, ``e0.7``, ``e0.9`` and its variants (Section 8.5, Table 3), ``tangential``
+(Section 8.3) and the rigid-joint controller ``rigid-K5000``, ``rigid-K200`` (Section 8.4)."""
 
 
 @dataclasses.dataclass
@@ -88,29 +108,41 @@ class Run:
     """A finished (or loaded) simulation with what the studies need from it."""
 
     spec: RunSpec
+    """The ``RunSpec`` it was simulated from."""
     traj: object
+    """Its ``Trajectory`` (NumPy arrays)."""
     config: dict
+    """How it was run, as saved in its HDF5 file: ``run``, ``label``, ``scenario``,
+    ``params`` (all the scenario's parameters), ``overrides``, ``t_final`` (s), ``quick``,
+    ``perturbation``, ``chunk``, ``wall_time_s``, ``status`` and
+    ``flexcontact_version``."""
     quick: bool
+    """Whether it was run with the quick lengths (``--quick``)."""
 
     @property
     def period(self) -> float:
+        """The task's period, s (the scenario's ``period`` parameter; 10 s without one)."""
         return float(self.config["params"].get("period", 10.0))
 
     @property
     def status(self) -> str:
+        """``"ok"``, or ``"failed: "`` and ``Trajectory.failure_message()``."""
         return self.config.get("status", "ok")
 
     @property
     def ok(self) -> bool:
+        """Whether every step ended well (``status == "ok"``)."""
         return self.status == "ok"
 
     @property
     def t_fail(self) -> float | None:
+        """Time of the first saved point whose step failed, s, or None."""
         fail = self.traj.first_failure()
         return None if fail is None else float(np.asarray(self.traj.t)[fail[0]])
 
     @property
     def t(self) -> np.ndarray:
+        """The saved times, s, shape ``(N+1,)``."""
         return np.asarray(self.traj.t)
 
     @property
@@ -124,12 +156,16 @@ class Run:
 
     @property
     def tip(self) -> np.ndarray:
+        """The end effector (x, y) of the report's arm at the saved points, m, shape
+        ``(N+1, 2)`` (``tip_path``, computed once)."""
         if not hasattr(self, "_tip"):
             self._tip = tip_path(np.asarray(self.traj.q))
         return self._tip
 
     @property
     def transitions(self) -> list[dict]:
+        """The transitions I_k = [tau_0, t_f] of the run, in order
+        (``flexcontact.analysis.transitions`` with ``period``, computed once)."""
         if not hasattr(self, "_transitions"):
             from ..analysis import transitions
 
@@ -137,10 +173,15 @@ class Run:
         return self._transitions
 
     def floor_transitions(self) -> list[dict]:
+        """The transitions that add the floor alone (system constraint 1), one per round
+        of ``paper-8.1``."""
         return [tr for tr in self.transitions if tr["constraints"] == [1]]
 
     @property
     def rounds(self) -> list[dict]:
+        """Per round of ``period``: max |u| per motor (N m) and the rms and max tracking
+        error of the tip against p_d (m) (``flexcontact.analysis.rounds``, computed
+        once)."""
         if not hasattr(self, "_rounds"):
             from ..analysis import rounds
 
@@ -149,6 +190,8 @@ class Run:
 
     @property
     def impacts(self) -> list[dict]:
+        """The impacts of the run (``flexcontact.analysis.impact_events``, computed
+        once)."""
         if not hasattr(self, "_impacts"):
             from ..analysis import impact_events
 
@@ -187,6 +230,21 @@ def build(spec: RunSpec, quick: bool):
 
 
 def simulate_run(spec: RunSpec, quick: bool) -> Run:
+    """Simulate one run of the reproduction.
+
+    The scenario is loaded with the spec's overrides (``paper-8.1`` with enough
+    ``rounds`` for the length, the others with ``t_final``), its controller wrapped in a
+    ``TorquePulse`` (the spec's pulse, or none), and simulated in chunks of 1000 saved
+    points so that runs of one controller structure share a compiled program.
+
+    Args:
+        spec: the ``RunSpec`` (an entry of ``RUNS``).
+        quick: use ``t_quick`` and ``perturb_round_quick`` (``--quick``).
+
+    Returns:
+        The ``Run``; its ``config`` holds the wall time and the status (a failed step is
+        reported there, not raised).
+    """
     from .. import __version__
     from ..integrate import simulate
 
