@@ -109,14 +109,11 @@ def _xp(*args):
 
 
 def _matmul(a, b):
-    """a @ b for 3 x 3 matrices and 3-vectors. Traced, as products and sums (XLA fuses
-    them; a 3 x 3 dot_general is a library call of its own on a CPU)."""
-    if _xp(a, b) is np:
-        return np.matmul(a, b)
-    a, b = jnp.asarray(a), jnp.asarray(b)
-    if b.ndim == 1:
-        return jnp.sum(a * b[None, :], axis=-1)
-    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+    """a @ b, in NumPy while both are constants. (Traced, ``matmul`` keeps the array
+    program small: written as broadcast products and sums, the controller of paper-8.1
+    on this model had 223,000 array elements instead of 122,000, past the scalar
+    re-emitter's ``SCALARIZE_MAX_ELEMENTS``, and ran 80 times slower on XLA.)"""
+    return _xp(a, b).matmul(a, b)
 
 
 def _add(a, b):
