@@ -145,26 +145,42 @@ class MjcfModel(RigidModel):
     """
 
     bodies: tuple[_Body, ...] = eqx.field(static=True)
+    """The bodies (world excluded), parents first: name, parent index (0 = world),
+    position and rotation relative to the parent, mass (kg), centre of mass (m, body
+    frame), inertia about it (kg m^2, body frame), joints (static)."""
     sites: tuple[_Site, ...] = eqx.field(static=True)
+    """The sites: name, body index, position in the body frame (m) (static)."""
     joint_names: tuple[str, ...] = eqx.field(static=True)
+    """Names of the coordinates q_1 .. q_n (MuJoCo's joint order; static)."""
     joint_kinds: tuple[str, ...] = eqx.field(static=True)
+    """"hinge" (q in rad) or "slide" (q in m) for each coordinate (static)."""
     gravity_vector: tuple[float, float, float] = eqx.field(static=True)
+    """Gravitational acceleration in the world frame, m/s^2 (zero where MuJoCo's gravity
+    flag is disabled; static)."""
     armature: tuple[float, ...] = eqx.field(static=True)
+    """Joint armature per coordinate, added to the diagonal of M (kg m^2 or kg; static)."""
     joint_stiffness: tuple[float, ...] = eqx.field(static=True)
+    """Joint spring stiffness k_j per coordinate (N m/rad or N/m; static)."""
     spring_reference: tuple[float, ...] = eqx.field(static=True)
+    """The springs' rest coordinates q_spring,j (MuJoCo's ``springref``; static)."""
     limits: tuple[tuple[int, float, float], ...] = eqx.field(static=True)
+    """(coordinate index, lower, upper) of each limited joint (static)."""
     name: str = eqx.field(static=True, default="mjcf")
+    """Where the model came from: the file name, "xml" or "MjModel" (static)."""
 
     @property
     def ndof(self) -> int:
+        """Number of coordinates n (hinge and slide joints)."""
         return len(self.joint_names)
 
     @property
     def site_names(self) -> tuple[str, ...]:
+        """Names of the sites, in MuJoCo's order."""
         return tuple(s.name for s in self.sites)
 
     @property
     def body_names(self) -> tuple[str, ...]:
+        """Names of the bodies (world excluded)."""
         return tuple(b.name for b in self.bodies)
 
     # ----- forward kinematics ----------------------------------------------------------
