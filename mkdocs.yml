@@ -24,6 +24,7 @@ nav:
   - Home: index.md
   - Guides:
       - Your own system: your-own-system.md
+      - Robots from MJCF and URDF: mjcf.md
       - Theory, equation by equation: theory.md
       - Checking Proposition 2: stability.md
       - Reproducing Section 8: reproduction.md

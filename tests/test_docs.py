@@ -1,5 +1,6 @@
 """Every Python block of the tutorials runs, in order, in one namespace."""
 
+import importlib.util
 import re
 from pathlib import Path
 
@@ -17,6 +18,9 @@ def _blocks(name):
     ("your-own-system.md", 5, ["constrained on", "Proposition 2"]),
     ("stability.md", 1, []),
     ("../README.md", 3, []),
+    pytest.param("mjcf.md", 3, ["shoulder", "status: ok", "refused:", "'float'"],
+                 marks=pytest.mark.skipif(importlib.util.find_spec("mujoco") is None,
+                                          reason="mujoco is not installed (the mujoco extra)")),
 ])
 def test_tutorial_code_runs(name, n_blocks, expect, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # examples may write files
