@@ -344,11 +344,14 @@ def test_fastest_mode_and_the_coarse_step_warning():
 
 def test_newton_retries_with_damping_before_failing():
     """A step where 20 full Newton iterations do not converge (the active set cycles:
-    a fuzzed flexible-arm-corner case) converges with the damped retries and the run
-    ends OK; the retries are bounded (at most 2 x newton_max_iter iterations)."""
+    a fuzzed flexible-arm-corner case, found with the textbook impact law) converges with
+    the damped retries and the run ends OK; the retries are bounded (at most
+    2 x newton_max_iter iterations)."""
     sc = fc.scenarios.load("flexible-arm-corner", e=0.9609080882398785, K=242.16778637811257,
                            J=0.026189031517416115, h=0.0035110676638251018)
-    traj = fc.simulate(sc, n_steps=1300)
+    stepper = fc.integrate.MoreauJean(h=sc.stepper.h, theta=sc.stepper.theta,
+                                      impact_law="newton")
+    traj = fc.simulate(sc, n_steps=1300, stepper=stepper)
     assert traj.first_failure() is None, traj.failure_message()
     it = np.asarray(traj.newton_iterations)
     assert it[1201] > sc.stepper.newton_max_iter      # the retried step (it failed before)

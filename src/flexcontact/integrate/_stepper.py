@@ -73,6 +73,10 @@ class STEP_STATUS(enum.IntEnum):
 MAX_NEWTON_ITER = 10_000
 
 
+#: The impact laws of ``MoreauJean`` (``impact_law``).
+IMPACT_LAWS = ("dissipative", "newton")
+
+
 class MoreauJean(eqx.Module):
     """Parameters of the Moreau–Jean theta-method.
 
@@ -85,6 +89,12 @@ class MoreauJean(eqx.Module):
             (damped Newton) before the step is recorded NEWTON_NOT_CONVERGED.
         gamma: index-set prediction, active when F + gamma h U <= 0 (in [0, 1]).
         lcp_method: solver of ``flexcontact.lcp`` used at every Newton iterate.
+        impact_law: the normal velocity Newton's restitution acts on:
+            ``"dissipative"`` (default) 0 <= U_{k+1} + e max(U_k, U_free), U_free the
+            normal velocity the step reaches without impulse; ``"newton"`` the textbook
+            Moreau–Jean law 0 <= U_{k+1} + e U_k. They differ only where the smooth forces
+            slow the approach within the step (springs); there the textbook law can give
+            the impact more energy than it had (docs/theory.md, "Energy at impacts").
     """
 
     h: jax.Array
@@ -101,9 +111,12 @@ class MoreauJean(eqx.Module):
     """Full Newton iterations per step (as many damped ones follow; static)."""
     lcp_method: str = eqx.field(static=True)
     """Name of the ``flexcontact.lcp`` method solved at every Newton iterate (static)."""
+    impact_law: str = eqx.field(static=True)
+    """``"dissipative"`` or ``"newton"``: the velocity Newton's restitution acts on
+    (static)."""
 
     def __init__(self, h=1e-3, theta=0.500001, newton_tol=1e-8, newton_max_iter=20,
-                 gamma=0.5, lcp_method="enumeration"):
+                 gamma=0.5, lcp_method="enumeration", impact_law="dissipative"):
         for name, value in (("h", h), ("theta", theta), ("newton_tol", newton_tol),
                             ("gamma", gamma)):
             check_scalar(name, value)
@@ -114,12 +127,15 @@ class MoreauJean(eqx.Module):
         check_int("newton_max_iter", newton_max_iter, minimum=1, maximum=MAX_NEWTON_ITER)
         if not isinstance(lcp_method, str) or lcp_method not in _lcp.METHODS:
             raise ConfigError(f"lcp_method must be one of {_lcp.METHODS}; got {lcp_method!r}")
+        if impact_law not in IMPACT_LAWS:
+            raise ConfigError(f"impact_law must be one of {IMPACT_LAWS}; got {impact_law!r}")
         self.h = jnp.asarray(h, dtype=jnp.float64)
         self.theta = jnp.asarray(theta, dtype=jnp.float64)
         self.newton_tol = jnp.asarray(newton_tol, dtype=jnp.float64)
         self.gamma = jnp.asarray(gamma, dtype=jnp.float64)
         self.newton_max_iter = int(newton_max_iter)
         self.lcp_method = lcp_method
+        self.impact_law = impact_law
 
 
 class StepResult(eqx.Module):
@@ -219,7 +235,11 @@ def _step(system, stepper: MoreauJean, q0, v0, u, staged: bool) -> StepResult:
         if not m:
             return v_free, jnp.zeros((0,)), jnp.asarray(0, jnp.int32)
         delassus = jac @ w_inv_ht
-        rhs = jac @ v_free + e * u_normal0
+        u_free = jac @ v_free
+        # Newton's law on U_k (textbook) or on the larger of U_k and U_free: for one
+        # contact the impulse then removes energy (T+ - T- = P (U_free - e U_ref) / 2 <= 0)
+        u_ref = u_normal0 if stepper.impact_law == "newton" else jnp.maximum(u_normal0, u_free)
+        rhs = u_free + e * u_ref
         both = active[:, None] & active[None, :]
         a = jnp.where(both, delassus, jnp.eye(m))
         b = jnp.where(active, rhs, 1.0)
