@@ -12,6 +12,8 @@ the impacts and the energy.
     python examples/arm_from_mjcf.py
 """
 
+from pathlib import Path
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -20,33 +22,15 @@ import flexcontact as fc
 from flexcontact.analysis import impact_events
 from flexcontact.model import ContactSystem, FlexibleJointModel, from_mjcf
 
-ARM = """
-<mujoco model="three-link-arm">
-  <option gravity="0 0 -9.81"/>
-  <worldbody>
-    <body name="base">
-      <joint name="yaw" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.002 0.002 0.001"/>
-      <body name="upper" pos="0 0 0.1">
-        <joint name="shoulder" type="hinge" axis="0 1 0"/>
-        <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.03" mass="1.0"/>
-        <body name="fore" pos="0.4 0 0">
-          <joint name="elbow" type="hinge" axis="0 1 0"/>
-          <geom type="capsule" fromto="0 0 0 0.35 0 0" size="0.025" mass="0.6"/>
-          <site name="tip" pos="0.35 0 0"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>
-"""
+#: The arm, in MJCF (a file beside this script; tests/test_mjcf.py drops the same arm).
+ARM = Path(__file__).with_name("three_link_arm.xml")
 
-arm = from_mjcf(ARM)
+arm = from_mjcf(ARM)  # a path, an XML string or a mujoco.MjModel
 print(f"joints {arm.joint_names}, sites {arm.site_names}")
 
 # M(q) and the gravity torques against MuJoCo at the initial configuration
 x0 = jnp.array([0.3, -0.2, 0.1])                     # yaw, shoulder, elbow, rad
-mj = mujoco.MjModel.from_xml_string(ARM)
+mj = mujoco.MjModel.from_xml_path(str(ARM))
 data = mujoco.MjData(mj)
 data.qpos[:] = np.asarray(x0)
 mujoco.mj_forward(mj, data)

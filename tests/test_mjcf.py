@@ -4,6 +4,7 @@ M(q), gravity and tip as the report's arm written by hand, the same as MuJoCo's 
 a floor, and the elements that are refused."""
 
 import dataclasses
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -74,26 +75,10 @@ THREE_LINK_SLIDE = """
   </worldbody>
 </mujoco>"""
 
-#: A 3-link arm for the drop: base yaw about z, shoulder and elbow pitch about y, gravity
-#: along -z (MuJoCo's default), tip site at the end of the last link.
-THREE_LINK_DROP = """
-<mujoco model="three-link-drop">
-  <worldbody>
-    <body name="base">
-      <joint name="yaw" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.002 0.002 0.001"/>
-      <body name="upper" pos="0 0 0.1">
-        <joint name="shoulder" type="hinge" axis="0 1 0"/>
-        <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.03" mass="1.0"/>
-        <body name="fore" pos="0.4 0 0">
-          <joint name="elbow" type="hinge" axis="0 1 0"/>
-          <geom type="capsule" fromto="0 0 0 0.35 0 0" size="0.025" mass="0.6"/>
-          <site name="tip" pos="0.35 0 0"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
+#: A 3-link arm for the drop (the file of examples/arm_from_mjcf.py): base yaw about z,
+#: shoulder and elbow pitch about y, gravity along -z, tip site at the end of the last link.
+THREE_LINK_DROP = (Path(__file__).parent.parent / "examples"
+                   / "three_link_arm.xml").read_text()
 
 
 def full_m(m, d) -> np.ndarray:
