@@ -1,0 +1,173 @@
+"""flexcontact.report: every figure function draws a real PNG from synthetic runs.
+
+The inputs are written by hand (a tip on the report's circle clipped by the floor and
+the wall, a decaying V, a torque, shaded phases), so no simulation runs. Each PNG is
+checked from its bytes: the signature and the IHDR size (against the figure size at
+120 dpi, which ``bbox_inches="tight"`` may trim or, with a note below, extend), the
+decoded pixels (not blank: their variance, the share of non-white pixels, the colour of
+the drawn data) and the file's mode under the umask.
+"""
+
+import os
+import stat
+import struct
+import zlib
+from types import SimpleNamespace
+
+import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from flexcontact import report
+
+DPI = 120
+PERIOD = 10.0
+T = np.linspace(0.0, 2 * PERIOD, 2001)
+H = float(T[1] - T[0])
+ANGLE = 2 * np.pi * T / PERIOD + np.pi / 2
+P_D = np.column_stack([0.7 + 0.5 * np.cos(ANGLE), 0.5 * np.sin(ANGLE)])
+TIP = np.column_stack([np.minimum(P_D[:, 0], 0.7), np.maximum(P_D[:, 1], 0.0)])
+V = 0.5 * np.exp(-0.8 * (T % PERIOD)) + 1e-6
+U = np.column_stack([3 * np.sin(ANGLE), np.cos(3 * ANGLE)])
+TAUS = [2.0, 12.0]
+
+
+def _modes():
+    """Per round: free to 2 s, transition (before, after the impact) to 3 s,
+    constrained to 6 s, release to 6.5 s, free after."""
+    tr = T % PERIOD
+    mode = np.select([tr < 2.0, tr < 2.3, tr < 3.0, tr < 6.0, tr < 6.5], [0, 1, 2, 3, 4], 0)
+    phase = np.cumsum(np.r_[0, np.diff(mode) != 0])
+    return mode, phase
+
+
+def _traj():
+    mode, phase = _modes()
+    q = np.column_stack([TIP[:, 1], 0.7 - TIP[:, 0]])
+    q_d = np.column_stack([P_D[:, 1], 0.7 - P_D[:, 0]])
+    q_star = q_d - 0.01 * (mode == 1)[:, None]
+    lam_d = np.where((mode == 3)[:, None], [2.0, 0.0], 0.0)
+    impulses = np.zeros((len(T), 2))
+    impulses[mode == 3, 0] = 2.1 * H
+    records = {"p_d": P_D, "V": V, "q_star": q_star, "q_d": q_d, "q": q, "mode": mode,
+               "phase": phase, "lambda_d": lam_d}
+    return SimpleNamespace(t=T, u=U, impulses=impulses, records=records, h=H, save_every=1)
+
+
+TRANSITIONS = [{"constraints": [1], "tau0": tau, "round": i + 1, "V_tau0": 1e-3 * (i + 1),
+                "first_impact": tau + 0.3, "end": tau + 1.0} for i, tau in enumerate(TAUS)]
+ROUNDS = [{"round": k, "max_abs_u": [3.0 - 0.5 * k, 1.0 + 0.25 * k]} for k in (1, 2, 3)]
+NOTE = "a note below the figure"
+
+
+def _cases():
+    traj = _traj()
+    y, y_star = TIP[:, 1], traj.records["q_star"][:, 0]
+    return {  # name -> (figure, figsize in inches, has a note)
+        "figure_1": (lambda: report.figure_1(
+            T, TIP, P_D, P_D, {"A": 2.0, "A'": 2.3, "A''": 3.0, "C": None}, PERIOD,
+            note=NOTE), (12, 4.8), True),
+        "figure_2": (lambda: report.figure_2(traj, TIP, PERIOD, 0.7), (12, 4.8), False),
+        "figure_3": (lambda: report.figure_3(traj, TRANSITIONS), (8, 4.8), False),
+        "figure_4": (lambda: report.figure_4(traj, PERIOD), (9, 4.2), False),
+        "figure_5": (lambda: report.figure_5(TIP, T, 11.0, note=NOTE), (6.5, 5.5), True),
+        "figure_6": (lambda: report.figure_6(ROUNDS), (7, 4.2), False),
+        "figure_7": (lambda: report.figure_7(T, TIP, P_D), (12, 4.8), False),
+        "figure_8": (lambda: report.figure_8(T, V), (3 * 4.2, 4), False),
+        "figure_coordinates": (lambda: report.figure_coordinates(T, TIP, P_D, "round 1"),
+                               (12, 4.2), False),
+        "figure_torque": (lambda: report.figure_torque(T, U, PERIOD, "U_1"), (9, 4.2), False),
+        "figure_14": (lambda: report.figure_14(T, y, y_star, P_D[:, 1], PERIOD), (9, 4.2),
+                      False),
+        "figure_path_and_y": (lambda: report.figure_path_and(T, TIP, None, PERIOD, "path"),
+                              (12, 4.8), False),
+        "figure_path_and_u": (lambda: report.figure_path_and(T, TIP, U, PERIOD, "path",
+                                                             right_kind="u"), (12, 4.8), False),
+        "figure_17": (lambda: report.figure_17([("gamma2 = 1", T, y, y_star, TAUS),
+                                                ("gamma2 = 3", T, y, y_star, TAUS)]),
+                      (9, 4), False),
+        "figure_18": (lambda: report.figure_18([("a", T, U), ("b", T, 2 * U), ("c", T, -U)],
+                                               PERIOD), (13.5, 4), False),
+        "figure_19": (lambda: report.figure_19(T, V, PERIOD, TRANSITIONS[0]), (12, 4.2), False),
+        "figure_task": (lambda: report.figure_task(traj, ["y", "0.7 - x"],
+                                                   ["floor y >= 0", "wall x <= 0.7"], [0]),
+                        (10, 8.5), False),
+    }
+
+
+CASES = _cases()
+
+
+def _png_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from the IHDR chunk, its CRC checked."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    length, kind = struct.unpack(">I4s", data[8:16])
+    assert kind == b"IHDR" and length == 13
+    body = data[16:29]
+    (crc,) = struct.unpack(">I", data[29:33])
+    assert zlib.crc32(kind + body) == crc
+    width, height = struct.unpack(">II", body[:8])
+    return width, height
+
+
+def _check_png(path, figsize, note):
+    data = path.read_bytes()
+    width, height = _png_size(data)
+    assert data[-12:] == b"\x00\x00\x00\x00IEND\xaeB`\x82"  # complete: ends with IEND
+    nominal_w, nominal_h = figsize[0] * DPI, figsize[1] * DPI
+    # tight bounding box: the blank margins are cut (more on the sides of the panels of
+    # equal aspect: up to a quarter of the width), the note below the axes adds a line
+    assert 0.75 * nominal_w <= width <= 1.02 * nominal_w, (width, nominal_w)
+    assert 0.85 * nominal_h <= height <= (1.15 if note else 1.02) * nominal_h, (height, nominal_h)
+    pixels = mpimg.imread(path)
+    assert pixels.shape[:2] == (height, width)
+    rgb = pixels[..., :3]
+    gray = rgb.mean(axis=2)
+    assert gray.var() > 1e-3  # not a blank image
+    dark = np.mean(gray < 0.9)
+    assert 0.01 < dark < 0.6, dark  # lines, text and shading, not a filled canvas
+    return rgb
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_figure_is_a_real_png(name, tmp_path):
+    build, figsize, note = CASES[name]
+    fig = build()
+    assert isinstance(fig, plt.Figure)
+    assert tuple(fig.get_size_inches()) == pytest.approx(figsize)
+    path = tmp_path / f"{name}.png"
+    report.save_figure(fig, path)
+    assert not plt.fignum_exists(fig.number)  # save_figure closes it
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary left
+    _check_png(path, figsize, note)
+
+
+def test_the_paths_are_drawn_in_their_colours(tmp_path):
+    """figure_2: the end-effector in tab:blue, q_d in tab:red, both visible."""
+    path = tmp_path / "f2.png"
+    report.save_figure(report.figure_2(_traj(), TIP, PERIOD), path)
+    rgb = _check_png(path, (12, 4.8), False)
+
+    def share(colour):
+        return np.mean(np.all(np.abs(rgb - np.array(colour) / 255) < 0.08, axis=2))
+
+    assert share((31, 119, 180)) > 1e-3  # tab:blue
+    assert share((214, 39, 40)) > 1e-4  # tab:red (alpha 0.8 over the blue in places)
+
+
+def test_a_note_makes_the_figure_taller(tmp_path):
+    a, b = tmp_path / "plain.png", tmp_path / "note.png"
+    report.save_figure(report.figure_6(ROUNDS), a)
+    report.save_figure(report.figure_6(ROUNDS, note=NOTE), b)
+    (wa, ha), (wb, hb) = _png_size(a.read_bytes()), _png_size(b.read_bytes())
+    assert hb > ha + 10 and wb >= wa
+
+
+def test_saved_figures_respect_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        report.save_figure(report.figure_6(ROUNDS), tmp_path / "f6.png")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "f6.png").st_mode) == 0o640
