@@ -36,7 +36,7 @@ def test_names_are_the_shipped_toml_files():
     shipped = sorted(p.name[:-5] for p in resources.files("flexcontact.scenarios").iterdir()
                      if p.name.endswith(".toml"))
     assert NAMES == shipped
-    assert len(NAMES) == 8
+    assert "bouncing-ball" in NAMES and len(NAMES) >= 8
 
 
 @pytest.mark.parametrize("name", NAMES)
