@@ -156,10 +156,6 @@ def test_values_as_the_command_line_gives_them():
         scenarios.parse_set_options(["e"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "resolve_params copies the defaults shallowly: a list parameter of a loaded "
-    "scenario is the registered default list itself, so changing sc.params['X0'] "
-    "changes the defaults of every later load"))
 def test_params_of_a_scenario_do_not_alias_the_defaults():
     p = scenarios.resolve_params("flexible-arm-corner", {})
     p["X0"][0] = 99.0

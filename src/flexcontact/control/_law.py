@@ -12,6 +12,13 @@ import jax.numpy as jnp
 from ..lcp._principal import small_solve
 
 
+def damping(gamma1, s):
+    """gamma1 s for a scalar gain, Gamma1 s for a (symmetric positive definite) matrix
+    gain: the damping of (20) and (26)."""
+    gamma1 = jnp.asarray(gamma1)
+    return gamma1 @ s if gamma1.ndim == 2 else gamma1 * s
+
+
 def stiffness_terms_16(q, x, theta, pi, stiffness):
     """Equations (16)-(17) of RR-6739: Z(psi) = X - q and P1 = Pi^T K (X - theta) - K (q - theta).
 
@@ -35,9 +42,10 @@ def rigid_law_20(mq, cq, gq, p1, qr1, qr2, s, gamma1):
     """Equation (20) of RR-6739: U_nc = M(q) q_r'' + C(q, q') q_r' + G(q) - gamma1 s.
 
     ``s`` is s1 (U_nc, U_c) or s1_bar (U_t after a first impact); G(q) of (18) is the
-    transformed gravity plus the spring remainder P1 of (16).
+    transformed gravity plus the spring remainder P1 of (16). ``gamma1``: a scalar (the
+    report) or an (n, n) matrix Gamma1 (``SwitchingController(damping="links")``).
     """
-    return mq @ qr2 + cq @ qr1 + gq + p1 - gamma1 * s
+    return mq @ qr2 + cq @ qr1 + gq + p1 - damping(gamma1, s)
 
 
 def force_terms_20(lambda_d, lambda_meas, kf, n):
@@ -49,7 +57,7 @@ def force_terms_20(lambda_d, lambda_meas, kf, n):
 
 def closed_loop_force_26(mq, qr2, cq, s1, q_tilde, theta_tilde, stiffness, gamma1):
     """F of (26) in RR-6739: -M(q) q_r'' + C(q, q') s1 + gamma1 s1 + K (q~ - theta~)."""
-    return -mq @ qr2 + cq @ s1 + gamma1 * s1 + stiffness @ (q_tilde - theta_tilde)
+    return -mq @ qr2 + cq @ s1 + damping(gamma1, s1) + stiffness @ (q_tilde - theta_tilde)
 
 
 def desired_force_30(mq, force_26, nu, kf, mask):
@@ -79,7 +87,7 @@ def desired_force_27(mq, cq, s1, theta_tilde, stiffness, nu, kf, mask, gamma1):
     on = jnp.concatenate([mask, jnp.zeros(n - m, bool)])
     s1_free = jnp.where(on, 0.0, s1)
     spring = jnp.where(on, stiffness @ jnp.where(on, theta_tilde, 0.0), 0.0)
-    return desired_force_30(mq, cq @ s1_free + gamma1 * s1_free - spring, nu, kf, mask)
+    return desired_force_30(mq, cq @ s1_free + damping(gamma1, s1_free) - spring, nu, kf, mask)
 
 
 def motor_law_19(jmat, stiffness, qd, theta_d, theta_d2, theta_tilde1, s2, z, gamma1, gamma2):
@@ -89,13 +97,21 @@ def motor_law_19(jmat, stiffness, qd, theta_d, theta_d2, theta_tilde1, s2, z, ga
             - gamma1 * s2 - stiffness @ z)
 
 
-def lyapunov_21(mq, jmat, stiffness, s1, s2, q_tilde, theta_tilde, gamma1, gamma2):
+def lyapunov_21(mq, jmat, stiffness, s1, s2, q_tilde, theta_tilde, gamma1, gamma2,
+                damping_matrix=None):
     """Equation (21) of RR-6739: V = s1' M s1 / 2 + s2' J s2 / 2 + gamma1 gamma2 (|q~|^2 +
-    |theta~|^2) + (q~ - theta~)' K (q~ - theta~) / 2."""
+    |theta~|^2) + (q~ - theta~)' K (q~ - theta~) / 2.
+
+    With a matrix damping Gamma1 in (20) (``damping_matrix``), the q~ term is
+    gamma2 q~' Gamma1 q~ (the term whose rate cancels the cross term of s1' Gamma1 s1).
+    """
     d = q_tilde - theta_tilde
-    return (0.5 * s1 @ mq @ s1 + 0.5 * s2 @ jmat @ s2
-            + gamma1 * gamma2 * (q_tilde @ q_tilde + theta_tilde @ theta_tilde)
-            + 0.5 * d @ stiffness @ d)
+    if damping_matrix is None:
+        errors = gamma1 * gamma2 * (q_tilde @ q_tilde + theta_tilde @ theta_tilde)
+    else:
+        errors = gamma2 * (q_tilde @ damping_matrix @ q_tilde
+                           + gamma1 * (theta_tilde @ theta_tilde))
+    return 0.5 * s1 @ mq @ s1 + 0.5 * s2 @ jmat @ s2 + errors + 0.5 * d @ stiffness @ d
 
 
 def lyapunov_rate_theorem_2b(q_tilde, q_tilde1, theta_tilde, theta_tilde1, stiffness, gamma1,

@@ -250,6 +250,11 @@ class SwitchingController(Controller):
             the same scale). Records keep the unscaled units (q, q_d, q_star, q_tilde,
             lambda_d); V is that of the scaled coordinates.
         scale_reference: the configuration X for ``coordinate_scale="links"``.
+        damping: the damping of the rigid part (20): ``"task"`` (the report: gamma1 s1,
+            the same gain on every task coordinate) or ``"links"`` (Gamma1 s1 with
+            Gamma1 = gamma1 Pi^T Pi: gamma1 on the link velocity error Pi s1, whatever the
+            units of the task coordinates; V's q~ term becomes gamma2 q~^T Gamma1 q~).
+            See docs/theory.md, "Damping in the metric of the links".
     """
 
     system: object
@@ -270,6 +275,9 @@ class SwitchingController(Controller):
     rigid_feedback: str = eqx.field(static=True)
     """What the rigid-joint controller reads: ``"motors"`` (theta, theta') or ``"links"``
     (X, X') (static)."""
+    damping: str = eqx.field(static=True)
+    """The damping of (20): ``"task"`` (gamma1 s1) or ``"links"`` (gamma1 Pi^T Pi s1)
+    (static)."""
     force_law: str = eqx.field(static=True)
     """The desired contact force: ``"27"`` ((27)) or ``"30"`` ((30) with F of (26))
     (static)."""
@@ -282,10 +290,13 @@ class SwitchingController(Controller):
     def __init__(self, system, task: Task, gains: Gains, constraints, complement=None,
                  flexible: bool = True, rigid_feedback: str = "motors",
                  coordinate_names=None, force_law: str = "27", coordinate_scale=None,
-                 scale_reference=None):
+                 scale_reference=None, damping: str = "task"):
         model = system.model
         if force_law not in ("27", "30"):
             raise ConfigError(f"force_law = {force_law!r}: expected '27' or '30'")
+        if damping not in ("task", "links", "links-diagonal"):
+            raise ConfigError(f"damping = {damping!r}: expected 'task' (gamma1 s1, the "
+                              "report) or 'links' (gamma1 Pi^T Pi s1)")
         if not hasattr(model, "rigid"):
             raise ConfigError("the switching controller needs a FlexibleJointModel "
                               f"(links + motors); got {type(model).__name__}")
@@ -318,6 +329,7 @@ class SwitchingController(Controller):
         self.flexible = bool(flexible)
         self.rigid_feedback = rigid_feedback
         self.force_law = force_law
+        self.damping = damping
         names = task.names or tuple(system.constraint_names()[offsets[i]] for i in constraints)
         program = task.program(self.coords.n, self.coords.m, names)
         self.labels = tuple(ph.label for ph in program)
@@ -424,7 +436,8 @@ class SwitchingController(Controller):
                 p1 = jnp.zeros(self.n)
             e, _, s1, qr1, qr2 = tracking_errors(q, qdot, qd0, qd1, qd2, g.gamma2)
             sbar = (qdot - qs1) + g.gamma2 * (q - qs0)
-            u_nc = rigid_law_20(mq, cq, gq, p1, qr1, qr2, jnp.where(post, sbar, s1), g.gamma1)
+            g1 = self._gamma1(pi)
+            u_nc = rigid_law_20(mq, cq, gq, p1, qr1, qr2, jnp.where(post, sbar, s1), g1)
             # (27), the algebraic loop through theta~ broken with theta~ = 0 (docs/theory.md);
             # a unilateral contact can only push. force_law = "30": (30) with the full F.
             if self.force_law == "27":
@@ -432,9 +445,9 @@ class SwitchingController(Controller):
                 # corner transition is mid-impact, not free (its s1 jumps at every impact).
                 s1_free = jnp.where(new_set, 0.0, s1)
                 lam_d = desired_force_27(mq, cq, s1_free, jnp.zeros(self.n), kmat,
-                                         nu_level(tt), g.kf, force_mask, g.gamma1)
+                                         nu_level(tt), g.kf, force_mask, g1)
             else:
-                f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g.gamma1)
+                f26 = closed_loop_force_26(mq, qr2, cq, s1, e, jnp.zeros(self.n), kmat, g1)
                 lam_d = desired_force_30(mq, f26, nu_level(tt), g.kf, force_mask)
             lam_d = jnp.maximum(lam_d, 0.0)
             # No force feedback while impacts go on ((20)): after a first impact the
@@ -444,6 +457,15 @@ class SwitchingController(Controller):
             return jnp.concatenate([u_r, lam_d / coords.scale[: self.m]])
 
         return fn
+
+    def _gamma1(self, pi):
+        """The damping gain of (20): gamma1 (``damping="task"``) or gamma1 Pi^T Pi
+        (``damping="links"``)."""
+        if self.damping == "links":
+            return self.gains.gamma1 * (pi.T @ pi)
+        if self.damping == "links-diagonal":
+            return self.gains.gamma1 * jnp.diag(jnp.sum(pi * pi, axis=0))
+        return self.gains.gamma1
 
     def _terms(self, t, q, v, cs: SupervisorState, contact):
         """Everything of (19)-(21) at one instant: returns (u, V, record pieces)."""
@@ -475,10 +497,12 @@ class SwitchingController(Controller):
             fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=False)
             out = fn(xh, xhd, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
             ur, lam_d = out[:n], out[n:]
-            qq, qqd, mq, _, _, _ = self.coords.transformed(xh, xhd)
+            qq, qqd, mq, _, _, pi = self.coords.transformed(xh, xhd)
             e, e1, s1, _, _ = tracking_errors(qq, qqd, ref[0], ref[1], ref[2], g.gamma2)
             u = self.coords.jacobian(xh).T @ ur  # joint torques: Pi^T tau = U_r
-            v_val = 0.5 * s1 @ mq @ s1 + g.gamma1 * g.gamma2 * e @ e
+            g1 = self._gamma1(pi)
+            v_val = 0.5 * s1 @ mq @ s1 + (g.gamma2 * (e @ g1 @ e) if self.damping != "task"
+                                          else g.gamma1 * g.gamma2 * e @ e)
             nan = jnp.full(n, jnp.nan)
             rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
                        V1=0.5 * s1 @ mq @ s1,
@@ -510,7 +534,7 @@ class SwitchingController(Controller):
         ur, lam_d = out0[:n], out0[n:]
         ur1, ur2_rest = out1[:n], out2[:n]
         b_th = jax.jacfwd(fn, argnums=2)(*primals)[:n]
-        qq, qqd, mq, _, _, _ = self.coords.transformed(x, xdot)
+        qq, qqd, mq, _, _, pi = self.coords.transformed(x, xdot)
         z = x - qq
         qd0, qd1, qd2 = ref[0], ref[1], ref[2]
         e, e1, s1, _, _ = tracking_errors(qq, qqd, qd0, qd1, qd2, g.gamma2)
@@ -526,7 +550,8 @@ class SwitchingController(Controller):
         th_acc = small_solve(jmat - jmat @ kinv(b_th), c0)
         th_d2 = qd2 + kinv(ur2_rest + b_th @ th_acc)
         u = motor_law_19(jmat, kmat, qd0, th_d, th_d2, tt1, s2, z, g.gamma1, g.gamma2)
-        v_val = lyapunov_21(mq, jmat, kmat, s1, s2, e, tt_, g.gamma1, g.gamma2)
+        v_val = lyapunov_21(mq, jmat, kmat, s1, s2, e, tt_, g.gamma1, g.gamma2,
+                            self._gamma1(pi) if self.damping != "task" else None)
         rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d,
                    V1=0.5 * s1 @ mq @ s1, q=qq,
                    q_tilde=e, q_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)

@@ -59,8 +59,17 @@ class RunSpec:
                 "kind": "motor-torque pulse during free motion (velocity perturbation)"}
 
 
+#: Overrides every run of the study shares: the damping of (20) on the link velocity
+#: error, gamma1 Pi^T Pi s1 (``SwitchingController(damping="links")``). The report's gains
+#: (gamma1 = 10) are those of coordinates in the units of the links, (12); in the
+#: scenarios' Cartesian task coordinates the same gamma1 damps s1 at gamma1 / lambda_max(M(q))
+#: with M(q) up to 125 kg near the folded arm of 8.3 (docs/reproduction.md, "The damping of
+#: (20)": 21 claims reproduced with it, 16 with the scenarios' default damping = "task").
+STUDY_PARAMS = {"damping": "links"}
+
+
 def _r(id_, label, scenario="paper-8.1", t_full=60.0, t_quick=20.0, **params):
-    return RunSpec(id_, label, scenario, params, t_full, t_quick)
+    return RunSpec(id_, label, scenario, {**STUDY_PARAMS, **params}, t_full, t_quick)
 
 
 RUNS: dict[str, RunSpec] = {r.id: r for r in [
@@ -69,8 +78,8 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     # floor's t_f and aims beyond the wall over P/5, instead of (25) on the wall coordinate.
     _r("corner-aim", "this controller, the wall aimed at from the floor's t_f over P/5",
        t_full=10.0, t_quick=10.0, corner="aim", corner_time=2.0),
-    RunSpec("perturbed", "this controller, K = 2000, perturbed in round 5", "paper-8.1", {},
-            60.0, 35.0, perturb_round=5, perturb_round_quick=3),
+    RunSpec("perturbed", "this controller, K = 2000, perturbed in round 5", "paper-8.1",
+            dict(STUDY_PARAMS), 60.0, 35.0, perturb_round=5, perturb_round_quick=3),
     _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),
     _r("flex-K1000", "this controller, K = 1000", t_full=20.0, t_quick=15.0, K=1000.0),
     # Table 3 counts the impacts of I_k = [tau_0, t_f]; t_f by the authors' rule (3 steps of

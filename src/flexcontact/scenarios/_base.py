@@ -8,6 +8,7 @@ stepper, the run length and the controller.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import tomllib
@@ -202,7 +203,7 @@ def resolve_params(name: str, overrides: dict) -> dict:
         raise ConfigError(
             f"scenario {name!r} has no parameter {', '.join(map(repr, unknown))}; "
             f"allowed: {', '.join(sorted(sp.defaults))}")
-    params = dict(sp.defaults)
+    params = copy.deepcopy(sp.defaults)  # list defaults (X0) are not shared with callers
     for key, value in overrides.items():
         params[key] = _coerce(name, key, sp.defaults[key], value)
     return params

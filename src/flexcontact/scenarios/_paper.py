@@ -63,7 +63,7 @@ def _controller(system, circle, events, p, gains, names) -> SwitchingController:
     task = Task(coords.tip_path(circle), events, period=p["period"])
     return SwitchingController(system, task, gains, indices, flexible=not p["rigid"],
                                rigid_feedback=p["rigid_feedback"], coordinate_names=names,
-                               coordinate_scale=coords.scale)
+                               coordinate_scale=coords.scale, damping=p.get("damping", "task"))
 
 
 def task_scale(p: dict):
