@@ -67,7 +67,7 @@ def figure_3(traj, transitions, window=(-0.05, 0.6)):
     ax.axhline(0, color="k", lw=1)
     ax.set(xlabel="t - tau_0 (s)", ylabel="y (m)",
            title="Transitions I_k onto the floor: q_d* (solid), q_d (dotted)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
     return fig
 

@@ -93,7 +93,7 @@ def figure_6(rounds, note=None):
     ax.bar(k - w / 2, u[:, 0], w, label="max |U_1|")
     ax.bar(k + w / 2, u[:, 1], w, label="max |U_2|")
     ax.set(xlabel="round k", ylabel="N m", title="Control magnitude per round", xticks=k)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3, axis="y")
     _note(fig, note)
     return fig
@@ -114,7 +114,7 @@ def figure_7(t, tip, p_d, centre=(0.4, 0.0), radius=0.3, note=None):
     b.semilogy(t, np.maximum(p_d[:, 1], floor_), lw=1, ls="--", label="y_d")
     b.set(xlabel="t (s)", ylabel="y (m), log scale", ylim=(floor_ / 2, 1.0),
           title="y decreasing to the floor (log scale, floor at 1e-9 m)")
-    b.legend(fontsize=8)
+    b.legend(fontsize=8, loc="upper right")
     b.grid(alpha=0.3)
     _note(fig, note)
     return fig
@@ -140,7 +140,7 @@ def figure_coordinates(t, tip, p_d, title, note=None):
         ax.plot(t, p_d[:, i], color="tab:red", lw=0.8, label=f"{name}_d")
         ax.plot(t, tip[:, i], color="tab:blue", lw=0.8, label=name)
         ax.set(xlabel="t (s)", ylabel=f"{name} (m)", title=f"{title}: {name}")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="upper right")
         ax.grid(alpha=0.3)
     _note(fig, note)
     return fig
@@ -169,7 +169,7 @@ def figure_14(t, y, y_star, y_d, period=10.0, title="", note=None):
     ax.plot(t[sel], y_d[sel], color="0.4", lw=0.8, ls=":", label="y_d")
     ax.axhline(0, color="k", lw=1)
     ax.set(xlabel="t (s)", ylabel="y (m)", title=title or "y and y_d* over round 1")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
     _note(fig, note)
     return fig
@@ -206,7 +206,7 @@ def figure_17(cases, window=(-0.05, 1.5), note=None):
         ax.axhline(0, color="k", lw=1)
         ax.set(xlabel="t - tau_0 (s)", title=label)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper right")
     np.atleast_1d(axes)[0].set_ylabel("y (m); dashed: y_d*")
     _note(fig, note)
     return fig

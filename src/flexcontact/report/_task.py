@@ -35,7 +35,7 @@ def figure_task(traj, coordinate_names, constraint_names, task_constraints):
         a.plot(t, qd[:, i], "--", lw=0.9, color=line.get_color(), label=f"{name} desired")
     a.axhline(0.0, color="k", lw=0.6)
     a.set(ylabel="task coordinates q", title="Task coordinates (dashed: q_d)")
-    a.legend(fontsize=7, ncol=2, loc="best")
+    a.legend(fontsize=7, ncol=2, loc="upper right")
     b.semilogy(t, np.maximum(np.asarray(rec["V"]), 1e-30), lw=1)
     b.set(ylabel="V (21)")
     b.grid(True, which="both", alpha=0.3)

@@ -76,7 +76,7 @@ def plot_sweep(out, x: str, y: str, *, by: str | None = None, path=None, logx: b
     if logy:
         ax.set_yscale("log")
     if by is not None:
-        ax.legend()
+        ax.legend(loc="upper right")
     ax.grid(True, alpha=0.3)
     ax.set_title(f"{y} vs {x} ({len(ok)} runs)")
     safe = lambda s: re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_")  # noqa: E731
