@@ -112,10 +112,15 @@ def write_json(path, data: dict, *, exclusive: bool = False) -> None:
         tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
 
 
+#: HDF5 filters of every dataset: byte shuffle then gzip level 1 (standard filters; on
+#: paper-8.1's 6 rounds 14.0 MB in 0.29 s CPU, against 16.9 MB in 0.48 s with gzip 4).
+_FILTERS = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+
+
 def save_trajectory(traj, path, attrs: dict | None = None) -> None:
     """Write a ``Trajectory`` to HDF5, atomically.
 
-    One gzip dataset per array field (``t``, ``q``, ``v``, ``impulses``, ``gaps``,
+    One dataset (shuffle + gzip) per array field (``t``, ``q``, ``v``, ``impulses``, ``gaps``,
     ``normal_velocity``, ``active``, ``kinetic_energy``, ``newton_iterations``,
     ``status``, ``u``; shapes as in ``Trajectory``), the controller records in the group
     ``records/``, and the attributes ``format``, ``format_version``,
@@ -143,12 +148,10 @@ def save_trajectory(traj, path, attrs: dict | None = None) -> None:
             for key, value in (attrs or {}).items():
                 f.attrs[key] = json.dumps(_jsonable(value))
             for name in _ARRAYS:
-                f.create_dataset(name, data=np.asarray(getattr(traj, name)), compression="gzip",
-                                 compression_opts=4)
+                f.create_dataset(name, data=np.asarray(getattr(traj, name)), **_FILTERS)
             grp = f.create_group("records")
             for name, value in traj.records.items():
-                grp.create_dataset(name, data=np.asarray(value), compression="gzip",
-                                   compression_opts=4)
+                grp.create_dataset(name, data=np.asarray(value), **_FILTERS)
 
 
 def load_trajectory(path):
