@@ -160,13 +160,10 @@ def _pieces(repeats: int) -> dict:
     import numpy as np
 
     import flexcontact as fc
+    from flexcontact._linalg import unrolled_solve
     from flexcontact.integrate._stepper import _scalarized, _step, moreau_jean_step
     from flexcontact.lcp._enumeration import _supports
-    from flexcontact.lcp._principal import (
-        principal_solve,
-        principal_solves_unrolled,
-        unrolled_solve,
-    )
+    from flexcontact.lcp._principal import principal_solve, principal_solves_unrolled
 
     sc = fc.scenarios.load(SCENARIO)
     system, stepper = sc.system, sc.stepper

@@ -434,7 +434,7 @@ def test_rigid_feedback_motors_reads_the_motor_angles():
 
 
 def test_small_solve_matches_lapack():
-    from flexcontact.lcp._principal import small_solve
+    from flexcontact._linalg import small_solve
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 5, 8, 9):

@@ -229,7 +229,7 @@ def plot_sweep(
 ):
     """Plot a metric of a sweep against a parameter (PNG, written atomically)."""
     from ._checks import ConfigError, check_output_file
-    from .sweep._plot import plot_sweep as plot
+    from .sweep import plot_sweep as plot
 
     try:
         if png is not None:

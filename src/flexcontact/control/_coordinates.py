@@ -40,7 +40,7 @@ import numpy as np
 from jax.experimental import jet
 
 from .._checks import ConfigError
-from ..lcp._principal import small_solve
+from .._linalg import small_solve
 from ..model import Constraint, HalfPlane, PlanarArm, RigidModel
 
 #: Condition bound of dQ/dX beyond which a step of the controller counts as failed.

@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..lcp._principal import small_solve
+from .._linalg import small_solve
 
 
 def masked_solve(a, b, mask):

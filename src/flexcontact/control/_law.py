@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ..lcp._principal import small_solve
+from .._linalg import small_solve
 
 
 def damping(gamma1, s):

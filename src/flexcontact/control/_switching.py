@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
+from .._linalg import small_solve
 from ..integrate import STEP_STATUS, Controller
-from ..lcp._principal import small_solve
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
 from ._forces import constraint_terms, state_contact_force
 from ._law import (

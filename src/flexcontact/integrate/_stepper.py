@@ -42,9 +42,9 @@ import jax.numpy as jnp
 
 from .. import lcp as _lcp
 from .._checks import ConfigError, check_int, check_interval, check_positive, check_scalar
+from .._linalg import UNROLL_MAX_ORDER, unrolled_solve
 from .._scalarize import _scalarized, _tracing, scalarized_call  # noqa: F401
-from ..lcp._enumeration import UNROLL_MAX_SIZE
-from ..lcp._principal import UNROLL_MAX_ORDER, unrolled_solve
+from ..lcp import UNROLL_MAX_SIZE
 
 
 class STEP_STATUS(enum.IntEnum):

@@ -27,7 +27,7 @@ import jax
 
 from .. import _x64  # noqa: F401
 from .._checks import ConfigError
-from ._enumeration import MAX_ENUMERATION_SIZE, enumeration
+from ._enumeration import MAX_ENUMERATION_SIZE, UNROLL_MAX_SIZE, enumeration
 from ._lemke import lemke
 from ._pgs import pgs
 from ._solution import STATUS, LCPSolution, natural_residual
@@ -38,6 +38,7 @@ __all__ = [
     "MAX_ENUMERATION_SIZE",
     "METHODS",
     "STATUS",
+    "UNROLL_MAX_SIZE",
     "enumeration",
     "lemke",
     "natural_residual",

@@ -8,6 +8,7 @@
 See docs/sweeps.md for the spec format, the store layout and resume semantics.
 """
 
+from ._plot import plot_sweep
 from ._runner import connect, run_sweep, validate_builds
 from ._spec import (
     DEFAULT_CHUNK_SIZE,
@@ -31,5 +32,5 @@ from ._worker import run_chunk
 
 __all__ = ["DEFAULT_CHUNK_SIZE", "MAX_RUNS", "Chunk", "Run", "SweepSpec", "chunk_files",
            "connect", "count_runs", "example_path", "examples", "expand", "load_spec",
-           "make_chunks", "parse_spec", "read_manifest", "read_results", "run_chunk", "run_id",
-           "run_sweep", "structure_key", "validate_builds"]
+           "make_chunks", "parse_spec", "plot_sweep", "read_manifest", "read_results",
+           "run_chunk", "run_id", "run_sweep", "structure_key", "validate_builds"]
