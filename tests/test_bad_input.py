@@ -22,8 +22,10 @@ from flexcontact.model import (
     FlexibleJointModel,
     FunctionConstraint,
     LagrangianModel,
+    PlanarArm,
     PointMass,
     floor,
+    wall,
 )
 
 NAN, INF = math.nan, math.inf
@@ -61,6 +63,18 @@ SIMULATE = [
     ("n_steps=0", _simulate(n_steps=0), "n_steps"),
     ("save_every=0", _simulate(n_steps=10, save_every=0), "save_every"),
     ("t0=1e308", _simulate(t0=1.79e308, stepper=MoreauJean(h=1e307), n_steps=10), "t0"),
+    ("t0=True", _simulate(t0=True, n_steps=5), "t0 must be a number, not a boolean"),
+    ("stepper=str", _simulate(stepper="x", n_steps=5), "stepper must be a MoreauJean"),
+    ("stepper=system", lambda ball: fc.simulate(ball, stepper=ball.system, n_steps=5),
+     "stepper must be a MoreauJean"),
+    ("controller=str", _simulate(controller="x", n_steps=5), "controller must be"),
+    ("controller=function", _simulate(controller=lambda t, q, v: q, n_steps=5),
+     "controller must be"),
+    ("meta=str", _simulate(meta="x", n_steps=5), "meta must be a dict"),
+    ("target=str", lambda ball: fc.simulate("bouncing-ball", q0=[0.0, 1.0], v0=[0.0, 0.0],
+                                            n_steps=5), "target must be"),
+    ("target=model", lambda ball: fc.simulate(PointMass(), q0=[0.0, 1.0], v0=[0.0, 0.0],
+                                              n_steps=5), "target must be"),
 ]
 
 
@@ -89,6 +103,14 @@ def _identity_mass(q, p):
 
 def _broken_mass(q, p):
     return p["missing"] * jnp.eye(2)
+
+
+def _complex_mass(q, p):
+    return jnp.eye(2) * (1.0 + 1.0j)
+
+
+def _complex_potential(q, p):
+    return q[1] * (1.0 + 1.0j)
 
 
 CONSTRUCTORS = [
@@ -126,6 +148,27 @@ CONSTRUCTORS = [
     ("ContactSystem model=str", lambda: ContactSystem("m", [floor()]), "model"),
     ("ContactSystem restitution=str",
      lambda: ContactSystem(PointMass(), [floor()], restitution="a"), "restitution"),
+    ("MoreauJean h=True", lambda: MoreauJean(h=True), "h must be a number, not a boolean"),
+    ("PointMass mass=True", lambda: PointMass(mass=True), "mass must be a number"),
+    ("PointMass mass=vector", lambda: PointMass(mass=[1.0, 2.0]), "mass must be a single"),
+    ("PointMass gravity=vector", lambda: PointMass(gravity=[0.0, 9.81]),
+     "gravity must be a single"),
+    ("PlanarArm gravity=vector", lambda: PlanarArm([0.5, 0.5], [1.0, 1.0], gravity=[9.8, 9.8]),
+     "gravity must be a single"),
+    ("LagrangianModel complex mass",
+     lambda: LagrangianModel(_complex_mass, _scalar_potential, n=2),
+     "mass function _complex_mass must return real numbers"),
+    ("LagrangianModel complex potential",
+     lambda: LagrangianModel(_identity_mass, _complex_potential, n=2),
+     "potential function _complex_potential must return real numbers"),
+    ("wall x_max=vector", lambda: wall(x_max=[1.0, 2.0]), "wall x_max must be a single"),
+    ("floor height=vector", lambda: floor(height=[0.0, 1.0]), "floor height must be a single"),
+    ("ContactSystem constraints=None", lambda: ContactSystem(PointMass(), None),
+     "constraints must be a list"),
+    ("ContactSystem constraints=one constraint", lambda: ContactSystem(PointMass(), floor()),
+     "constraints must be a list"),
+    ("ContactSystem restitution=True",
+     lambda: ContactSystem(PointMass(), [floor()], restitution=True), "restitution e must be"),
     ("FunctionConstraint wrong size",
      lambda: ContactSystem(PointMass(), [FunctionConstraint(lambda x, p: x, 1, name="mine")]),
      "mine"),
@@ -137,6 +180,25 @@ def test_constructors_refuse(case):
     _, call, field = case
     with pytest.raises(fc.ConfigError, match=field):
         call()
+
+
+BATCH = [
+    ("q0 str", dict(q0="a"), "q0"),
+    ("stepper str", dict(stepper="x"), "stepper must be a MoreauJean"),
+    ("q0 nan", dict(q0=[[0.0, NAN], [0.0, 1.0]]), "q0 .* of batch member 0 must be finite"),
+    ("v0 inf", dict(v0=[[0.0, 0.0], [0.0, -INF]]), "v0 .* of batch member 1 must be finite"),
+    ("q0 below the floor", dict(q0=[[0.0, 1.0], [0.0, -1.0]]),
+     "q0 of batch member 1: the initial state violates constraint 1"),
+]
+
+
+@pytest.mark.parametrize("case", BATCH, ids=[c[0] for c in BATCH])
+def test_simulate_batch_refuses(case, ball):
+    _, kw, field = case
+    args = {**dict(q0=[[0.0, 1.0], [0.0, 1.0]], v0=[[0.0, 0.0], [0.0, 0.0]], n_steps=5), **kw}
+    systems = fc.integrate.stack_trees([ball.system, ball.system])
+    with pytest.raises(fc.ConfigError, match=field):
+        fc.integrate.simulate_batch(systems, args.pop("q0"), args.pop("v0"), **args)
 
 
 def test_lcp_errors_are_config_errors():
@@ -216,6 +278,11 @@ def test_binary_spec_file(tmp_path):
     path.write_bytes(b"scenario = \"bouncing-ball\"\n\xff\xfe\x00\x81")
     with pytest.raises(fc.ConfigError, match="not a text file"):
         sw.load_spec(path)
+
+
+def test_spec_that_is_a_folder(tmp_path):
+    with pytest.raises(fc.ConfigError, match="is a folder; give a TOML file"):
+        sw.load_spec(tmp_path)
 
 
 def test_deeply_nested_dict_spec():

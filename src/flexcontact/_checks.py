@@ -45,6 +45,8 @@ def _floats(name: str, value: Any) -> np.ndarray:
     """``value`` as a float64 array, or ``ConfigError`` naming ``name`` (strings, None...)."""
     if isinstance(value, (str, bytes)):
         raise ConfigError(f"{name} must be a number; got {value!r:.200}")
+    if isinstance(value, (bool, np.bool_)):  # True would pass as 1.0
+        raise ConfigError(f"{name} must be a number, not a boolean; got {value!r}")
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError, OverflowError) as exc:

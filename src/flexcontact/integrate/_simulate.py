@@ -267,6 +267,40 @@ def _check_initial_state(system, q0, v0):
     return jnp.asarray(q0), jnp.asarray(v0), init
 
 
+def _batch_initial_values(system, q0, v0):
+    return dict(mass=system.model.mass_matrix(q0), gap=system.gap(q0),
+                ke=system.model.kinetic_energy(q0, v0))
+
+
+# One compiled program per structure and batch size (vmapped over the members).
+_batch_initial_jit = eqx.filter_jit(eqx.filter_vmap(_batch_initial_values))
+
+
+def _check_batch_initial_state(systems, q0, v0) -> None:
+    """``check_initial_state`` for every member of a batch (finite q0 and v0, an SPD
+    inertia, a finite kinetic energy, admissible gaps); the message names the member."""
+    qn, vn = np.asarray(q0), np.asarray(v0)
+    for name, arr in (("q0 (initial positions)", qn), ("v0 (initial velocities)", vn)):
+        bad = ~np.all(np.isfinite(arr), axis=1)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise ConfigError(f"{name} of batch member {i} must be finite; got {arr[i]}")
+    vals = jax.tree_util.tree_map(np.asarray, _batch_initial_jit(systems, q0, v0))
+    member = _batch_member(systems)
+    names = member.constraint_names()
+    for i in range(qn.shape[0]):
+        check_spd(f"mass matrix M(q0) of batch member {i} at its initial state",
+                  vals["mass"][i])
+        if not np.isfinite(vals["ke"][i]):
+            raise ConfigError(f"the kinetic energy of batch member {i} at its initial state "
+                              f"must be finite; got {float(vals['ke'][i])} (v0 = {vn[i]})")
+        for j, g in enumerate(vals["gap"][i]):
+            if not g >= -INITIAL_GAP_TOLERANCE:
+                raise ConfigError(
+                    f"q0 of batch member {i}: the initial state violates constraint {j + 1} "
+                    f"({names[j]}): F = {g:.6g}; an initial state must satisfy F(X(0)) >= 0")
+
+
 def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: int = 1) -> int:
     """The number of steps of a run (``n_steps``, or ``t_final / h`` rounded), checked:
     at least one, at most ``MAX_STEPS``, a multiple of ``save_every``."""
@@ -298,6 +332,26 @@ def _check_t0(t0, n_steps: int, h: float) -> None:
         raise ConfigError(f"t0 = {float(t0):g} s: the final time t0 + n_steps h is not finite")
 
 
+def _check_arguments(system, stepper, controller, meta=None, *, what="target") -> None:
+    """The types of simulate's arguments, before they are used (a wrong one would fail
+    with an AttributeError deep inside the run)."""
+    from ..model import ContactSystem
+
+    if not isinstance(system, ContactSystem):
+        raise ConfigError(f"{what} must be a flexcontact Scenario or a ContactSystem (a model "
+                          f"with its constraints); got {type(system).__name__} {system!r:.200}")
+    if not isinstance(stepper, MoreauJean):
+        raise ConfigError(f"stepper must be a MoreauJean (or None for the default); got "
+                          f"{type(stepper).__name__} {stepper!r:.200}")
+    if not (callable(controller) and callable(getattr(controller, "init", None))):
+        raise ConfigError(f"controller must be a flexcontact Controller (init and __call__, "
+                          f"see flexcontact.integrate.Controller) or None; got "
+                          f"{type(controller).__name__} {controller!r:.200}")
+    if meta is not None and not isinstance(meta, dict):
+        raise ConfigError(f"meta must be a dict (or None); got {type(meta).__name__} "
+                          f"{meta!r:.200}")
+
+
 def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_final=None,
              n_steps=None, controller: Controller | None = None, t0: float = 0.0,
              save_every: int = 1, progress: bool | None = None, chunk: int | None = None,
@@ -326,6 +380,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         a ``Trajectory``. A step that fails (LCP not solved, Newton not converged,
         non-finite state) is recorded in ``status``; see ``Trajectory.failure_message``.
     """
+    sc = None
     if hasattr(target, "system") and hasattr(target, "q0"):
         sc = target
         system = sc.system
@@ -335,11 +390,13 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         controller = sc.controller if controller is None else controller
         if t_final is None and n_steps is None:
             t_final = sc.t_final
-        meta = {**sc.meta(), **(meta or {})}
     else:
         system = target
     stepper = MoreauJean() if stepper is None else stepper
     controller = ZeroInput() if controller is None else controller
+    _check_arguments(system, stepper, controller, meta)
+    if sc is not None:
+        meta = {**sc.meta(), **(meta or {})}
     if q0 is None or v0 is None:
         raise ConfigError("give the initial state q0 and v0")
     n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
@@ -550,10 +607,16 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         (final carry, dict of saved arrays with leading axes ``(B, n_saved)``).
     """
     stepper = MoreauJean() if stepper is None else stepper
+    controllers = ZeroInput() if controllers is None else controllers
+    _check_arguments(systems, stepper, controllers, what="systems")
     n_steps = check_int("n_steps", n_steps, maximum=MAX_STEPS)
     save_every = n_steps if save_every is None else save_every
     n_steps = resolve_steps(stepper, None, n_steps, save_every)
     _check_t0(t0, n_steps, float(stepper.h))
+    concrete = not _tracing((q0, v0))
+    if concrete:
+        q0 = as_array("q0 (initial positions)", q0)
+        v0 = as_array("v0 (initial velocities)", v0)
     q0 = jnp.asarray(q0, jnp.float64)
     v0 = jnp.asarray(v0, jnp.float64)
     # ``systems.ndof`` may read the shape of a batched leaf (e.g. the link lengths of
@@ -562,7 +625,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     if q0.ndim != 2 or q0.shape != v0.shape or q0.shape[1] != ndof:
         raise ConfigError(f"q0 and v0 must have shape (B, {ndof}); "
                           f"got {q0.shape} and {v0.shape}")
-    controllers = ZeroInput() if controllers is None else controllers
+    if concrete and not _tracing(systems):
+        _check_batch_initial_state(systems, q0, v0)
     batched_controller = bool(batched_controller)
     fn = _BATCHED[batched_controller]
     t0 = jnp.asarray(t0, jnp.float64)

@@ -16,7 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, as_array, check_int, check_positive, is_concrete
+from .._checks import (
+    ConfigError,
+    as_array,
+    check_int,
+    check_positive,
+    check_scalar,
+    is_concrete,
+)
 from ._flexible import FlexibleJointModel
 from ._lagrangian import RigidModel
 
@@ -70,6 +77,7 @@ class PlanarArm(RigidModel):
             check_positive("masses", masses_np)
             check_positive("com", com_np, strict=False)
             check_positive("inertias", inert_np, strict=False)
+            check_scalar("gravity", gravity)  # a vector would give a vector potential
             check_positive("gravity", gravity, strict=False)
             lengths, masses, com, inertias = lengths_np, masses_np, com_np, inert_np
         self.lengths = jnp.asarray(lengths, dtype=jnp.float64)
@@ -174,6 +182,8 @@ class PointMass(RigidModel):
     """Number of coordinates (>= 2; static)."""
 
     def __init__(self, mass=1.0, gravity=9.81, dim: int = 2):
+        check_scalar("mass", mass)  # a vector would silently give M = diag(mass)
+        check_scalar("gravity", gravity)
         check_positive("mass", mass)
         check_positive("gravity", gravity, strict=False)
         dim = check_int("dim", dim, minimum=2)

@@ -9,7 +9,7 @@ constraints and the restitution coefficients together: it is system (1)/(6).
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import equinox as eqx
@@ -17,7 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError, as_array, check_finite, check_interval, is_concrete
+from .._checks import (
+    ConfigError,
+    as_array,
+    check_finite,
+    check_interval,
+    check_scalar,
+    is_concrete,
+)
 from ._lagrangian import MechanicalModel
 
 
@@ -119,12 +126,14 @@ class HalfPlane(Constraint):
 
 def floor(point=None, height: float = 0.0, name: str = "floor y >= 0") -> HalfPlane:
     """y >= height for the point (the report's Sigma_1 for height 0)."""
+    check_scalar("floor height", height)
     check_finite("floor height", height)
     return HalfPlane(jnp.array([0.0, 1.0]), height, point, name=name)
 
 
 def wall(point=None, x_max: float = 0.7, name: str = "wall x <= 0.7") -> HalfPlane:
     """x <= x_max, written x_max - x >= 0 (the report's Sigma_2 for x_max = 0.7)."""
+    check_scalar("wall x_max", x_max)
     check_finite("wall x_max", x_max)
     return HalfPlane(jnp.array([-1.0, 0.0]), -x_max, point, name=name)
 
@@ -154,6 +163,10 @@ class ContactSystem(eqx.Module):
         if not isinstance(model, MechanicalModel):
             raise ConfigError(f"model must be a flexcontact MechanicalModel; got {model!r:.200}")
         self.model = model
+        if isinstance(constraints, (Constraint, str, bytes)) or not isinstance(
+                constraints, Iterable):
+            raise ConfigError(f"constraints must be a list (or tuple) of flexcontact "
+                              f"Constraint objects, e.g. [floor()]; got {constraints!r:.200}")
         self.constraints = tuple(constraints)
         for i, c in enumerate(self.constraints):
             if not isinstance(c, Constraint):

@@ -196,3 +196,6 @@ def _check_returns(fn, what: str, n: int, params, shape: tuple) -> None:
     if tuple(out.shape) != shape:
         raise ConfigError(f"LagrangianModel: the {name} must return {allowed} (n = {n}); "
                           f"got shape {tuple(out.shape)}")
+    if not (jnp.issubdtype(out.dtype, jnp.floating) or jnp.issubdtype(out.dtype, jnp.integer)):
+        raise ConfigError(f"LagrangianModel: the {name} must return real numbers "
+                          f"(n = {n}); got dtype {out.dtype}")

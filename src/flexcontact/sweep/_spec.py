@@ -188,6 +188,8 @@ def load_spec(source: str | Path | dict) -> SweepSpec:
             path = example_path(text_source.split(":", 1)[1])
         else:
             path = Path(text_source)
+            if path.is_dir():
+                raise ConfigError(f"spec file {text_source!r} is a folder; give a TOML file")
             if not path.is_file():
                 raise ConfigError(f"spec file {text_source!r} does not exist")
         origin = str(source)
