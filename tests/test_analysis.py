@@ -202,21 +202,12 @@ def test_transitions_without_a_period_are_all_round_one():
     assert [t["round"] for t in transitions(_transition_run())] == [1, 1, 1]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "transitions(): a transition left before any impact gets no end, so its window "
-    "runs to the end of the run and counts the impacts and V jumps of the later "
-    "transitions (here 1 impact and H = 0.4 from the transition at 53)"))
 def test_transition_left_before_impact_counts_no_later_impact():
     left = transitions(_transition_run())[1]
     assert left["impacts"] == 0
     assert left["H"] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "transitions() starts a transition only on a run of PRE; with save_every > 1 a "
-    "pre-impact phase shorter than the saving interval leaves FREE -> POST in the "
-    "records, which weak_stability counts as a transition (docs/stability.md) and "
-    "transitions() drops"))
 def test_transition_whose_pre_phase_falls_between_saved_points():
     n1 = 20
     mode = np.zeros(n1, int)

@@ -38,22 +38,28 @@ def transitions(traj, period: float | None = None) -> list[dict]:
     events = impact_events(traj)
     out = []
     prev = np.r_[-1, mode[:-1]]
-    starts = np.nonzero((mode == _PRE) & (prev != _PRE))[0]
+    # A transition starts where the mode enters PRE, or POST directly from outside a
+    # transition (with save_every > 1 a short PRE phase can fall between saved points).
+    prev_in = (prev == _PRE) | (prev == _POST)
+    starts = np.nonzero(((mode == _PRE) & (prev != _PRE)) | ((mode == _POST) & ~prev_in))[0]
     for k0 in starts:
-        after = np.nonzero(mode[k0:] == _POST)[0]
-        k_imp = k0 + int(after[0]) if after.size else None
-        if k_imp is not None and np.any(mode[k0:k_imp] != _PRE):
-            k_imp = None  # the transition was left before any impact
+        pre_left = np.nonzero(mode[k0:] != _PRE)[0]
+        k_next = k0 + int(pre_left[0]) if pre_left.size else None
+        k_imp = k_next if (k_next is not None and mode[k_next] == _POST) else None
         k_end = None
         if k_imp is not None:
             left = np.nonzero(mode[k_imp:] != _POST)[0]
             k_end = k_imp + int(left[0]) if left.size else None
-        t_end_idx = k_end if k_end is not None else len(t) - 1
+        if k_imp is None and k_next is not None:
+            # Left before any impact: the window ends with the PRE phase.
+            t_end_idx = k_next - 1
+        else:
+            t_end_idx = k_end if k_end is not None else len(t) - 1
         seg = slice(k0, t_end_idx + 1)
         jumps = np.diff(v[seg])
         pos = jumps[jumps > 0]
         first_jump = None
-        if k_imp is not None:
+        if k_imp is not None and k_imp > 0:
             first_jump = float(max(0.0, v[k_imp] - v[k_imp - 1]))
         added = np.asarray(rec["B_target"], dtype=bool)[k0] & ~b[k0]
         t0 = float(t[k0])
