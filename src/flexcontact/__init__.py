@@ -12,6 +12,7 @@ __version__ = "0.1.0"
 from . import integrate, io, lcp, model, scenarios  # noqa: E402
 from ._checks import ConfigError  # noqa: E402
 from .integrate import MoreauJean, Trajectory, simulate  # noqa: E402
+from .workflow import run_scenario  # noqa: E402
 
 __all__ = ["ConfigError", "MoreauJean", "Trajectory", "__version__", "integrate", "io", "lcp",
-           "model", "scenarios", "simulate"]
+           "model", "run_scenario", "scenarios", "simulate"]

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 
 import typer
@@ -77,12 +76,10 @@ def run(
         out = check_output_dir("--out", out)  # before anything is simulated
     except ConfigError as exc:
         _fail(str(exc))
-    runner = getattr(scenarios.spec(scenario).builder, "runner", None)
+    from .workflow import run_scenario
+
     try:
-        if runner is not None:
-            summary = runner(sc, out, progress=progress)
-        else:
-            summary = _run_plain(sc, out, progress)
+        summary = run_scenario(sc, out, progress=progress)
     except ConfigError as exc:
         _fail(str(exc))
     from .analysis import summary_lines
@@ -94,22 +91,6 @@ def run(
     if summary.get("status") != "ok":
         err_console.print(f"[yellow]run status:[/] {summary.get('status')}")
         raise typer.Exit(code=1)
-
-
-def _run_plain(sc, out: Path, progress: bool) -> dict:
-    from . import io
-    from .analysis import basic_summary
-    from .integrate import simulate
-
-    t_start = time.perf_counter()
-    traj = simulate(sc, progress=progress)
-    wall = time.perf_counter() - t_start
-    summary = basic_summary(traj, sc)
-    summary["wall_time_s"] = wall
-    out.mkdir(parents=True, exist_ok=True)
-    traj.save(out / "trajectory.h5")
-    io.write_json(out / "summary.json", summary)
-    return summary
 
 
 @app.command()

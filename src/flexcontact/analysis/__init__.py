@@ -1,6 +1,6 @@
 """Metrics computed from a Trajectory."""
 
-from ._basic import IMPACT_SPEED, basic_summary, impact_events
+from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
 from ._phases import FORCE_SETTLE, constrained_phases
 from ._stability import WeakStability, format_weak_stability, weak_stability
 from ._transitions import (
@@ -22,6 +22,7 @@ __all__ = [
     "format_weak_stability",
     "impact_events",
     "rounds",
+    "run_period",
     "summary_lines",
     "transitions",
     "weak_stability",

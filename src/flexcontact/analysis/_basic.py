@@ -13,6 +13,16 @@ second (m/s for a half-plane): U_{k-1} < -IMPACT_SPEED at the step before (the d
 ``closed_loop_summary``)."""
 
 
+def run_period(traj, period: float | None = None) -> float | None:
+    """``period`` if given, else the task's cycle from the trajectory's run context
+    (``Trajectory.meta["period"]``, s), else None (the whole run is one round)."""
+    if period is not None:
+        return float(period)
+    meta = getattr(traj, "meta", None) or {}
+    value = meta.get("period")
+    return None if value is None else float(value)
+
+
 def impact_events(traj, speed: float = IMPACT_SPEED) -> list[dict]:
     """The impacts of a run: steps where a constraint receives a positive impulse while
     its gap velocity before the step was approaching (U_{k-1} < -speed).

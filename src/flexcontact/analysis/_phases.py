@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._basic import impact_events
+from ._basic import impact_events, run_period
 
 FORCE_SETTLE = 0.2
 """How long after the start of a constrained phase the force error
@@ -29,6 +29,7 @@ def constrained_phases(traj, period: float | None = None, gap_tol: float = 1e-6)
     from ``FORCE_SETTLE`` s after its start (None if shorter, or lambda_d = 0 there),
     ``force_mean`` and ``force_desired_mean`` (per constraint of B, N).
     """
+    period = run_period(traj, period)
     rec = traj.records
     mode = np.asarray(rec["mode"])
     phase = np.asarray(rec["phase"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._basic import basic_summary, impact_events
+from ._basic import basic_summary, impact_events, run_period
 
 # Modes of flexcontact.control.MODE (kept numeric here so that a saved trajectory can
 # be analysed without building a controller).
@@ -29,7 +29,9 @@ def transitions(traj, period: float | None = None) -> list[dict]:
     ``B`` / ``B_target`` (the task set, the set being reached): ``constraints`` are the
     constraints the transition adds (1-based
     indices of the system's constraints), ``from_free`` whether it starts from free motion.
+    ``period`` (s) numbers the rounds; None: the run context's period (``run_period``).
     """
+    period = run_period(traj, period)
     rec = traj.records
     mode = np.asarray(rec["mode"])
     b = np.asarray(rec["B"], dtype=bool)
@@ -108,12 +110,14 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     """``summary.json`` of a closed-loop run: basic metrics, transitions, rounds, the
     constrained phases (contact and force tracking) and the Proposition 2 verdicts
     (``arm``: the rigid model, for end-effector errors when it has an end-effector;
-    ``period``: the task's cycle; None: the whole run is one round)."""
+    ``period``: the task's cycle; None: the run context's, else the whole run is one
+    round)."""
     from .._checks import ConfigError
     from ._basic import IMPACT_SPEED
     from ._phases import constrained_phases
     from ._stability import weak_stability
 
+    period = run_period(traj, period)
     summary = basic_summary(traj)
     tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None
     summary["transitions"] = transitions(traj, period)

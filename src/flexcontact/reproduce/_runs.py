@@ -130,8 +130,10 @@ class Run:
 
     @property
     def period(self) -> float:
-        """The task's period, s (the scenario's ``period`` parameter; 10 s without one)."""
-        return float(self.config["params"].get("period", 10.0))
+        """The task's period, s, from the trajectory's run context (``Scenario.meta``;
+        files written before the context carried it: the ``period`` parameter, 10 s)."""
+        period = (self.traj.meta or {}).get("period")
+        return float(period if period is not None else self.config["params"].get("period", 10.0))
 
     @property
     def status(self) -> str:

@@ -46,13 +46,44 @@ class Scenario:
     (no input)."""
     extras: dict = dataclasses.field(default_factory=dict)
     """Scenario-specific values for the analysis, e.g. ``rounds`` and ``period`` (s) of a
-    periodic task."""
+    periodic task, and ``figures``: the figures ``run_scenario`` draws (names of
+    ``flexcontact.workflow.FIGURES``; default ``("task",)`` with a switching controller)."""
+
+    @property
+    def period(self) -> float | None:
+        """The task's cycle, s: ``extras["period"]``, else the controller's task period,
+        else None (not periodic)."""
+        period = self.extras.get("period")
+        if period is None:
+            period = getattr(self.controller, "period", None)
+        return None if period is None else float(period)
 
     def meta(self) -> dict:
-        """The metadata a run of it carries (``Trajectory.meta``): ``scenario`` (the name),
-        ``params`` and ``constraints`` (the names of the system's constraints)."""
-        return {"scenario": self.name, "params": dict(self.params),
-                "constraints": self.system.constraint_names()}
+        """The run context a run of it carries (``Trajectory.meta``, saved in its HDF5
+        file): ``scenario`` (the name), ``params``, ``constraints`` (the names of the
+        system's constraints), ``flexcontact_version``, ``model`` (``type``, ``ndof``,
+        ``flexible``), ``period`` (s, or None), ``figures`` (the figures its run draws)
+        and ``task`` (None without a switching controller; else ``controller``,
+        ``constraints``: the 0-based rows of the system's constraints that are the task's,
+        ``constraint_names``, ``coordinates``, ``phases``, ``flexible``)."""
+        from .. import __version__
+
+        model = self.system.model
+        names = self.system.constraint_names()
+        ctrl = self.controller
+        task = None
+        if ctrl is not None and hasattr(ctrl, "coords") and hasattr(ctrl, "sys_index"):
+            rows = [int(i) for i in ctrl.sys_index]
+            task = {"controller": type(ctrl).__name__, "constraints": rows,
+                    "constraint_names": [names[i] for i in rows],
+                    "coordinates": list(ctrl.coords.names), "phases": ctrl.phase_labels(),
+                    "flexible": bool(ctrl.flexible)}
+        figures = self.extras.get("figures", ("task",) if task is not None else ())
+        return {"scenario": self.name, "params": dict(self.params), "constraints": names,
+                "flexcontact_version": __version__,
+                "model": {"type": type(model).__name__, "ndof": int(model.ndof),
+                          "flexible": hasattr(model, "rigid")},
+                "period": self.period, "figures": list(figures), "task": task}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +99,7 @@ class ScenarioSpec:
     """The parameters and their default values (``[params]`` of its TOML); an override
     must have the type of its default."""
     builder: Callable[[dict], Scenario]
-    """``builder(params) -> Scenario``, called with the resolved parameters (it may carry
-    a ``runner`` attribute: its own ``flexcontact run``)."""
+    """``builder(params) -> Scenario``, called with the resolved parameters."""
     help: dict
     """Parameter name -> a one-line description, with its unit where it has one (``[help]``
     of its TOML)."""

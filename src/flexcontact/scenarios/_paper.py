@@ -49,7 +49,8 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
     q0 = jnp.asarray(np.concatenate([x0, x0]))
     return Scenario(name, spec(name).description, p, system, q0, jnp.zeros(4),
                     MoreauJean(h=p["h"], theta=p["theta"]), rounds * p["period"], ctrl,
-                    extras={"rounds": rounds, "period": p["period"]})
+                    extras={"rounds": rounds, "period": p["period"],
+                            "figures": ("task", "figure_2", "figure_3", "figure_4")})
 
 
 def _controller(system, circle, events, p, gains, names) -> SwitchingController:
@@ -79,42 +80,3 @@ def task_scale(p: dict):
 @register("paper-8.1")
 def paper_8_1(p: dict) -> Scenario:
     return build_paper_two_constraint("paper-8.1", p)
-
-
-def run_closed_loop(sc: Scenario, out, progress: bool = True) -> dict:
-    """Simulate a closed-loop scenario; write trajectory.h5, summary.json, task.png and,
-    for the report's two-constraint task, figures 2-4."""
-    import time
-    from pathlib import Path
-
-    from .. import io
-    from ..analysis import closed_loop_summary, end_effector_path
-    from ..integrate import simulate
-    from ..report import figure_2, figure_3, figure_4, figure_task, save_figure
-
-    out = Path(out)
-    t_start = time.perf_counter()
-    traj = simulate(sc, progress=progress)
-    wall = time.perf_counter() - t_start
-    ctrl = sc.controller
-    period = sc.extras.get("period")
-    arm = sc.system.model.rigid
-    summary = closed_loop_summary(traj, arm, period)
-    summary["phase_labels"] = ctrl.phase_labels()
-    summary["task_coordinates"] = list(ctrl.coords.names)
-    summary["wall_time_s"] = wall
-    out.mkdir(parents=True, exist_ok=True)
-    traj.save(out / "trajectory.h5")
-    io.write_json(out / "summary.json", summary)
-    save_figure(figure_task(traj, ctrl.coords.names, sc.system.constraint_names(),
-                            ctrl.sys_index), out / "task.png")
-    if sc.name in ("paper-8.1",):
-        tip = end_effector_path(traj, arm)
-        save_figure(figure_2(traj, tip, period, sc.params.get("wall_x", 0.7)),
-                    out / "figure2.png")
-        save_figure(figure_3(traj, summary["transitions"]), out / "figure3.png")
-        save_figure(figure_4(traj, period), out / "figure4.png")
-    return summary
-
-
-paper_8_1.runner = run_closed_loop

@@ -10,7 +10,7 @@ from ..control import Circle, Reach
 from ..integrate import MoreauJean
 from ..model import ContactSystem, floor, paper_flexible_arm
 from ._base import Scenario, register, spec
-from ._paper import _controller, paper_gains, run_closed_loop
+from ._paper import _controller, paper_gains
 
 
 def build_single_constraint(name: str, p: dict) -> Scenario:
@@ -34,6 +34,3 @@ def build_single_constraint(name: str, p: dict) -> Scenario:
 @register("paper-8.3")
 def paper_8_3(p: dict) -> Scenario:
     return build_single_constraint("paper-8.3", p)
-
-
-paper_8_3.runner = run_closed_loop

@@ -39,7 +39,7 @@ from ..model import (
     paper_flexible_arm,
 )
 from ._base import Scenario, register, spec
-from ._paper import paper_gains, run_closed_loop
+from ._paper import paper_gains
 
 
 def _on_path_start(ctrl: SwitchingController, guess):
@@ -172,7 +172,3 @@ def arm_obstacle(p: dict) -> Scenario:
                                coordinate_names=["distance", "x - x_c"])
     start = _on_path_start(ctrl, [1.2, -1.8])
     return _finish("arm-obstacle", p, system, ctrl, start)
-
-
-for _builder in (flexible_joint_stop, three_link_floor, arm_obstacle):
-    _builder.runner = run_closed_loop

@@ -80,8 +80,7 @@ def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> li
             status=first_pad(saved["status"], 0).astype(np.int32),
             u=last_pad(saved["u"]),
             records={k: last_pad(v) for k, v in saved.get("rec", {}).items()},
-            h=h, save_every=save_every, meta={"scenario": sc.name, "params": sc.params,
-                                              "constraints": sc.system.constraint_names()})
+            h=h, save_every=save_every, meta=sc.meta())
         rows.append(_row(traj, sc, tips[b] if closed else None, rounds, transitions,
                          basic_summary))
     return rows
@@ -102,9 +101,9 @@ def _row(traj, sc, tip, rounds_fn, transitions_fn, basic_fn) -> dict:
     }
     if tip is None:
         return row
-    period = float(sc.extras.get("period", sc.params.get("period", 10.0)))
+    period = sc.period
     trs = transitions_fn(traj, period)
-    rds = rounds_fn(traj, tip, period)
+    rds = rounds_fn(traj, tip, period or float(traj.t[-1]) + 1e-9)
     u = np.asarray(traj.u)
     err = np.linalg.norm(tip - np.asarray(traj.records["p_d"]), axis=1)
     h_all = [tr["H"] for tr in trs]

@@ -1,0 +1,98 @@
+"""One path from a scenario to its results: simulate, analyse, write, draw.
+
+    import flexcontact as fc
+    summary = fc.run_scenario(fc.scenarios.load("paper-8.1", rounds=1), "runs/one-round")
+
+``run_scenario`` is what ``flexcontact run NAME --out DIR`` does for every scenario. It
+reads everything it needs from the run context the scenario gives its trajectory
+(``Scenario.meta``: the period, the task's constraints and coordinates, the figures
+to draw), so no scenario needs code of its own.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+
+def _figure_task(traj, summary, sc):
+    from .report import figure_task
+
+    task = traj.meta["task"]
+    return figure_task(traj, task["coordinates"], traj.meta["constraints"],
+                       tuple(task["constraints"]))
+
+
+def _figure_2(traj, summary, sc):
+    from .analysis import end_effector_path
+    from .report import figure_2
+
+    tip = end_effector_path(traj, sc.system.model.rigid)
+    return figure_2(traj, tip, traj.meta["period"], sc.params.get("wall_x", 0.7))
+
+
+def _figure_3(traj, summary, sc):
+    from .report import figure_3
+
+    return figure_3(traj, summary["transitions"])
+
+
+def _figure_4(traj, summary, sc):
+    from .report import figure_4
+
+    return figure_4(traj, traj.meta["period"])
+
+
+FIGURES: dict[str, tuple[str, Callable]] = {
+    "task": ("task.png", _figure_task),
+    "figure_2": ("figure2.png", _figure_2),
+    "figure_3": ("figure3.png", _figure_3),
+    "figure_4": ("figure4.png", _figure_4),
+}
+"""The figures a run can draw, name -> (file name, ``fn(traj, summary, scenario)``):
+``task`` (task coordinates, V and contact forces against time, any closed loop) and the
+report's Figures 2-4 (the two-constraint circle of Section 8.1). A scenario names its
+own in ``extras["figures"]``."""
+
+
+def run_scenario(sc, out, *, progress: bool = True) -> dict:
+    """Simulate a scenario and write its results to the folder ``out``.
+
+    Writes ``trajectory.h5`` (the trajectory and its run context), ``summary.json`` (for a
+    closed loop: transitions, rounds, constrained phases, Proposition 2, V(tau_0); else
+    steps, impacts, penetration, energy) and the scenario's figures (``FIGURES``), each
+    file atomically.
+
+    Args:
+        sc: a ``Scenario`` (``flexcontact.scenarios.load``).
+        out: the output folder (created if missing).
+        progress: show a progress bar while simulating.
+
+    Returns:
+        The summary (the content of ``summary.json``).
+    """
+    from . import io
+    from .analysis import basic_summary, closed_loop_summary
+    from .integrate import simulate
+    from .report import save_figure
+
+    out = Path(out)
+    t_start = time.perf_counter()
+    traj = simulate(sc, progress=progress)
+    wall = time.perf_counter() - t_start
+    task = traj.meta.get("task")
+    if task is None:
+        summary = basic_summary(traj, sc)
+    else:
+        summary = closed_loop_summary(traj, sc.system.model.rigid, traj.meta.get("period"))
+        summary["phase_labels"] = task["phases"]
+        summary["task_coordinates"] = task["coordinates"]
+    summary["wall_time_s"] = wall
+    out.mkdir(parents=True, exist_ok=True)
+    traj.save(out / "trajectory.h5")
+    io.write_json(out / "summary.json", summary)
+    for name in traj.meta.get("figures", []):
+        filename, draw = FIGURES[name]
+        save_figure(draw(traj, summary, sc), out / filename)
+    return summary
