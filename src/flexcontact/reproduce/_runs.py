@@ -166,11 +166,26 @@ class Run:
         return mask
 
     @property
+    def arm(self):
+        """The run's rigid links (the model of its scenario, rebuilt from the run context
+        for a loaded run; computed once)."""
+        if getattr(self, "_arm", None) is None:
+            from .. import scenarios
+
+            meta = self.traj.meta or {}
+            name = meta.get("scenario", self.config["scenario"])
+            params = meta.get("params", self.config["params"])
+            self._arm = scenarios.load(name, **params).system.model.rigid
+        return self._arm
+
+    @property
     def tip(self) -> np.ndarray:
-        """The end effector (x, y) of the report's arm at the saved points, m, shape
-        ``(N+1, 2)`` (``tip_path``, computed once)."""
+        """The end effector (x, y) of the run's arm at the saved points, m, shape
+        ``(N+1, 2)`` (computed once)."""
         if not hasattr(self, "_tip"):
-            self._tip = tip_path(np.asarray(self.traj.q))
+            from ..analysis import end_effector_path
+
+            self._tip = end_effector_path(np.asarray(self.traj.q), self.arm)
         return self._tip
 
     @property
@@ -208,14 +223,6 @@ class Run:
 
             self._impacts = impact_events(self.traj)
         return self._impacts
-
-
-def tip_path(q: np.ndarray) -> np.ndarray:
-    """End-effector (x, y) of the report's arm (``model.paper_arm``) from the link angles."""
-    from ..analysis import end_effector_path
-    from ..model import paper_arm
-
-    return end_effector_path(q, paper_arm())
 
 
 def build(spec: RunSpec, quick: bool):
@@ -267,7 +274,9 @@ def simulate_run(spec: RunSpec, quick: bool) -> Run:
     config["status"] = "ok" if traj.first_failure() is None else (
         f"failed: {traj.failure_message()}")
     config["flexcontact_version"] = __version__
-    return Run(spec, traj.to_numpy(), config, quick)
+    run = Run(spec, traj.to_numpy(), config, quick)
+    run._arm = sc.system.model.rigid
+    return run
 
 
 def save_run(run: Run, folder: Path) -> Path:
