@@ -313,6 +313,12 @@ def test_penetration_beyond_the_bound_is_its_own_status():
     for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
         traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)
         assert traj.first_failure() is None and np.min(traj.gaps) < 0
+    # Saving one step in 500, the impact's approach speed is not among the saved points:
+    # an e = 0 ball resting h |v_n^-| = 4.3 mm deep (v_n^- = -4.43 m/s) is not flagged.
+    traj = fc.simulate(fc.scenarios.load("bouncing-ball", e=0.0), n_steps=2000,
+                       save_every=500)
+    assert traj.first_failure() is None
+    assert np.min(traj.gaps) < -1e-3
 
 
 def test_fastest_mode_and_the_coarse_step_warning():

@@ -457,31 +457,55 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     u_all = saved.pop("u")
     saved = {k: v[:n_saved] for k, v in saved.items()}
 
-    q0n, v0n = np.asarray(q0), np.asarray(v0)
-    m = system.n_constraints
-    h = float(stepper.h)
+    return assemble_trajectory(
+        t0, float(stepper.h), save_every, q0, v0, init["gap"], init["normal_velocity"],
+        init["ke"], saved, u_all, records, {**(meta or {}), **used})
+
+
+def assemble_trajectory(t0, h, save_every, q0, v0, gap0, normal_velocity0, ke0, saved, u,
+                        records, meta) -> Trajectory:
+    """The ``Trajectory`` of one run from its initial state and its saved windows (the
+    one assembly of ``simulate`` and of the sweeps' batch members).
+
+    Args:
+        t0, h, save_every: start time (s), step (s), steps per saved point.
+        q0, v0: the initial state; ``gap0``, ``normal_velocity0``, ``ke0`` the gaps,
+            normal velocities and kinetic energy there.
+        saved: the window arrays ``q``, ``v``, ``impulse``, ``gap``, ``normal_velocity``,
+            ``active``, ``ke``, ``iterations``, ``status`` (n_saved rows each: the state at
+            each window's end).
+        u, records: the input and the controller's records at each saved point, n_saved
+            + 1 rows (at each window's start, then at the end of the run).
+        meta: the run context (``Scenario.meta``) and what the run used.
+
+    With every step saved, points whose penetration exceeds ``penetration_bound`` get
+    ``STEP_STATUS.PENETRATION``.
+    """
+    saved = {k: np.asarray(v) for k, v in saved.items()}
+    n_saved = saved["q"].shape[0]
+    m = np.asarray(gap0).shape[0]
     t = float(t0) + h * save_every * np.arange(n_saved + 1)
-    gaps = np.concatenate([init["gap"][None], saved["gap"]])
-    normal_velocity = np.concatenate([init["normal_velocity"][None], saved["normal_velocity"]])
-    traj = Trajectory(
+    gaps = np.concatenate([np.asarray(gap0)[None], saved["gap"]])
+    normal_velocity = np.concatenate([np.asarray(normal_velocity0)[None],
+                                      saved["normal_velocity"]])
+    return Trajectory(
         t=t,
-        q=np.concatenate([q0n[None], saved["q"]]),
-        v=np.concatenate([v0n[None], saved["v"]]),
+        q=np.concatenate([np.asarray(q0)[None], saved["q"]]),
+        v=np.concatenate([np.asarray(v0)[None], saved["v"]]),
         impulses=np.concatenate([np.zeros((1, m)), saved["impulse"]]),
         gaps=gaps,
         normal_velocity=normal_velocity,
-        active=np.concatenate([np.zeros((1, m), bool), saved["active"]]),
-        kinetic_energy=np.concatenate([[float(init["ke"])], saved["ke"]]),
+        active=np.concatenate([np.zeros((1, m), bool), saved["active"].astype(bool)]),
+        kinetic_energy=np.concatenate([[float(ke0)], saved["ke"]]),
         newton_iterations=np.concatenate([[0], saved["iterations"]]).astype(np.int32),
         status=_penetration_status(np.concatenate([[0], saved["status"]]).astype(np.int32),
-                                   gaps, normal_velocity, h).astype(np.int32),
-        u=u_all,
+                                   gaps, normal_velocity, h, save_every).astype(np.int32),
+        u=np.asarray(u),
         records=records,
         h=h,
         save_every=save_every,
-        meta={**(meta or {}), **used},
+        meta=meta,
     )
-    return traj
 
 
 #: Penetration allowed beyond 10 h |v_n| (m, or the constraint function's unit).
@@ -509,11 +533,14 @@ def penetration_bound(gaps, normal_velocity, h: float):
     return PENETRATION_TOLERANCE + 10.0 * h * speed
 
 
-def _penetration_status(status, gaps, normal_velocity, h):
+def _penetration_status(status, gaps, normal_velocity, h, save_every=1):
     """``status`` with PENETRATION where a constraint is beyond its bound (OK points
-    only: a worse status stays)."""
+    only: a worse status stays). Only with every step saved (``save_every == 1``): the
+    bound needs the approach speed of the impact that closed the contact, and an impact
+    between two saved points leaves no trace of it in the saved normal velocities (an
+    e = 0 ball at rest on the floor would be flagged for the h |v_n| it sank at impact)."""
     gaps = np.asarray(gaps, dtype=float)
-    if gaps.ndim != 2 or gaps.shape[1] == 0:
+    if gaps.ndim != 2 or gaps.shape[1] == 0 or save_every != 1:
         return status
     bound = penetration_bound(gaps, normal_velocity, h)
     deep = np.any(-gaps > bound, axis=1)

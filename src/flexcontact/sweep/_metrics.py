@@ -46,7 +46,7 @@ def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> li
     """One metrics dict for each of the first ``len(scs)`` batch members (``scs[b]`` built
     member ``b``; members beyond are padding)."""
     from ..analysis import basic_summary, rounds, transitions
-    from ..integrate import Trajectory
+    from ..integrate import assemble_trajectory
 
     saved = jax.tree_util.tree_map(np.asarray, saved)
     g0, u0, ke0 = (np.asarray(x) for x in _initial_batch(systems, jnp.asarray(q0),
@@ -55,32 +55,16 @@ def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> li
     closed = is_closed_loop(scs[0])
     tips = np.asarray(_tip_batch(systems, jnp.asarray(q_full))) if closed else None
     h = float(scs[0].stepper.h)
-    n_saved = n_steps // save_every
-    t = h * save_every * np.arange(n_saved + 1)
     rows = []
     for b, sc in enumerate(scs):
-        m = saved["impulse"].shape[-1]
-
-        def first_pad(x, fill, b=b):
-            x = x[b]
-            return np.concatenate([np.full((1, *x.shape[1:]), fill, dtype=x.dtype), x])
-
-        def last_pad(x, b=b):
-            x = x[b]
-            return np.concatenate([x, x[-1:]])
-
-        traj = Trajectory(
-            t=t, q=q_full[b], v=np.concatenate([np.asarray(v0)[b][None], saved["v"][b]]),
-            impulses=first_pad(saved["impulse"], 0.0),
-            gaps=np.concatenate([g0[b][None], saved["gap"][b]]),
-            normal_velocity=np.concatenate([u0[b][None], saved["normal_velocity"][b]]),
-            active=first_pad(saved["active"], False) if m else np.zeros((n_saved + 1, 0), bool),
-            kinetic_energy=np.concatenate([[ke0[b]], saved["ke"][b]]),
-            newton_iterations=first_pad(saved["iterations"], 0).astype(np.int32),
-            status=first_pad(saved["status"], 0).astype(np.int32),
-            u=last_pad(saved["u"]),
-            records={k: last_pad(v) for k, v in saved.get("rec", {}).items()},
-            h=h, save_every=save_every, meta=sc.meta())
+        # The batch runs save no record at the end of the run: the last one repeats.
+        member = {k: saved[k][b] for k in ("q", "v", "impulse", "gap", "normal_velocity",
+                                            "active", "ke", "iterations", "status")}
+        last_pad = lambda x: np.concatenate([x, x[-1:]])  # noqa: E731
+        traj = assemble_trajectory(
+            0.0, h, save_every, np.asarray(q0)[b], np.asarray(v0)[b], g0[b], u0[b], ke0[b],
+            member, last_pad(saved["u"][b]),
+            {k: last_pad(v[b]) for k, v in saved.get("rec", {}).items()}, sc.meta())
         rows.append(_row(traj, sc, tips[b] if closed else None, rounds, transitions,
                          basic_summary))
     return rows
