@@ -55,7 +55,7 @@ print("status:", traj.failure_message() or "ok")
 events = impact_events(traj)
 print(f"{len(events)} impact(s); the first ones:")
 for ev in events[:4]:
-    print(f"  t = {ev['t']:.4f} s, approach velocity {ev['approach_velocity']:+.4f} m/s")
+    print(f"  t = {ev.t:.4f} s, approach velocity {ev.approach_velocity:+.4f} m/s")
 energy = traj.energy(system)["total"]
 print(f"total energy {energy[0]:.4f} J at the start, {energy[-1]:.4f} J at the end; "
       f"lowest gap {np.min(traj.gaps):+.2e} m")

@@ -27,7 +27,7 @@ print("status:", traj.failure_message() or "ok")
 events = impact_events(traj)
 print(f"{len(events)} impact(s); the first ones:")
 for ev in events[:5]:
-    print(f"  t = {ev['t']:.4f} s, approach velocity {ev['approach_velocity']:+.4f} m/s")
+    print(f"  t = {ev.t:.4f} s, approach velocity {ev.approach_velocity:+.4f} m/s")
 energy = traj.energy(system)["total"]
 first = int(np.argmax(np.any(traj.impulses > 0, axis=1))) if events else len(traj.t)
 drift = np.max(np.abs(energy[:first] - energy[0])) / abs(energy[0])

@@ -15,6 +15,7 @@ import pytest
 import flexcontact as fc
 from flexcontact.analysis import (
     IMPACT_SPEED,
+    Impact,
     basic_summary,
     closed_loop_summary,
     constrained_phases,
@@ -69,7 +70,9 @@ def _impact_run(save_every=1):
 def test_impact_events_are_the_approaching_impulses():
     traj = _impact_run()
     events = impact_events(traj)
-    assert events == [
+    assert all(isinstance(ev, Impact) for ev in events)
+    assert events[0].t == events[0]["t"] == 5 / 64
+    assert [ev.to_dict() for ev in events] == [
         {"step": 5, "t": 5 / 64, "constraint": 0, "impulse": 0.3, "approach_velocity": -2.0},
         {"step": 9, "t": 9 / 64, "constraint": 1, "impulse": 0.05,
          "approach_velocity": -0.5},
@@ -177,7 +180,7 @@ def test_transitions_times_impacts_and_jumps():
     tr = transitions(_transition_run(), period=1.0)
     assert len(tr) == 3
     first, left, last = tr
-    assert first == {
+    assert first.to_dict() == {
         "round": 1, "index": 0, "constraints": [1], "from_free": True,
         "tau0": 10 * TH, "V_tau0": 0.11, "first_impact": 15 * TH, "end": 25 * TH,
         "duration": 15 * TH, "stabilization": 10 * TH, "impacts": 2,

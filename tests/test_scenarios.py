@@ -59,12 +59,15 @@ def test_every_scenario_builds_from_its_defaults(name, built):
     assert sc.stepper.h == p["h"] and sc.stepper.theta == p["theta"]
     if "rounds" in p:
         assert sc.t_final == p["rounds"] * p["period"]
-        assert sc.extras == {"rounds": p["rounds"], "period": p["period"]}
+        assert {k: sc.extras[k] for k in ("rounds", "period")} == {
+            "rounds": p["rounds"], "period": p["period"]}
+        assert set(sc.extras) <= {"rounds", "period", "figures"}
     else:
         assert sc.t_final == p["t_final"]
     closed_loop = "gamma1" in p
     assert (sc.controller is not None) == closed_loop
-    assert hasattr(scenarios.spec(name).builder, "runner") == closed_loop
+    ctx = sc.meta()
+    assert (ctx["task"] is not None) == closed_loop == ("task" in ctx["figures"])
     with pytest.raises(dataclasses.FrozenInstanceError):
         sc.t_final = 1.0
 

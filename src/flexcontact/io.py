@@ -82,6 +82,8 @@ def _link_exclusive(tmp: Path, path: Path) -> None:
 
 
 def _jsonable(x: Any) -> Any:
+    if callable(getattr(x, "to_dict", None)):  # the analysis' result types, claims
+        return _jsonable(x.to_dict())
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

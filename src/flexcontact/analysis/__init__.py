@@ -2,6 +2,7 @@
 
 from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
 from ._phases import FORCE_SETTLE, constrained_phases
+from ._results import ConstrainedPhase, Impact, Round, Transition
 from ._stability import WeakStability, format_weak_stability, weak_stability
 from ._transitions import (
     closed_loop_summary,
@@ -14,6 +15,10 @@ from ._transitions import (
 __all__ = [
     "FORCE_SETTLE",
     "IMPACT_SPEED",
+    "ConstrainedPhase",
+    "Impact",
+    "Round",
+    "Transition",
     "WeakStability",
     "basic_summary",
     "closed_loop_summary",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..integrate import STEP_STATUS
+from ._results import Impact
 
 IMPACT_SPEED = 1e-6
 """Approach speed above which a positive impulse counts as an impact, in gap units per
@@ -23,14 +24,13 @@ def run_period(traj, period: float | None = None) -> float | None:
     return None if value is None else float(value)
 
 
-def impact_events(traj, speed: float = IMPACT_SPEED) -> list[dict]:
+def impact_events(traj, speed: float = IMPACT_SPEED) -> list[Impact]:
     """The impacts of a run: steps where a constraint receives a positive impulse while
     its gap velocity before the step was approaching (U_{k-1} < -speed).
 
     Persistent contact (U = 0 to round-off) and the contact force that builds up
-    while a penetrated point moves out are not impacts. Returns a list of
-    ``{"step", "t", "constraint" (0-based), "impulse", "approach_velocity"}``
-    sorted by step.
+    while a penetrated point moves out are not impacts. Returns ``Impact`` s (``step``,
+    ``t``, ``constraint`` (0-based), ``impulse``, ``approach_velocity``) sorted by step.
     """
     imp = np.asarray(traj.impulses)
     if imp.size == 0:
@@ -40,10 +40,10 @@ def impact_events(traj, speed: float = IMPACT_SPEED) -> list[dict]:
     hit[1:] = (imp[1:] > 0) & (u[:-1] < -speed)
     events = []
     for k, i in zip(*np.nonzero(hit), strict=True):
-        events.append({"step": int(k) * traj.save_every, "t": float(traj.t[k]),
-                       "constraint": int(i), "impulse": float(imp[k, i]),
-                       "approach_velocity": float(u[k - 1, i])})
-    events.sort(key=lambda e: (e["step"], e["constraint"]))
+        events.append(Impact(step=int(k) * traj.save_every, t=float(traj.t[k]),
+                             constraint=int(i), impulse=float(imp[k, i]),
+                             approach_velocity=float(u[k - 1, i])))
+    events.sort(key=lambda e: (e.step, e.constraint))
     return events
 
 
@@ -64,7 +64,7 @@ def basic_summary(traj, scenario=None) -> dict:
             "step": fail[0] * traj.save_every, "t": float(traj.t[fail[0]]),
             "code": STEP_STATUS(fail[1]).name},
         "max_penetration": float(max(0.0, -np.min(gaps))) if gaps.size else 0.0,
-        "impacts": impact_events(traj),
+        "impacts": [ev.to_dict() for ev in impact_events(traj)],
         "newton_iterations": {"mean": float(np.mean(traj.newton_iterations[1:])),
                               "max": int(np.max(traj.newton_iterations))},
         "kinetic_energy_final": float(traj.kinetic_energy[-1]),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._basic import impact_events, run_period
+from ._results import ConstrainedPhase
 
 FORCE_SETTLE = 0.2
 """How long after the start of a constrained phase the force error
@@ -20,7 +21,8 @@ FORCE_SETTLE = 0.2
 _CONSTRAINED, _RELEASE = 3, 4
 
 
-def constrained_phases(traj, period: float | None = None, gap_tol: float = 1e-6) -> list[dict]:
+def constrained_phases(traj, period: float | None = None,
+                       gap_tol: float = 1e-6) -> list[ConstrainedPhase]:
     """One entry per constrained phase, in order (see the module docstring).
 
     Each entry: ``round``, ``constraints`` (1-based), ``start``, ``end`` (s),
@@ -65,22 +67,22 @@ def constrained_phases(traj, period: float | None = None, gap_tol: float = 1e-6)
                 den = float(np.sqrt(np.mean(fd[late] ** 2)))
                 if den > 0:
                     err = float(np.sqrt(np.mean((f[late] - fd[late]) ** 2)) / den)
-            out.append({
-                "round": int(np.floor(t[k] / period)) + 1 if period else 1,
-                "constraints": [int(i) + 1 for i in cons],
-                "start": float(t[k]),
-                "end": float(t[j + 1]),
-                "steps": int(j + 1 - k),
-                "contact_fraction": float(np.mean(np.all(active, axis=1))),
-                "force_rms_relative_error": err,
-                "force_mean": [float(v) for v in f.mean(axis=0)],
-                "force_desired_mean": [float(v) for v in fd.mean(axis=0)],
-            })
+            out.append(ConstrainedPhase(
+                round=int(np.floor(t[k] / period)) + 1 if period else 1,
+                constraints=[int(i) + 1 for i in cons],
+                start=float(t[k]),
+                end=float(t[j + 1]),
+                steps=int(j + 1 - k),
+                contact_fraction=float(np.mean(np.all(active, axis=1))),
+                force_rms_relative_error=err,
+                force_mean=[float(v) for v in f.mean(axis=0)],
+                force_desired_mean=[float(v) for v in fd.mean(axis=0)],
+            ))
         k = j + 1
     return out
 
 
 def _last_impact_speed(events, i: int, t0: float) -> float:
-    speeds = [abs(ev["approach_velocity"]) for ev in events if ev["constraint"] == i
-              and ev["t"] <= t0 + 1e-12]
+    speeds = [abs(ev.approach_velocity) for ev in events if ev.constraint == i
+              and ev.t <= t0 + 1e-12]
     return speeds[-1] if speeds else 0.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._basic import basic_summary, impact_events, run_period
+from ._results import Round, Transition
 
 # Modes of flexcontact.control.MODE (kept numeric here so that a saved trajectory can
 # be analysed without building a controller).
@@ -22,7 +23,7 @@ def end_effector_path(traj, arm) -> np.ndarray:
     return np.asarray(fk(jnp.asarray(q[:, :arm.ndof])))
 
 
-def transitions(traj, period: float | None = None) -> list[dict]:
+def transitions(traj, period: float | None = None) -> list[Transition]:
     """One entry per transition phase I_k = [tau_0, t_f], in order (see ``closed_loop_summary``).
 
     Read from the records ``mode`` (0 free, 1 before the first impact, 2 after it, ...) and
@@ -65,28 +66,28 @@ def transitions(traj, period: float | None = None) -> list[dict]:
             first_jump = float(max(0.0, v[k_imp] - v[k_imp - 1]))
         added = np.asarray(rec["B_target"], dtype=bool)[k0] & ~b[k0]
         t0 = float(t[k0])
-        n_imp = sum(1 for ev in events if t0 <= ev["t"] <= float(t[t_end_idx]))
-        out.append({
-            "round": int(np.floor(t0 / period)) + 1 if period else 1,
-            "index": int(rec["transitions"][k0]),
-            "constraints": [int(i) + 1 for i in np.nonzero(added)[0]],
-            "from_free": bool(not b[k0].any()),
-            "tau0": t0,
-            "V_tau0": float(rec["v_tau0"][k0]),
-            "first_impact": None if k_imp is None else float(t[k_imp]),
-            "end": None if k_end is None else float(t[k_end]),
-            "duration": None if k_end is None else float(t[k_end] - t0),
-            "stabilization": None if (k_end is None or k_imp is None)
+        n_imp = sum(1 for ev in events if t0 <= ev.t <= float(t[t_end_idx]))
+        out.append(Transition(
+            round=int(np.floor(t0 / period)) + 1 if period else 1,
+            index=int(rec["transitions"][k0]),
+            constraints=[int(i) + 1 for i in np.nonzero(added)[0]],
+            from_free=bool(not b[k0].any()),
+            tau0=t0,
+            V_tau0=float(rec["v_tau0"][k0]),
+            first_impact=None if k_imp is None else float(t[k_imp]),
+            end=None if k_end is None else float(t[k_end]),
+            duration=None if k_end is None else float(t[k_end] - t0),
+            stabilization=None if (k_end is None or k_imp is None)
             else float(t[k_end] - t[k_imp]),
-            "impacts": int(n_imp),
-            "H": float(pos.max()) if pos.size else 0.0,
-            "first_jump": first_jump,
-            "completed": k_end is not None,
-        })
+            impacts=int(n_imp),
+            H=float(pos.max()) if pos.size else 0.0,
+            first_jump=first_jump,
+            completed=k_end is not None,
+        ))
     return out
 
 
-def rounds(traj, tip: np.ndarray | None, period: float) -> list[dict]:
+def rounds(traj, tip: np.ndarray | None, period: float) -> list[Round]:
     """Per round: max |u| per motor and the rms tracking error: of the end-effector against
     p_d when ``tip`` is given, else of the task coordinates q against q_d."""
     t = np.asarray(traj.t)
@@ -100,9 +101,9 @@ def rounds(traj, tip: np.ndarray | None, period: float) -> list[dict]:
     for r in range(n_rounds):
         sel = (t >= r * period) & (t < (r + 1) * period)
         err = np.linalg.norm(tip[sel] - p_d[sel], axis=1)
-        out.append({"round": r + 1, "max_abs_u": np.max(np.abs(u[sel]), axis=0).tolist(),
-                    "rms_tracking_error": float(np.sqrt(np.mean(err**2))),
-                    "max_tracking_error": float(np.max(err))})
+        out.append(Round(round=r + 1, max_abs_u=np.max(np.abs(u[sel]), axis=0).tolist(),
+                         rms_tracking_error=float(np.sqrt(np.mean(err**2))),
+                         max_tracking_error=float(np.max(err))))
     return out
 
 
@@ -120,9 +121,10 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     period = run_period(traj, period)
     summary = basic_summary(traj)
     tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None
-    summary["transitions"] = transitions(traj, period)
-    summary["rounds"] = rounds(traj, tip, period or float(traj.t[-1]) + 1e-9)
-    summary["constrained_phases"] = constrained_phases(traj, period)
+    summary["transitions"] = [tr.to_dict() for tr in transitions(traj, period)]
+    summary["rounds"] = [r.to_dict() for r in rounds(traj, tip, period or float(traj.t[-1])
+                                                      + 1e-9)]
+    summary["constrained_phases"] = [ph.to_dict() for ph in constrained_phases(traj, period)]
     try:
         summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
     except ConfigError as exc:  # a failed run: V is not finite after the failure

@@ -1,0 +1,122 @@
+"""The analysis' results as small frozen types.
+
+Each is a frozen dataclass with ``to_dict()`` (JSON-ready, the form ``summary.json``
+holds) and read access by key (``tr["tau0"]`` is ``tr.tau0``), so code written against
+the JSON documents reads the objects as well.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+class _Result:
+    """Mapping-style read access and ``to_dict`` for the frozen result types."""
+
+    def to_dict(self) -> dict:
+        """The fields as a JSON-ready dict (field name -> value)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def __getitem__(self, key: str):
+        if key not in self.keys():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default=None):
+        """The field ``key``, or ``default`` if there is none."""
+        return getattr(self, key) if key in self.keys() else default
+
+    def keys(self) -> tuple[str, ...]:
+        """The field names, in order."""
+        return tuple(f.name for f in dataclasses.fields(self))
+
+
+@dataclasses.dataclass(frozen=True)
+class Impact(_Result):
+    """One impact: a constraint receiving a positive impulse while approaching."""
+
+    step: int
+    """The step (index of the saved point times ``save_every``)."""
+    t: float
+    """Its time, s."""
+    constraint: int
+    """The constraint, 0-based."""
+    impulse: float
+    """The impulse the constraint received over the saved window."""
+    approach_velocity: float
+    """The gap velocity before the impact (negative: approaching)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Transition(_Result):
+    """One transition phase I_k = [tau_0, t_f] of a closed loop."""
+
+    round: int
+    """The round (1-based cycle of the task's period) it starts in."""
+    index: int
+    """The controller's transition counter."""
+    constraints: list
+    """The constraints it adds, 1-based indices of the system's constraints."""
+    from_free: bool
+    """Whether it starts from free motion (no constraint active)."""
+    tau0: float
+    """Its start tau_0, s."""
+    V_tau0: float
+    """V(tau_0)."""
+    first_impact: float | None
+    """The first impact (the end of its part before impacts), s, or None."""
+    end: float | None
+    """t_f: the end of the transition (persistent contact), s, or None."""
+    duration: float | None
+    """t_f - tau_0, s, or None."""
+    stabilization: float | None
+    """t_f - first impact, s, or None."""
+    impacts: int
+    """Impacts in [tau_0, t_f] (to the end of its part before impacts when left before
+    one)."""
+    H: float
+    """The largest jump of V over the transition (Table 2's H)."""
+    first_jump: float | None
+    """The jump of V at its first impact, or None."""
+    completed: bool
+    """Whether it reached t_f."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Round(_Result):
+    """One round (cycle of the task's period) of a closed loop."""
+
+    round: int
+    """1-based."""
+    max_abs_u: list
+    """max |u_i| per input over the round."""
+    rms_tracking_error: float
+    """rms of the tracking error over the round (the end effector against p_d, m, or the
+    task coordinates against q_d)."""
+    max_tracking_error: float
+    """Its maximum."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstrainedPhase(_Result):
+    """One constrained phase (mode constrained or release) and how it pressed."""
+
+    round: int
+    """The round it starts in, 1-based."""
+    constraints: list
+    """The active set B, 1-based indices of the system's constraints."""
+    start: float
+    """Its start, s."""
+    end: float
+    """Its end, s."""
+    steps: int
+    """Saved points in it."""
+    contact_fraction: float
+    """Points with every constraint of B active (gap within its tolerance, force > 0)."""
+    force_rms_relative_error: float | None
+    """rms(lambda - lambda_d) / rms(lambda_d) from ``FORCE_SETTLE`` s after its start, or
+    None (too short, or lambda_d = 0 there)."""
+    force_mean: list
+    """Mean contact force per constraint of B, N."""
+    force_desired_mean: list
+    """Mean lambda_d per constraint of B, N."""
