@@ -320,3 +320,29 @@ def test_cli_set_refuses(item, tmp_path):
     assert res.stderr.startswith("error: ") and key in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("name, overrides, field", [
+    ("paper-8.1", {"corner_time": 0.0}, "corner_time"),  # unused with corner = approach
+    ("paper-8.1", {"takeoff_time": -1.0}, "takeoff_time"),
+    ("arm-obstacle", {"release_time": 0.0}, "release_time"),
+    ("arm-obstacle", {"rounds": -1}, "rounds"),
+    ("three-link-floor", {"h": -1.0}, "h"),
+    ("flexible-joint-stop", {"rounds": 0}, "rounds"),
+    ("flexible-joint-stop", {"persist_steps": 0}, "persist_steps"),
+])
+def test_common_parameters_are_checked_before_the_builder(name, overrides, field,
+                                                          monkeypatch):
+    """Times > 0 and counts >= 1 are refused by load() before the scenario's builder runs
+    (nothing is built or compiled), with a message naming the parameter."""
+    import dataclasses
+
+    from flexcontact import scenarios
+    from flexcontact.scenarios import _base
+
+    called = []
+    spy = dataclasses.replace(scenarios.spec(name), builder=lambda p: called.append(p))
+    monkeypatch.setattr(_base, "spec", lambda n: spy)
+    with pytest.raises(fc.ConfigError, match=rf"^{field} must be"):
+        scenarios.load(name, **overrides)
+    assert not called

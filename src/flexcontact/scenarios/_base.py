@@ -246,11 +246,34 @@ def load(name: str, **overrides) -> Scenario:
     building when the scenario has ``t_final`` and ``h``, and on the built scenario).
     """
     params = resolve_params(name, overrides)
+    check_common_params(params)
     if "t_final" in params and "h" in params:
         _check_length(name, params["t_final"], params["h"])
     sc = spec(name).builder(params)
     _check_length(name, sc.t_final, sc.stepper.h)
     return sc
+
+
+#: Parameters that mean the same in every scenario that has them, checked by ``load``
+#: before the builder runs (so before anything is compiled): lengths of time (s) > 0 and
+#: counts >= 1. A parameter that only one option uses (``corner_time`` with
+#: ``corner = "aim"``) is checked whatever the option.
+POSITIVE_PARAMS = ("h", "period", "t_final", "corner_time", "takeoff_time", "release_time",
+                   "cubic_time", "blend_time")
+COUNT_PARAMS = ("rounds", "persist_steps")
+
+
+def check_common_params(params: dict) -> None:
+    """``POSITIVE_PARAMS`` > 0 and ``COUNT_PARAMS`` integers >= 1, where present; raises
+    ``ConfigError`` naming the parameter, its value and what is allowed."""
+    from .._checks import check_int, check_positive
+
+    for key in POSITIVE_PARAMS:
+        if key in params:
+            check_positive(key, params[key])
+    for key in COUNT_PARAMS:
+        if key in params:
+            check_int(key, params[key])
 
 
 def _check_length(name: str, t_final, h) -> None:
