@@ -24,3 +24,23 @@ def test_ball_with_a_step_coarser_than_its_fall_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fc.simulate(fc.scenarios.load("bouncing-ball", h=1e-3), n_steps=20)
+
+
+def test_a_step_coarse_for_the_motor_loop_is_warned_about_and_diverges():
+    """(19) damps s2 on the motors at gamma1 / J; the input is held over a step, so with
+    h gamma1 / J = 2.46 the sampled loop diverges (the run ends NONFINITE) and simulate
+    warns before it; the scenario's defaults (h gamma1 / J = 1) run without a warning."""
+    from flexcontact.integrate import STEP_STATUS
+
+    sc = fc.scenarios.load("flexible-joint-stop", J=0.0087, gamma1=18.15, h=1.18e-3,
+                           rounds=1)
+    assert sc.controller.sampling_rate() == pytest.approx(18.15 / 0.0087)
+    with pytest.warns(RuntimeWarning, match=r"h x rate = 2\.46 > 1"):
+        traj = fc.simulate(sc, n_steps=400, progress=False)
+    fail = traj.first_failure()
+    assert fail is not None and fail[1] == STEP_STATUS.NONFINITE
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        traj = fc.simulate(fc.scenarios.load("flexible-joint-stop", rounds=1), n_steps=400,
+                           progress=False)
+    assert traj.first_failure() is None

@@ -363,6 +363,17 @@ class SwitchingController(Controller):
         """Length of one cycle of the task (s), or None."""
         return self.task.period
 
+    def sampling_rate(self) -> float | None:
+        """The fastest decay rate of the loop the input closes, 1/s: gamma1 / lambda_min(J)
+        for the flexible law (J s2' = -gamma1 s2 + ... on the motors, (19)); None for the
+        rigid-joint controller. The input is held over a step, so ``simulate`` warns when
+        h times this rate exceeds 1 (measured on flexible-joint-stop: runs with
+        h gamma1 / J <= 1.2 stay finite, from 1.5 on they diverge)."""
+        if not self.flexible:
+            return None
+        jmin = float(np.min(np.linalg.eigvalsh(np.asarray(self.system.model.motor_inertia))))
+        return float(self.gains.gamma1) / jmin if jmin > 0 else None
+
     def _tab(self, name, phase):
         return jnp.asarray(np.asarray(dict(self.tables)[name]))[phase]
 

@@ -215,6 +215,22 @@ def _warn_coarse_contact(system, init, h: float) -> None:
             " s resolves it)", RuntimeWarning, stacklevel=3)
 
 
+def _warn_coarse_control(controller, h: float) -> None:
+    """Warn when h exceeds 1 / the controller's fastest sampled rate (its
+    ``sampling_rate()``, 1/s, where it has one): the input is held over each step."""
+    rate = getattr(controller, "sampling_rate", None)
+    rate = rate() if callable(rate) else None
+    if rate is not None and math.isfinite(rate) and rate * h > COARSE_STEP:
+        import warnings
+
+        warnings.warn(
+            f"h = {h:g} s is coarse for the controller: its fastest loop decays at "
+            f"{rate:.4g} 1/s ({type(controller).__name__}.sampling_rate()), so h x rate = "
+            f"{rate * h:.3g} > {COARSE_STEP:g}; the input is held over each step and the "
+            f"sampled loop can diverge (h <= {COARSE_STEP / rate:.2g} s keeps it below "
+            f"{COARSE_STEP:g})", RuntimeWarning, stacklevel=3)
+
+
 # One compiled call instead of a few hundred dispatched operations per simulate().
 _initial_quantities_jit = eqx.filter_jit(_initial_quantities)
 
@@ -406,6 +422,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     q0, v0, init = _check_initial_state(system, q0, v0)
     _warn_coarse_step(init, float(stepper.h))
     _warn_coarse_contact(system, init, float(stepper.h))
+    _warn_coarse_control(controller, float(stepper.h))
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
