@@ -330,6 +330,8 @@ def test_cli_set_refuses(item, tmp_path):
     ("three-link-floor", {"h": -1.0}, "h"),
     ("flexible-joint-stop", {"rounds": 0}, "rounds"),
     ("flexible-joint-stop", {"persist_steps": 0}, "persist_steps"),
+    ("arm-obstacle", {"theta": 1.5}, "theta"),
+    ("three-link-floor", {"theta": 0.0}, "theta"),
 ])
 def test_common_parameters_are_checked_before_the_builder(name, overrides, field,
                                                           monkeypatch):
@@ -343,6 +345,6 @@ def test_common_parameters_are_checked_before_the_builder(name, overrides, field
     called = []
     spy = dataclasses.replace(scenarios.spec(name), builder=lambda p: called.append(p))
     monkeypatch.setattr(_base, "spec", lambda n: spy)
-    with pytest.raises(fc.ConfigError, match=rf"^{field} must be"):
+    with pytest.raises(fc.ConfigError, match=rf"^{field} must (be|lie in)"):
         scenarios.load(name, **overrides)
     assert not called

@@ -396,23 +396,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
         a ``Trajectory``. A step that fails (LCP not solved, Newton not converged,
         non-finite state) is recorded in ``status``; see ``Trajectory.failure_message``.
     """
-    sc = None
-    if hasattr(target, "system") and hasattr(target, "q0"):
-        sc = target
-        system = sc.system
-        q0 = sc.q0 if q0 is None else q0
-        v0 = sc.v0 if v0 is None else v0
-        stepper = sc.stepper if stepper is None else stepper
-        controller = sc.controller if controller is None else controller
-        if t_final is None and n_steps is None:
-            t_final = sc.t_final
-    else:
-        system = target
-    stepper = MoreauJean() if stepper is None else stepper
-    controller = ZeroInput() if controller is None else controller
-    _check_arguments(system, stepper, controller, meta)
-    if sc is not None:
-        meta = {**sc.meta(), **(meta or {})}
+    system, q0, v0, stepper, controller, t_final, meta = _resolve_target(
+        target, q0, v0, stepper, controller, t_final, n_steps, meta)
     if q0 is None or v0 is None:
         raise ConfigError("give the initial state q0 and v0")
     n_steps = resolve_steps(stepper, t_final, n_steps, save_every)
@@ -434,9 +419,44 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     chunk = check_int("chunk", chunk)
     t0a = jnp.asarray(t0, dtype=jnp.float64)
     k_end = jnp.asarray(n_steps, dtype=jnp.int64)
-
     carry = _init_jit(system, stepper, controller, t0a, q0, v0)
-    run_chunk = None
+    run_chunk, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk,
+                                    save_every, backend, requested)
+    saved, u_all, records = _run_windows(run_chunk, carry, windows, chunk, save_every,
+                                         n_steps, progress)
+    saved = {k: v[:n_saved] for k, v in saved.items()}
+    return assemble_trajectory(
+        t0, float(stepper.h), save_every, q0, v0, init["gap"], init["normal_velocity"],
+        init["ke"], saved, u_all, records, {**(meta or {}), **used})
+
+
+def _resolve_target(target, q0, v0, stepper, controller, t_final, n_steps, meta):
+    """What ``simulate`` runs: the system, initial state, stepper, controller, length and
+    run context of a ``Scenario`` (where not given) or of a bare ``ContactSystem``."""
+    sc = None
+    if hasattr(target, "system") and hasattr(target, "q0"):
+        sc = target
+        system = sc.system
+        q0 = sc.q0 if q0 is None else q0
+        v0 = sc.v0 if v0 is None else v0
+        stepper = sc.stepper if stepper is None else stepper
+        controller = sc.controller if controller is None else controller
+        if t_final is None and n_steps is None:
+            t_final = sc.t_final
+    else:
+        system = target
+    stepper = MoreauJean() if stepper is None else stepper
+    controller = ZeroInput() if controller is None else controller
+    _check_arguments(system, stepper, controller, meta)
+    if sc is not None:
+        meta = {**sc.meta(), **(meta or {})}
+    return system, q0, v0, stepper, controller, t_final, meta
+
+
+def _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk: int,
+                  save_every: int, backend: str, requested):
+    """``run_chunk(carry) -> (carry, saved)`` on the backend that applies, and what was
+    used (``backend``, ``backend_note``)."""
     used = {"backend": "xla"}
     if backend == "c":
         try:
@@ -449,18 +469,27 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
             used["backend"] = "c"
             params = runner.parameters_of(system, stepper, controller, t0a, k_end)
 
-            def run_chunk(c):
+            def run_c(c):
                 return runner.run(params, c, chunk, save_every)
-    if run_chunk is None:
-        def run_chunk(c):
-            c, saved = _run_chunk_jit(system, stepper, controller, t0a, c, chunk, save_every,
-                                      k_end)
-            return c, jax.tree_util.tree_map(np.asarray, saved)
+
+            return run_c, used
+
+    def run_xla(c):
+        c, saved = _run_chunk_jit(system, stepper, controller, t0a, c, chunk, save_every,
+                                  k_end)
+        return c, jax.tree_util.tree_map(np.asarray, saved)
+
+    return run_xla, used
+
+
+def _run_windows(run_chunk, carry, windows: int, chunk: int, save_every: int, n_steps: int,
+                 progress: bool):
+    """Run every chunk (with the progress bar); the saved windows (``windows`` rows each),
+    the input and the records."""
     pieces = []
-    n_chunks = math.ceil(windows / chunk)
     bar = _progress_bar(progress, n_steps)
     try:
-        for _ in range(n_chunks):
+        for _ in range(math.ceil(windows / chunk)):
             carry, saved = run_chunk(carry)
             pieces.append(saved)
             if bar is not None:
@@ -472,11 +501,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     records = jax.tree_util.tree_map(lambda *xs: _concat(xs, windows),
                                      *[p["rec"] for p in pieces])
     u_all = saved.pop("u")
-    saved = {k: v[:n_saved] for k, v in saved.items()}
-
-    return assemble_trajectory(
-        t0, float(stepper.h), save_every, q0, v0, init["gap"], init["normal_velocity"],
-        init["ke"], saved, u_all, records, {**(meta or {}), **used})
+    return saved, u_all, records
 
 
 def assemble_trajectory(t0, h, save_every, q0, v0, gap0, normal_velocity0, ke0, saved, u,
@@ -691,11 +716,20 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     n_parts = 1 if tracing else _n_parts(n_batch)
     if n_parts == 1:
         return fn(systems, stepper, controllers, t0, q0, v0, n_steps, save_every)
+    return _run_parts(fn, n_parts, systems, stepper, controllers, batched_controller, t0, q0,
+                      v0, n_steps, save_every)
 
-    # The members are independent, so the batch is cut into equal parts (the last one
-    # padded with copies of the last member) that run concurrently, one per core: a
-    # vmapped step runs on one thread, and a part of a few hundred members also stays in
-    # cache. Every part has the same shape, so one compiled program serves them all.
+
+def _run_parts(fn, n_parts: int, systems, stepper, controllers, batched_controller: bool, t0,
+               q0, v0, n_steps: int, save_every: int):
+    """The XLA batch in ``n_parts`` parts on threads, the outputs concatenated.
+
+    The members are independent, so the batch is cut into equal parts (the last one
+    padded with copies of the last member) that run concurrently, one per core: a
+    vmapped step runs on one thread, and a part of a few hundred members also stays in
+    cache. Every part has the same shape, so one compiled program serves them all.
+    """
+    n_batch = q0.shape[0]
     size = -(-n_batch // n_parts)
 
     def part(i):

@@ -264,10 +264,13 @@ COUNT_PARAMS = ("rounds", "persist_steps")
 
 
 def check_common_params(params: dict) -> None:
-    """``POSITIVE_PARAMS`` > 0 and ``COUNT_PARAMS`` integers >= 1, where present; raises
-    ``ConfigError`` naming the parameter, its value and what is allowed."""
-    from .._checks import check_int, check_positive
+    """``POSITIVE_PARAMS`` > 0, ``COUNT_PARAMS`` integers >= 1 and the theta-method's
+    ``theta`` in (0, 1], where present; raises ``ConfigError`` naming the parameter, its
+    value and what is allowed."""
+    from .._checks import check_int, check_interval, check_positive
 
+    if "theta" in params:
+        check_interval("theta", params["theta"], 0.0, 1.0, lo_open=True)
     for key in POSITIVE_PARAMS:
         if key in params:
             check_positive(key, params[key])
