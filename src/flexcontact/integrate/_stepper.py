@@ -35,6 +35,8 @@ plain formulation up to round-off.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -175,105 +177,166 @@ def moreau_jean_step(system, stepper: MoreauJean, q0, v0, u) -> StepResult:
     return _step(system, stepper, q0, v0, u, staged=False)
 
 
-def _step(system, stepper: MoreauJean, q0, v0, u, staged: bool) -> StepResult:
-    """The step itself. ``staged``: materialize the intermediate results of each stage
-    (prologue; R, W and the gap Jacobian; the solves with W; the impulse) once, for the
-    scalarized program (without it XLA recomputes shared scalars in many fusions)."""
-    stage = jax.lax.optimization_barrier if staged else (lambda x: x)
+class _StepData(NamedTuple):
+    """What every stage of one step reads: the system and scheme, the start of the step
+    and what the prologue computed there (closed over by the Newton loop, not carried)."""
+
+    system: object
+    stepper: MoreauJean
+    q0: jax.Array
+    v0: jax.Array
+    fu: jax.Array
+    """The input's generalized force B u, held over the step."""
+    f0: jax.Array
+    """The free force at the start, F(q_k, v_k) + B u."""
+    u_normal0: jax.Array | None
+    """The gap velocities at the start, U_k (None without constraints)."""
+    active: jax.Array
+    """The step's index set: g_k + gamma h U_k <= 0."""
+    stage: Callable
+    """``optimization_barrier`` for the scalarized program, else the identity."""
+
+
+class _NewtonState(eqx.Module):
+    """The carry of the step's Newton iterations."""
+
+    v: jax.Array
+    """The iterate v_{k+1}."""
+    impulse: jax.Array
+    """The impulse of the last update, shape ``(m,)``."""
+    lcp_status: jax.Array
+    """The status of its LCP (0: solved)."""
+    iterations: jax.Array
+    """Iterations done."""
+    converged: jax.Array
+    """Whether the last update moved v by at most the tolerance."""
+
+
+def _prologue(system, stepper: MoreauJean, q0, v0, u, stage) -> _StepData:
+    """The quantities at the start of the step and its index set."""
     model = system.model
-    h, th = stepper.h, stepper.theta
     fu = model.input_matrix() @ u
     f0 = model.free_force(q0, v0) + fu
-    m = system.n_constraints
+    if not system.n_constraints:
+        return _StepData(system, stepper, q0, v0, fu, f0, None, jnp.zeros((0,), dtype=bool),
+                         stage)
+    g0 = system.gap(q0)
+    u_normal0 = system.gap_jacobian(q0) @ v0
+    f0, g0, u_normal0 = stage((f0, g0, u_normal0))
+    active = g0 + stepper.gamma * stepper.h * u_normal0 <= 0.0
+    return _StepData(system, stepper, q0, v0, fu, f0, u_normal0, active, stage)
 
-    if m:
-        g0 = system.gap(q0)
-        u_normal0 = system.gap_jacobian(q0) @ v0
-        f0, g0, u_normal0 = stage((f0, g0, u_normal0))
-        active = g0 + stepper.gamma * h * u_normal0 <= 0.0
-        e = system.restitution
-    else:
-        active = jnp.zeros((0,), dtype=bool)
 
-    def positions(v1):
-        return q0 + h * ((1.0 - th) * v0 + th * v1)
+def _positions(d: _StepData, v1):
+    """q_{k+1} = q_k + h ((1 - theta) v_k + theta v_{k+1})."""
+    th = d.stepper.theta
+    return d.q0 + d.stepper.h * ((1.0 - th) * d.v0 + th * v1)
 
-    def residual(v1):
-        q1 = positions(v1)
-        mass = model.mass_matrix(q0 + th * (q1 - q0))
-        f1 = model.free_force(q1, v1) + fu
-        return mass @ (v1 - v0) - h * (th * f1 + (1.0 - th) * f0)
 
-    n = v0.shape[0]
-    small = n <= UNROLL_MAX_ORDER
+def _residual(d: _StepData, v1):
+    """The theta-method's residual R(v_{k+1}) without the impulse."""
+    model, th, h = d.system.model, d.stepper.theta, d.stepper.h
+    q1 = _positions(d, v1)
+    mass = model.mass_matrix(d.q0 + th * (q1 - d.q0))
+    f1 = model.free_force(q1, v1) + d.fu
+    return mass @ (v1 - d.v0) - h * (th * f1 + (1.0 - th) * d.f0)
 
-    def newton_matrix(v):
-        """(R(v), W = dR/dv(v))."""
-        if not small:
-            return residual(v), jax.jacfwd(residual)(v)
-        # One linearization shares the primal work; separate tangent evaluations
-        # (rather than vmapped ones) compile to fusable code without batched dots.
-        r, tangent = jax.linearize(residual, v)
-        eye = jnp.eye(n, dtype=v.dtype)
-        return r, jnp.stack([tangent(eye[j]) for j in range(n)], axis=1)
 
-    def solve_w(w, r, jac_t):
-        """(W^-1 r, W^-1 jac_t) with one factorization."""
-        if small:
-            sol = unrolled_solve(w, jnp.concatenate([r[:, None], jac_t], axis=1))
-            return sol[:, 0], sol[:, 1:]
-        lu = jax.scipy.linalg.lu_factor(w)
-        return (jax.scipy.linalg.lu_solve(lu, r),
-                jax.scipy.linalg.lu_solve(lu, jac_t) if jac_t.shape[1] else jac_t)
+def _newton_matrix(d: _StepData, v):
+    """(R(v), W = dR/dv(v))."""
+    n = v.shape[0]
+    if n > UNROLL_MAX_ORDER:
+        return _residual(d, v), jax.jacfwd(lambda w: _residual(d, w))(v)
+    # One linearization shares the primal work; separate tangent evaluations (rather than
+    # vmapped ones) compile to fusable code without batched dots.
+    r, tangent = jax.linearize(lambda w: _residual(d, w), v)
+    eye = jnp.eye(n, dtype=v.dtype)
+    return r, jnp.stack([tangent(eye[j]) for j in range(n)], axis=1)
 
-    def newton_update(v):
-        r, w = newton_matrix(v)
-        jac = system.gap_jacobian(positions(v)) if m else jnp.zeros((0, n))
-        r, w, jac = stage((r, w, jac))
-        w_inv_r, w_inv_ht = stage(solve_w(w, r, jac.T))
-        v_free = v - w_inv_r
-        if not m:
-            return v_free, jnp.zeros((0,)), jnp.asarray(0, jnp.int32)
-        delassus = jac @ w_inv_ht
-        u_free = jac @ v_free
-        # Newton's law on U_k (textbook) or on the larger of U_k and U_free: for one
-        # contact the impulse then removes energy (T+ - T- = P (U_free - e U_ref) / 2 <= 0)
-        u_ref = u_normal0 if stepper.impact_law == "newton" else jnp.maximum(u_normal0, u_free)
-        rhs = u_free + e * u_ref
-        both = active[:, None] & active[None, :]
-        a = jnp.where(both, delassus, jnp.eye(m))
-        b = jnp.where(active, rhs, 1.0)
-        sol = _lcp.solve(a, b, method=stepper.lcp_method)
-        impulse, lcp_status = stage((jnp.where(active, sol.z, 0.0), sol.status))
-        return v_free + w_inv_ht @ impulse, impulse, lcp_status
 
-    # Newton's iterations; where ``newton_max_iter`` full steps have not converged (the
-    # active set of the LCP may cycle between iterates), as many again with the step
-    # halved (damped Newton), before the failure is recorded.
-    def cond(carry):
-        _, _, _, it, converged = carry
-        return (it < 2 * stepper.newton_max_iter) & ~converged
+def _solve_w(w, r, jac_t):
+    """(W^-1 r, W^-1 jac_t) with one factorization."""
+    if w.shape[0] <= UNROLL_MAX_ORDER:
+        sol = unrolled_solve(w, jnp.concatenate([r[:, None], jac_t], axis=1))
+        return sol[:, 0], sol[:, 1:]
+    lu = jax.scipy.linalg.lu_factor(w)
+    return (jax.scipy.linalg.lu_solve(lu, r),
+            jax.scipy.linalg.lu_solve(lu, jac_t) if jac_t.shape[1] else jac_t)
 
-    def body(carry):
-        v, _, _, it, _ = carry
-        v_new, impulse, lcp_status = newton_update(v)
-        dv = jnp.max(jnp.abs(v_new - v))
+
+def _impulse(d: _StepData, jac, v_free, w_inv_ht):
+    """The impulse of the step's LCP on its index set, and the LCP's status."""
+    m = jac.shape[0]
+    delassus = jac @ w_inv_ht
+    u_free = jac @ v_free
+    # Newton's law on U_k (textbook) or on the larger of U_k and U_free: for one contact
+    # the impulse then removes energy (T+ - T- = P (U_free - e U_ref) / 2 <= 0)
+    u_ref = (d.u_normal0 if d.stepper.impact_law == "newton"
+             else jnp.maximum(d.u_normal0, u_free))
+    rhs = u_free + d.system.restitution * u_ref
+    both = d.active[:, None] & d.active[None, :]
+    a = jnp.where(both, delassus, jnp.eye(m))
+    b = jnp.where(d.active, rhs, 1.0)
+    sol = _lcp.solve(a, b, method=d.stepper.lcp_method)
+    return d.stage((jnp.where(d.active, sol.z, 0.0), sol.status))
+
+
+def _newton_update(d: _StepData, v):
+    """One Newton update of v_{k+1}: (new v, impulse, LCP status)."""
+    m, n = d.system.n_constraints, v.shape[0]
+    r, w = _newton_matrix(d, v)
+    jac = d.system.gap_jacobian(_positions(d, v)) if m else jnp.zeros((0, n))
+    r, w, jac = d.stage((r, w, jac))
+    w_inv_r, w_inv_ht = d.stage(_solve_w(w, r, jac.T))
+    v_free = v - w_inv_r
+    if not m:
+        return v_free, jnp.zeros((0,)), jnp.asarray(0, jnp.int32)
+    impulse, lcp_status = _impulse(d, jac, v_free, w_inv_ht)
+    return v_free + w_inv_ht @ impulse, impulse, lcp_status
+
+
+def _newton(d: _StepData) -> _NewtonState:
+    """Newton's iterations; where ``newton_max_iter`` full steps have not converged (the
+    active set of the LCP may cycle between iterates), as many again with the step halved
+    (damped Newton), before the failure is recorded."""
+    stepper = d.stepper
+
+    def cond(s: _NewtonState):
+        return (s.iterations < 2 * stepper.newton_max_iter) & ~s.converged
+
+    def body(s: _NewtonState):
+        v_new, impulse, lcp_status = _newton_update(d, s.v)
+        dv = jnp.max(jnp.abs(v_new - s.v))
         scale = 1.0 + jnp.max(jnp.abs(v_new))
         converged = (dv <= stepper.newton_tol * scale) | ~jnp.isfinite(dv)
-        damping = jnp.where(it < stepper.newton_max_iter, 1.0, 0.5)
-        v_next = jnp.where(converged, v_new, v + damping * (v_new - v))
-        return v_next, impulse, lcp_status, it + 1, converged
+        damping = jnp.where(s.iterations < stepper.newton_max_iter, 1.0, 0.5)
+        v_next = jnp.where(converged, v_new, s.v + damping * (v_new - s.v))
+        return _NewtonState(v_next, impulse, lcp_status, s.iterations + 1, converged)
 
-    init = (v0, jnp.zeros((m,)), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32),
-            jnp.asarray(False))
-    v1, impulse, lcp_status, iters, converged = jax.lax.while_loop(cond, body, init)
-    q1 = positions(v1)
+    m = d.system.n_constraints
+    init = _NewtonState(d.v0, jnp.zeros((m,)), jnp.asarray(0, jnp.int32),
+                        jnp.asarray(0, jnp.int32), jnp.asarray(False))
+    return jax.lax.while_loop(cond, body, init)
 
+
+def _step_status(q1, v1, s: _NewtonState):
+    """NONFINITE, LCP_FAILED, NEWTON_NOT_CONVERGED or OK, in that order of precedence."""
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(v1))
-    status = jnp.where(
+    return jnp.where(
         ~finite,
         STEP_STATUS.NONFINITE,
-        jnp.where(lcp_status != 0, STEP_STATUS.LCP_FAILED,
-                  jnp.where(converged, STEP_STATUS.OK, STEP_STATUS.NEWTON_NOT_CONVERGED)),
+        jnp.where(s.lcp_status != 0, STEP_STATUS.LCP_FAILED,
+                  jnp.where(s.converged, STEP_STATUS.OK, STEP_STATUS.NEWTON_NOT_CONVERGED)),
     ).astype(jnp.int32)
-    return StepResult(q1, v1, impulse, active, iters, status)
+
+
+def _step(system, stepper: MoreauJean, q0, v0, u, staged: bool) -> StepResult:
+    """The step itself: the prologue, Newton's iterations (each an LCP on the index set),
+    the status. ``staged``: materialize the intermediate results of each stage (prologue;
+    R, W and the gap Jacobian; the solves with W; the impulse) once, for the scalarized
+    program (without it XLA recomputes shared scalars in many fusions)."""
+    stage = jax.lax.optimization_barrier if staged else (lambda x: x)
+    d = _prologue(system, stepper, q0, v0, u, stage)
+    s = _newton(d)
+    q1 = _positions(d, s.v)
+    return StepResult(q1, s.v, s.impulse, d.active, s.iterations, _step_status(q1, s.v, s))
