@@ -336,7 +336,6 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         ConfigError: missing ``V``/``mode`` records, shapes that disagree, bad arguments.
     """
     t, v, mode, hit = _inputs(traj, impact_speed)
-    n1 = t.shape[0]
     for name, val in (("v_floor", v_floor), ("gamma_theory", gamma_theory),
                       ("rho_bar", rho_bar)):
         if val is not None and not _is_number(val):
@@ -347,6 +346,38 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         raise ConfigError(f"rho_bar must be > 0; got {rho_bar!r}")
 
     raw = _find_transitions(mode, hit)
+    trans = _transition_times(raw, t, v)
+    cond_a = _condition_a(trans)
+    cond_b = _condition_b(raw, t, v, mode, v_floor, gamma_theory)
+    cond_c = ConditionC(V_tau0=trans[0].V_tau0 if trans else None,
+                        tau0=trans[0].tau0 if trans else None,
+                        holds=bool(trans) and trans[0].V_tau0 <= 1.0)
+    cond_d = _condition_d(trans)
+
+    # Conclusion of Proposition 2.
+    closed = [tr for tr in trans if tr.ended]
+    gamma_hat = cond_b.gamma_hat
+    delta = delta_holds = later_max = R = None
+    if closed and gamma_hat is not None:
+        decay = max(math.exp(min(-gamma_hat * (tr.t_f - tr.t_inf), 700.0)) for tr in closed)
+        delta = decay * (cond_d.rho_theorem + cond_d.xi_theorem)
+    if len(trans) > 1:
+        later_max = max(tr.V_tau0 for tr in trans[1:])
+        if delta is not None:
+            delta_holds = later_max <= delta
+    if delta is not None and rho_bar is not None:
+        R = math.sqrt(delta / rho_bar)
+
+    verdict = _verdict(cond_a, cond_b, cond_c, cond_d, delta, delta_holds)
+    return WeakStability(a=cond_a, b=cond_b, c=cond_c, d=cond_d, delta=delta,
+                         delta_holds=delta_holds, V_tau0_max_later=later_max, R=R,
+                         verdict=verdict, transitions=tuple(trans))
+
+
+def _transition_times(raw, t, v) -> list[TransitionTimes]:
+    """The switching instants and V values of each transition found by
+    ``_find_transitions``."""
+    n1 = t.shape[0]
     trans = []
     for k, r in enumerate(raw):
         s, i0, ii, f = r["s"], r["i0"], r["ii"], r["f"]
@@ -358,16 +389,22 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
             t_f=None if f is None else float(t[f]),
             ended=f is not None, impact=r["impact"],
             V_tau0=float(v[max(s - 1, 0)]), V_inf=v_inf))
+    return trans
 
-    # (a)
+
+def _condition_a(trans) -> ConditionA:
+    """(a): every transition finite (its length t_f - tau_0)."""
     lengths = tuple(None if tr.t_f is None else tr.t_f - tr.tau0 for tr in trans)
     done = [x for x in lengths if x is not None]
-    cond_a = ConditionA(lengths=lengths, n_started=len(trans), n_ended=len(done),
-                        max_length=max(done) if done else None,
-                        holds=len(done) == len(trans))
+    return ConditionA(lengths=lengths, n_started=len(trans), n_ended=len(done),
+                      max_length=max(done) if done else None, holds=len(done) == len(trans))
 
-    # (b): step j is [t_j, t_{j+1}]; it is out when it touches some [t_0^k, t_inf^k].
-    n_steps = n1 - 1
+
+def _condition_b(raw, t, v, mode, v_floor, gamma_theory) -> ConditionB:
+    """(b): the largest gamma with dV/dt <= -gamma V on the steps outside the impact
+    windows [t_0^k, t_inf^k] (step j is [t_j, t_{j+1}]; it is out when it touches a
+    window) and above the floor of V."""
+    n_steps = t.shape[0] - 1
     in_window = np.zeros(n_steps, dtype=bool)
     for r in raw:
         if r["i0"] is not None:
@@ -390,7 +427,7 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         if gamma_theory is not None:
             theory_met = bool(gamma_hat >= gamma_theory * (1 - 1e-9) if gamma_theory > 0
                               else gamma_hat >= gamma_theory)
-    cond_b = ConditionB(
+    return ConditionB(
         gamma_hat=gamma_hat, worst_t=worst_t, worst_interval=worst_int, worst_mode=worst_mode,
         worst_mode_start=worst_mode0, frac_increasing=frac, n_checked=n_checked,
         n_impact_window=int(np.count_nonzero(in_window)),
@@ -398,12 +435,10 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         gamma_theory=None if gamma_theory is None else float(gamma_theory),
         theory_met=theory_met, holds=gamma_hat is not None and gamma_hat > 0)
 
-    # (c)
-    cond_c = ConditionC(V_tau0=trans[0].V_tau0 if trans else None,
-                        tau0=trans[0].tau0 if trans else None,
-                        holds=bool(trans) and trans[0].V_tau0 <= 1.0)
 
-    # (d): transitions whose impact window closed.
+def _condition_d(trans) -> ConditionD:
+    """(d): rho* and xi with V(t_inf^k) <= rho* V(tau_0^k) + xi over the transitions whose
+    impact window closed (Theorem 2's rho* = 1 and the smallest rho* + xi of an LP)."""
     closed = [tr for tr in trans if tr.ended]
     a_k = np.array([tr.V_tau0 for tr in closed])
     b_k = np.array([tr.V_inf for tr in closed])
@@ -413,26 +448,9 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         rho_thm = 1.0
     else:
         xi_thm = rho_lp = xi_lp = rho_thm = None
-    cond_d = ConditionD(V_tau0=tuple(a_k.tolist()), V_inf=tuple(b_k.tolist()),
-                        t_inf=tuple(tr.t_inf for tr in closed), rho_theorem=rho_thm,
-                        xi_theorem=xi_thm, rho_lp=rho_lp, xi_lp=xi_lp, holds=bool(closed))
-
-    # Conclusion of Proposition 2.
-    delta = delta_holds = later_max = R = None
-    if closed and gamma_hat is not None:
-        decay = max(math.exp(min(-gamma_hat * (tr.t_f - tr.t_inf), 700.0)) for tr in closed)
-        delta = decay * (rho_thm + xi_thm)
-    if len(trans) > 1:
-        later_max = max(tr.V_tau0 for tr in trans[1:])
-        if delta is not None:
-            delta_holds = later_max <= delta
-    if delta is not None and rho_bar is not None:
-        R = math.sqrt(delta / rho_bar)
-
-    verdict = _verdict(cond_a, cond_b, cond_c, cond_d, delta, delta_holds)
-    return WeakStability(a=cond_a, b=cond_b, c=cond_c, d=cond_d, delta=delta,
-                         delta_holds=delta_holds, V_tau0_max_later=later_max, R=R,
-                         verdict=verdict, transitions=tuple(trans))
+    return ConditionD(V_tau0=tuple(a_k.tolist()), V_inf=tuple(b_k.tolist()),
+                      t_inf=tuple(tr.t_inf for tr in closed), rho_theorem=rho_thm,
+                      xi_theorem=xi_thm, rho_lp=rho_lp, xi_lp=xi_lp, holds=bool(closed))
 
 
 def _verdict(a, b, c, d, delta, delta_holds) -> str:
