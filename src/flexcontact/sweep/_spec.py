@@ -263,6 +263,28 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
 
     chunk_size = _positive_int(data, "chunk_size", DEFAULT_CHUNK_SIZE, origin)
     save_every = _positive_int(data, "save_every", 1, origin)
+    t_final = _settings(data, origin)
+    blocks, samples, seed = _blocks(data, origin, name, defaults, t_final)
+    grid = {k: _axis(f"{origin}: [grid] {k}", v, defaults[k]) for k, v in blocks["grid"].items()}
+    zipped = {k: _axis(f"{origin}: [zip] {k}", v, defaults[k]) for k, v in blocks["zip"].items()}
+    if zipped:
+        lengths = {k: len(v) for k, v in zipped.items()}
+        if len(set(lengths.values())) > 1:
+            raise ConfigError(f"{origin}: [zip] lists must have equal lengths; got "
+                              + ", ".join(f"{k}: {n}" for k, n in lengths.items()))
+    random = {k: _distribution(f"{origin}: [random] {k}", v, defaults[k])
+              for k, v in blocks["random"].items()}
+    _check_draws(origin, random, samples, seed)
+    return SweepSpec(scenario=name, fixed=blocks["fixed"], grid=grid, zip=zipped, random=random,
+                     samples=int(samples or 0), seed=seed, chunk_size=chunk_size,
+                     save_every=save_every, t_final=t_final,
+                     name=data.get("name", name), description=data.get("description", ""),
+                     source=_plain(data))
+
+
+def _settings(data: dict, origin: str):
+    """The spec's ``t_final`` (s, or None) after checking it, ``name`` and
+    ``description``."""
     t_final = data.get("t_final")
     if t_final is not None:
         if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not (
@@ -275,17 +297,20 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
         if key in data and len(data[key]) > limit:
             raise ConfigError(f"{origin}: {key} must be at most {limit:,} characters; got "
                               f"{len(data[key]):,}")
+    return t_final
 
+
+def _blocks(data: dict, origin: str, name: str, defaults: dict, t_final):
+    """The blocks ``fixed``, ``grid``, ``zip``, ``random`` (tables of the scenario's
+    parameters, each given once), with ``samples`` and ``seed`` taken out of ``random``."""
     blocks = {}
     for block in ("fixed", "grid", "zip", "random"):
         value = data.get(block, {})
         if not isinstance(value, dict):
             raise ConfigError(f"{origin}: [{block}] must be a table of parameters; got {value!r}")
         blocks[block] = dict(value)
-    rnd = blocks["random"]
-    samples = rnd.pop("samples", None)
-    seed = rnd.pop("seed", None)
-
+    samples = blocks["random"].pop("samples", None)
+    seed = blocks["random"].pop("seed", None)
     seen: dict[str, str] = {}
     for block in ("fixed", "grid", "zip", "random"):
         for key in blocks[block]:
@@ -300,31 +325,22 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
     if "t_final" in defaults and t_final is not None and "t_final" in seen:
         raise ConfigError(f"{origin}: t_final is given both as a sweep setting and in "
                           f"[{seen['t_final']}]; give it once")
+    return blocks, samples, seed
 
-    grid = {k: _axis(f"{origin}: [grid] {k}", v, defaults[k]) for k, v in blocks["grid"].items()}
-    zipped = {k: _axis(f"{origin}: [zip] {k}", v, defaults[k]) for k, v in blocks["zip"].items()}
-    if zipped:
-        lengths = {k: len(v) for k, v in zipped.items()}
-        if len(set(lengths.values())) > 1:
-            raise ConfigError(f"{origin}: [zip] lists must have equal lengths; got "
-                              + ", ".join(f"{k}: {n}" for k, n in lengths.items()))
-    random = {k: _distribution(f"{origin}: [random] {k}", v, defaults[k])
-              for k, v in rnd.items()}
-    if random or samples is not None or seed is not None:
-        if not random:
-            raise ConfigError(f"{origin}: [random] has samples/seed but no parameter to draw; "
-                              f"add e.g. e = {{uniform = [0.0, 1.0]}}")
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            raise ConfigError(f"{origin}: [random] samples must be an integer >= 1; "
-                              f"got {samples!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ConfigError(f"{origin}: [random] seed must be an integer >= 0 (the draws "
-                              f"are reproducible only with a seed); got {seed!r}")
-    return SweepSpec(scenario=name, fixed=blocks["fixed"], grid=grid, zip=zipped, random=random,
-                     samples=int(samples or 0), seed=seed, chunk_size=chunk_size,
-                     save_every=save_every, t_final=t_final,
-                     name=data.get("name", name), description=data.get("description", ""),
-                     source=_plain(data))
+
+def _check_draws(origin: str, random: dict, samples, seed) -> None:
+    """``[random]``: parameters to draw, ``samples`` >= 1 and a ``seed`` >= 0."""
+    if not (random or samples is not None or seed is not None):
+        return
+    if not random:
+        raise ConfigError(f"{origin}: [random] has samples/seed but no parameter to draw; "
+                          f"add e.g. e = {{uniform = [0.0, 1.0]}}")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ConfigError(f"{origin}: [random] samples must be an integer >= 1; "
+                          f"got {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"{origin}: [random] seed must be an integer >= 0 (the draws "
+                          f"are reproducible only with a seed); got {seed!r}")
 
 
 def _plain(data):
