@@ -34,7 +34,7 @@ def test_a_step_coarse_for_the_motor_loop_is_warned_about_and_diverges():
 
     sc = fc.scenarios.load("flexible-joint-stop", J=0.0087, gamma1=18.15, h=1.18e-3,
                            rounds=1)
-    assert sc.controller.sampling_rate() == pytest.approx(18.15 / 0.0087)
+    assert sc.controller.sampling_rate(sc.q0) == pytest.approx(18.15 / 0.0087)
     with pytest.warns(RuntimeWarning, match=r"h x rate = 2\.46 > 1"):
         traj = fc.simulate(sc, n_steps=400, progress=False)
     fail = traj.first_failure()
@@ -44,3 +44,14 @@ def test_a_step_coarse_for_the_motor_loop_is_warned_about_and_diverges():
         traj = fc.simulate(fc.scenarios.load("flexible-joint-stop", rounds=1), n_steps=400,
                            progress=False)
     assert traj.first_failure() is None
+
+
+def test_a_step_coarse_for_the_link_loop_is_warned_about_and_fails():
+    """(20) damps s1 at the eigenvalues of M(q)^-1 gamma1; three-link-floor's lightest
+    direction (lambda_min(M(q0)) = 0.0127) with gamma1 = 18.8 and h = 1.68e-3 gives
+    h x rate = 2.5: simulate warns, and the run fails within 0.05 s (fuzz: every run up to
+    1.54 stayed OK)."""
+    sc = fc.scenarios.load("three-link-floor", gamma1=18.8, h=1.68e-3)
+    with pytest.warns(RuntimeWarning, match=r"h x rate = 2\.5 > 1"):
+        traj = fc.simulate(sc, n_steps=200, progress=False)
+    assert traj.first_failure() is not None

@@ -363,16 +363,33 @@ class SwitchingController(Controller):
         """Length of one cycle of the task (s), or None."""
         return self.task.period
 
-    def sampling_rate(self) -> float | None:
-        """The fastest decay rate of the loop the input closes, 1/s: gamma1 / lambda_min(J)
-        for the flexible law (J s2' = -gamma1 s2 + ... on the motors, (19)); None for the
-        rigid-joint controller. The input is held over a step, so ``simulate`` warns when
-        h times this rate exceeds 1 (measured on flexible-joint-stop: runs with
-        h gamma1 / J <= 1.2 stay finite, from 1.5 on they diverge)."""
+    def loop_rate(self, q):
+        """The fastest decay rate of the loops the input closes at the state ``q`` (its
+        first n entries the links), 1/s, jittable: the largest of gamma1 / lambda_min(J)
+        on the motors (J s2' = -gamma1 s2 + ..., (19); flexible law only) and the largest
+        eigenvalue of M(q)^-1 Gamma1 (the damping of s1 in (20), Gamma1 = gamma1 or
+        gamma1 Pi^T Pi). The input is held over a step, so ``simulate`` warns when h times
+        this rate at the initial state exceeds 1. Measured in 200 random runs:
+        flexible-joint-stop finite up to h gamma1 / J = 1.2 and diverging from 1.5;
+        three-link-floor (lambda_min(M(q)) = 0.0127) finite up to h gamma1 /
+        lambda_min(M(q)) = 1.54, failing from 1.65."""
+        n = self.n
+        x = jnp.asarray(q, jnp.float64)[:n]
+        _, _, mq, _, _, pi = self.coords.transformed(x, jnp.zeros(n))
+        g1 = jnp.asarray(self._gamma1(pi))
+        g1 = g1 * jnp.eye(n) if g1.ndim == 0 else g1
+        # eig(M^-1 Gamma1) = eig(L^-1 Gamma1 L^-T) with M = L L^T (both symmetric)
+        chol = jnp.linalg.cholesky(mq)
+        li = jax.scipy.linalg.solve_triangular(chol, jnp.eye(n), lower=True)
+        link = jnp.max(jnp.linalg.eigvalsh(li @ g1 @ li.T))
         if not self.flexible:
-            return None
-        jmin = float(np.min(np.linalg.eigvalsh(np.asarray(self.system.model.motor_inertia))))
-        return float(self.gains.gamma1) / jmin if jmin > 0 else None
+            return link
+        jmin = jnp.min(jnp.linalg.eigvalsh(self.system.model.motor_inertia))
+        return jnp.maximum(link, self.gains.gamma1 / jmin)
+
+    def sampling_rate(self, q) -> float:
+        """``loop_rate(q)`` as a number (compiled once per controller structure)."""
+        return float(_loop_rate_jit(self, jnp.asarray(q, jnp.float64)))
 
     def _tab(self, name, phase):
         return jnp.asarray(np.asarray(dict(self.tables)[name]))[phase]
@@ -829,3 +846,6 @@ class SwitchingController(Controller):
                 f"{np.array2string(qs[k], precision=4)} near the previous one (residual "
                 f"{res[k]:.2g}); the task starts from q = {np.array2string(q0, precision=4)}")
         coords.check_invertible(xs, t, "the desired motion", jac=jac)
+
+
+_loop_rate_jit = eqx.filter_jit(lambda ctrl, q: ctrl.loop_rate(q))

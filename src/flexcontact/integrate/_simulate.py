@@ -128,7 +128,7 @@ _run_chunk_jit = eqx.filter_jit(_run_chunk)
 _init_jit = eqx.filter_jit(_initial_carry)
 
 
-def _initial_quantities(system, q0, v0):
+def _initial_quantities(system, q0, v0, controller=None):
     mass = system.model.mass_matrix(q0)
     # The free acceleration (no input, no contact) and the gaps' second derivative along
     # it: the gaps' Taylor expansion g + g' t + g'' t^2 / 2 estimates when a first contact
@@ -138,7 +138,9 @@ def _initial_quantities(system, q0, v0):
     return dict(mass=mass, gap=system.gap(q0),
                 normal_velocity=system.gap_jacobian(q0) @ v0, normal_acceleration=gap_acc,
                 ke=system.model.kinetic_energy(q0, v0),
-                stiffness=jax.hessian(system.model.potential_energy)(q0))
+                stiffness=jax.hessian(system.model.potential_energy)(q0),
+                control_rate=(controller.loop_rate(q0) if hasattr(controller, "loop_rate")
+                              else jnp.asarray(jnp.nan)))
 
 
 #: ``simulate`` warns when h exceeds this fraction of the time to the first contact.
@@ -215,17 +217,16 @@ def _warn_coarse_contact(system, init, h: float) -> None:
             " s resolves it)", RuntimeWarning, stacklevel=3)
 
 
-def _warn_coarse_control(controller, h: float) -> None:
-    """Warn when h exceeds 1 / the controller's fastest sampled rate (its
-    ``sampling_rate()``, 1/s, where it has one): the input is held over each step."""
-    rate = getattr(controller, "sampling_rate", None)
-    rate = rate() if callable(rate) else None
-    if rate is not None and math.isfinite(rate) and rate * h > COARSE_STEP:
+def _warn_coarse_control(controller, init, h: float) -> None:
+    """Warn when h exceeds 1 / the controller's fastest loop rate at the initial state
+    (its ``loop_rate(q0)``, 1/s, where it has one): the input is held over each step."""
+    rate = float(init["control_rate"])
+    if math.isfinite(rate) and rate * h > COARSE_STEP:
         import warnings
 
         warnings.warn(
             f"h = {h:g} s is coarse for the controller: its fastest loop decays at "
-            f"{rate:.4g} 1/s ({type(controller).__name__}.sampling_rate()), so h x rate = "
+            f"{rate:.4g} 1/s ({type(controller).__name__}.loop_rate), so h x rate = "
             f"{rate * h:.3g} > {COARSE_STEP:g}; the input is held over each step and the "
             f"sampled loop can diverge (h <= {COARSE_STEP / rate:.2g} s keeps it below "
             f"{COARSE_STEP:g})", RuntimeWarning, stacklevel=3)
@@ -254,7 +255,7 @@ def check_initial_state(system, q0, v0):
     return q0, v0
 
 
-def _check_initial_state(system, q0, v0):
+def _check_initial_state(system, q0, v0, controller=None):
     """``check_initial_state`` that also returns the quantities at (q0, v0) it computed."""
     n = system.ndof
     q0 = as_array("q0 (initial positions)", q0, (n,))
@@ -264,7 +265,8 @@ def _check_initial_state(system, q0, v0):
     if not np.all(np.isfinite(v0)):
         raise ConfigError(f"v0 (initial velocities) must be finite; got {v0}")
     init = jax.tree_util.tree_map(
-        np.asarray, _initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0)))
+        np.asarray, _initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0),
+                                            controller))
     check_spd("mass matrix M(q0) at the initial state", init["mass"])
     if not np.isfinite(init["ke"]):
         raise ConfigError(f"the kinetic energy at the initial state (q0, v0) must be finite; "
@@ -404,10 +406,10 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     _check_t0(t0, n_steps, float(stepper.h))
     requested = backend
     backend = resolve_backend(backend)
-    q0, v0, init = _check_initial_state(system, q0, v0)
+    q0, v0, init = _check_initial_state(system, q0, v0, controller)
     _warn_coarse_step(init, float(stepper.h))
     _warn_coarse_contact(system, init, float(stepper.h))
-    _warn_coarse_control(controller, float(stepper.h))
+    _warn_coarse_control(controller, init, float(stepper.h))
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
