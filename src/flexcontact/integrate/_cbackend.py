@@ -105,17 +105,8 @@ class CChunk:
 
         self.timings: dict = {}
         key = warm_key((system, stepper, controller, t0, k_end, carry))
-        meta = _load_meta(key)
-        self.warm = meta is not None
-        if meta is None:
-            with direct_emission():
-                src, n_in, n_out, out_tree, out_avals = emit_function(
-                    step, (self._par_leaves, c_leaves), timings=self.timings)
-            out_avals = [_Aval(a.shape, a.dtype) for a in out_avals]
-        else:
-            src, n_in, n_out, out_tree = meta["src"], meta["n_in"], meta["n_out"], \
-                meta["out_tree"]
-            out_avals = [_Aval(shape, dtype) for shape, dtype in meta["out_avals"]]
+        src, st_src, n_st, n_in, n_out, out_tree, out_avals = self._sources(
+            key, step, static, c_leaves)
         self._n_par = sum(int(np.prod(np.shape(x))) for x in self._par_leaves)
         self._n_carry = sum(int(np.prod(np.shape(x))) for x in c_leaves)
         new_t, first_t, acc_t = jax.tree_util.tree_unflatten(
@@ -131,21 +122,6 @@ class CChunk:
         n_imp = sizes[acc_ids[0]]
         self._n_first, self._n_acc = n_first, n_acc
         n_q = int(np.prod(self._carry_fields["q"][1].shape))
-
-        def state(par, q, v):
-            sys_ = eqx.combine(jax.tree_util.tree_unflatten(self._par_tree, par), static)[0]
-            return sys_.gap_jacobian(q) @ v, sys_.model.kinetic_energy(q, v)
-
-        q_aval = self._carry_fields["q"][1]
-        zeros = np.zeros(q_aval.shape, q_aval.dtype)
-        if meta is None:
-            st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
-                                                  name="fc_state", timings=self.timings)
-            _save_meta(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
-                                 out_tree=out_tree,
-                                 out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
-        else:
-            st_src, n_st = meta["st_src"], meta["n_st"]
         self._n_state = n_st
         n_g = int(np.prod(self._carry_fields["gap"][1].shape))
         self._n_end = 2 * n_q + n_g
@@ -165,6 +141,33 @@ class CChunk:
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
                               ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(ctypes.c_double)]
+
+    def _sources(self, key, step, static, c_leaves):
+        """The C sources of the step and of the state quantities (gap velocities, kinetic
+        energy) with the step's output layout: from the warm cache under ``key`` (no
+        trace), else emitted from the traced functions and cached."""
+        meta = _load_meta(key)
+        self.warm = meta is not None
+        if meta is not None:
+            return (meta["src"], meta["st_src"], meta["n_st"], meta["n_in"], meta["n_out"],
+                    meta["out_tree"], [_Aval(shape, dtype) for shape, dtype in meta["out_avals"]])
+        with direct_emission():
+            src, n_in, n_out, out_tree, out_avals = emit_function(
+                step, (self._par_leaves, c_leaves), timings=self.timings)
+        out_avals = [_Aval(a.shape, a.dtype) for a in out_avals]
+
+        def state(par, q, v):
+            sys_ = eqx.combine(jax.tree_util.tree_unflatten(self._par_tree, par), static)[0]
+            return sys_.gap_jacobian(q) @ v, sys_.model.kinetic_energy(q, v)
+
+        q_aval = self._carry_fields["q"][1]
+        zeros = np.zeros(q_aval.shape, q_aval.dtype)
+        st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
+                                              name="fc_state", timings=self.timings)
+        _save_meta(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
+                             out_tree=out_tree,
+                             out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
+        return src, st_src, n_st, n_in, n_out, out_tree, out_avals
 
     def parameters_of(self, system, stepper, controller, t0, k_end) -> np.ndarray:
         return flat_leaves((system, stepper, controller, t0, k_end))
