@@ -512,14 +512,20 @@ def assemble_trajectory(t0, h, save_every, q0, v0, gap0, normal_velocity0, ke0, 
     one assembly of ``simulate`` and of the sweeps' batch members).
 
     Args:
-        t0, h, save_every: start time (s), step (s), steps per saved point.
-        q0, v0: the initial state; ``gap0``, ``normal_velocity0``, ``ke0`` the gaps,
-            normal velocities and kinetic energy there.
+        t0: start time, s.
+        h: the step, s.
+        save_every: steps per saved point.
+        q0: the initial positions.
+        v0: the initial velocities.
+        gap0: the gaps at the initial state.
+        normal_velocity0: the normal (gap) velocities there.
+        ke0: the kinetic energy there.
         saved: the window arrays ``q``, ``v``, ``impulse``, ``gap``, ``normal_velocity``,
             ``active``, ``ke``, ``iterations``, ``status`` (n_saved rows each: the state at
             each window's end).
-        u, records: the input and the controller's records at each saved point, n_saved
-            + 1 rows (at each window's start, then at the end of the run).
+        u: the input at each saved point, n_saved + 1 rows (at each window's start, then
+            at the end of the run).
+        records: the controller's records, as ``u``.
         meta: the run context (``Scenario.meta``) and what the run used.
 
     With every step saved, points whose penetration exceeds ``penetration_bound`` get
