@@ -31,12 +31,13 @@ from ._reference import (
     time_derivatives,
 )
 from ._switching import Gains, Segment, SupervisorState, SwitchingController
-from ._task import EXIT, MODE, MODE_LABELS, Leave, Phase, Reach, Task
+from ._task import EXIT, MODE, MODE_LABELS, MODE_SHORT_LABELS, Leave, Phase, Reach, Task
 
 __all__ = [
     "EXIT",
     "MODE",
     "MODE_LABELS",
+    "MODE_SHORT_LABELS",
     "Circle",
     "ConstantPath",
     "Harmonic",

@@ -67,6 +67,15 @@ MODE_LABELS = {
 """``MODE`` -> a short description of the mode (for plots and summaries); the labels of
 the individual phases of a task are ``SwitchingController.phase_labels()``."""
 
+MODE_SHORT_LABELS = {
+    MODE.FREE: "free",
+    MODE.PRE: "transition, before impact",
+    MODE.POST: "transition, after impact",
+    MODE.CONSTRAINED: "constrained",
+    MODE.RELEASE: "release",
+}
+"""``MODE`` -> a label of a few words (figure legends)."""
+
 
 class EXIT(enum.IntEnum):
     """How a phase ends (the start rule of the next event, or the phase's own end)."""

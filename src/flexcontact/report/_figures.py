@@ -8,11 +8,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..control import MODE_SHORT_LABELS  # noqa: E402
 from ..io import atomic_path  # noqa: E402
 
-#: Shading of the modes of a phase (flexcontact.control.MODE).
-MODE_NAMES = ["free", "transition, before impact", "transition, after impact", "constrained",
-              "release"]
+#: Legend of the shading of the modes (``flexcontact.control.MODE``), in mode order.
+MODE_NAMES = [MODE_SHORT_LABELS[m] for m in sorted(MODE_SHORT_LABELS)]
 
 
 def save_figure(fig, path) -> None:
