@@ -495,6 +495,27 @@ class SwitchingController(Controller):
             return self.gains.gamma1 * jnp.diag(jnp.sum(pi * pi, axis=0))
         return self.gains.gamma1
 
+    def _rigid_controller_terms(self, q, v, cs, parts, ref, star, t_):
+        """The rigid-joint controller of Section 8.4: U = Pi^T U_r of (20) on the motors,
+        V = s1' M s1 / 2 + gamma2 q~' Gamma1 q~ (u, V, record pieces)."""
+        g, n = self.gains, self.n
+        x, xdot, th, thdot = q[:n], v[:n], q[n:], v[n:]
+        xh, xhd = (th, thdot) if self.rigid_feedback == "motors" else (x, xdot)
+        fn = self._rigid_law(cs.phase, *parts, spring=False)
+        out = fn(xh, xhd, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
+        ur, lam_d = out[:n], out[n:]
+        qq, qqd, mq, _, _, pi = self.coords.transformed(xh, xhd)
+        e, e1, s1, _, _ = tracking_errors(qq, qqd, ref[0], ref[1], ref[2], g.gamma2)
+        u = self.coords.jacobian(xh).T @ ur  # joint torques: Pi^T tau = U_r
+        g1 = self._gamma1(pi)
+        v_val = 0.5 * s1 @ mq @ s1 + (g.gamma2 * (e @ g1 @ e) if self.damping != "task"
+                                      else g.gamma1 * g.gamma2 * e @ e)
+        nan = jnp.full(n, jnp.nan)
+        rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
+                   V1=0.5 * s1 @ mq @ s1,
+                   q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
+        return u, v_val, rec
+
     def _terms(self, t, q, v, cs: SupervisorState, contact):
         """Everything of (19)-(21) at one instant: returns (u, V, record pieces)."""
         g = self.gains
@@ -521,21 +542,8 @@ class SwitchingController(Controller):
         t_ = jnp.asarray(t, jnp.float64)
 
         if not self.flexible:
-            xh, xhd = (th, thdot) if self.rigid_feedback == "motors" else (x, xdot)
-            fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=False)
-            out = fn(xh, xhd, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
-            ur, lam_d = out[:n], out[n:]
-            qq, qqd, mq, _, _, pi = self.coords.transformed(xh, xhd)
-            e, e1, s1, _, _ = tracking_errors(qq, qqd, ref[0], ref[1], ref[2], g.gamma2)
-            u = self.coords.jacobian(xh).T @ ur  # joint torques: Pi^T tau = U_r
-            g1 = self._gamma1(pi)
-            v_val = 0.5 * s1 @ mq @ s1 + (g.gamma2 * (e @ g1 @ e) if self.damping != "task"
-                                          else g.gamma1 * g.gamma2 * e @ e)
-            nan = jnp.full(n, jnp.nan)
-            rec = dict(theta_d=nan, theta_d_dot=nan, theta_d_ddot=nan, lambda_d=lam_d,
-                       V1=0.5 * s1 @ mq @ s1,
-                       q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
-            return u, v_val, rec
+            parts = (mode, force_mask, lam_meas, nu_level)
+            return self._rigid_controller_terms(q, v, cs, parts, ref, star, t_)
 
         fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
         def link_acc(xx, xxd, tth, lam):
