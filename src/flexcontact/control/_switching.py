@@ -650,26 +650,13 @@ class SwitchingController(Controller):
             first_impact, persist >= g.persist_steps, t >= cs.t_end])
         return fires[ex], persist
 
-    def _switch(self, t, cs: SupervisorState, contact) -> SupervisorState:
-        """Apply the phase change that is due at time t (at most one per step)."""
+    def _pre_state(self, t_, cs, base, nxt, mode, qd, zeros_p):
+        """The supervisor's state on entering a transition (PRE) at t_: q_d* of (22)-(24)
+        from q_d = ``qd`` (value and three derivatives) towards the target depth; and the
+        end of the cycle a transition from free motion opens."""
         g = self.gains
-        n = self.n
-        t_ = jnp.asarray(t, jnp.float64)
-        qnc, qnc1, qnc2, qnc3 = time_derivatives(self.q_nc, t_, 3)
-        qd0, qd1, qd2, qd3 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 3)
-        fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
-        ph = cs.phase
-        mode = self._tab("mode", ph)
-        nxt = self._tab("next", ph)
-        nmode = self._tab("mode", nxt)
-        active_n = self._tab("active", nxt)
-        zeros_p = jnp.zeros((n, N_COEFFS))
-        everything = jnp.ones(n, bool)
-        base = eqx.tree_at(lambda s: (s.phase, s.phase_start, s.persist), cs,
-                           (nxt.astype(jnp.int32), t_, jnp.asarray(0, jnp.int32)))
-
-        # PRE: (22)-(24) on the new constraints, the other components frozen; a transition
-        # from free motion opens a new cycle.
+        qd0, qd1, qd2, qd3 = qd
+        everything = jnp.ones(self.n, bool)
         new = self._tab("new", nxt)
         tab_time = self._tab("transition_time", nxt)
         ttime = jnp.where(tab_time > 0, tab_time, g.cubic_time)
@@ -697,6 +684,28 @@ class SwitchingController(Controller):
             base, (cs.transitions + 1, t_, t_ + ttime, cs.v_prev, -depth, star, star,
                    jnp.where(from_free, t_, cs.cycle_start),
                    jnp.where(from_free, c_end, cs.cycle_end)))
+        return pre, c_end
+
+    def _switch(self, t, cs: SupervisorState, contact) -> SupervisorState:
+        """Apply the phase change that is due at time t (at most one per step)."""
+        g = self.gains
+        n = self.n
+        t_ = jnp.asarray(t, jnp.float64)
+        qnc, qnc1, qnc2, qnc3 = time_derivatives(self.q_nc, t_, 3)
+        qd0, qd1, qd2, qd3 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 3)
+        fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
+        ph = cs.phase
+        mode = self._tab("mode", ph)
+        nxt = self._tab("next", ph)
+        nmode = self._tab("mode", nxt)
+        active_n = self._tab("active", nxt)
+        zeros_p = jnp.zeros((n, N_COEFFS))
+        base = eqx.tree_at(lambda s: (s.phase, s.phase_start, s.persist), cs,
+                           (nxt.astype(jnp.int32), t_, jnp.asarray(0, jnp.int32)))
+
+        # PRE: (22)-(24) on the new constraints, the other components frozen; a transition
+        # from free motion opens a new cycle.
+        pre, c_end = self._pre_state(t_, cs, base, nxt, mode, (qd0, qd1, qd2, qd3), zeros_p)
 
         # Leaving a phase: after a transition (t_f) the components off the new set join
         # the path (a degree-7 polynomial in the error q_d - q_nc, with its first three
