@@ -270,20 +270,9 @@ class Task(eqx.Module):
         self.names = None if names is None else tuple(str(s) for s in names)
 
     # ----- the flattened phase program ------------------------------------------------
-    def program(self, n: int, m: int, names: Sequence[str] | None = None) -> list[Phase]:
-        """The phases of one cycle, in order; phase 0 is free motion."""
-        names = tuple(names or self.names or (f"F{i + 1}" for i in range(m)))
-        zeros = (False,) * n
-
-        def mask(idx):
-            out = [False] * n
-            for i in idx:
-                out[i] = True
-            return tuple(out)
-
-        def label(s):
-            return "{" + ", ".join(names[i] for i in range(m) if s[i]) + "}"
-
+    def _check_events(self, m: int) -> None:
+        """Each event's constraints, ``when`` and ``duration`` (``ConfigError`` naming the
+        event and the field)."""
         for k, ev in enumerate(self.events):
             idx = [int(i) for i in ev.constraints]
             if not idx:
@@ -315,27 +304,42 @@ class Task(eqx.Module):
                     raise ConfigError(f"events[{k}].duration = {d!r}: expected a time > 0 (s) "
                                       "or 'cycle_end'")
 
-        def exit_rule(k):
-            """(EXIT, arg, set) that starts event k."""
-            if k >= len(self.events):
-                return EXIT.NEVER, 0.0, zeros
-            ev = self.events[k]
-            s = mask(ev.constraints)
-            if ev.when == "approach":
-                return EXIT.APPROACH, float(ev.earliest), s
-            if ev.when == "reentry":
-                return EXIT.REENTRY, float(ev.earliest), s
-            if ev.when == "now":
-                return EXIT.NOW, float(ev.earliest), s
-            if ev.when == "cycle_end":
-                return EXIT.CYCLE_END, 0.0, s
-            return EXIT.TIME, float(ev.when), s
+    def _exit_rule(self, k: int, n: int):
+        """(EXIT, arg, set) that starts event k."""
+        zeros = (False,) * n
+        if k >= len(self.events):
+            return EXIT.NEVER, 0.0, zeros
+        ev = self.events[k]
+        s = _mask(ev.constraints, n)
+        if ev.when == "approach":
+            return EXIT.APPROACH, float(ev.earliest), s
+        if ev.when == "reentry":
+            return EXIT.REENTRY, float(ev.earliest), s
+        if ev.when == "now":
+            return EXIT.NOW, float(ev.earliest), s
+        if ev.when == "cycle_end":
+            return EXIT.CYCLE_END, 0.0, s
+        return EXIT.TIME, float(ev.when), s
 
-        def ramp_for(k):
-            if k < len(self.events) and isinstance(self.events[k], Leave) and \
-                    self.events[k].when == "cycle_end":
-                return mask(self.events[k].constraints)
-            return zeros
+    def _ramp_for(self, k: int, n: int):
+        """The constraints whose desired force ramps to zero before event k (a Leave at the
+        cycle's end), as a mask of n."""
+        if k < len(self.events) and isinstance(self.events[k], Leave) and \
+                self.events[k].when == "cycle_end":
+            return _mask(self.events[k].constraints, n)
+        return (False,) * n
+
+    def program(self, n: int, m: int, names: Sequence[str] | None = None) -> list[Phase]:
+        """The phases of one cycle, in order; phase 0 is free motion."""
+        names = tuple(names or self.names or (f"F{i + 1}" for i in range(m)))
+        zeros = (False,) * n
+
+        def label(s):
+            return "{" + ", ".join(names[i] for i in range(m) if s[i]) + "}"
+
+        self._check_events(m)
+        exit_rule = lambda k: self._exit_rule(k, n)  # noqa: E731
+        ramp_for = lambda k: self._ramp_for(k, n)  # noqa: E731
 
         phases: list[Phase] = []
         starts: list[int] = []  # phase index at which event k's trigger is checked
@@ -344,7 +348,7 @@ class Task(eqx.Module):
         phases.append(Phase(MODE.FREE, zeros, zeros, zeros, ex, arg, es, 1, 0.0, zeros,
                             "free motion"))
         for k, ev in enumerate(self.events):
-            s = mask(ev.constraints)
+            s = _mask(ev.constraints, n)
             starts.append(len(phases) - 1)
             nxt_ex, nxt_arg, nxt_set = exit_rule(k + 1)
             if isinstance(ev, Reach):
@@ -391,6 +395,14 @@ class Task(eqx.Module):
         else:
             phases[-1] = dataclasses.replace(last, next=0)
         return _drop_empty_phases(phases)
+
+
+def _mask(idx, n: int) -> tuple:
+    """The n-mask with True at the indices ``idx``."""
+    out = [False] * n
+    for i in idx:
+        out[i] = True
+    return tuple(out)
 
 
 def _drop_empty_phases(phases: list[Phase]) -> list[Phase]:
