@@ -9,6 +9,7 @@ construction, not from a previous run. ``weak_stability`` itself is covered in
 
 import math
 
+import equinox as eqx
 import numpy as np
 import pytest
 
@@ -418,3 +419,54 @@ def test_end_effector_path_is_the_two_link_forward_kinematics():
     traj = make_traj(9, 1, 0.01, ndof=4, q=q)
     np.testing.assert_allclose(end_effector_path(traj, arm), np.column_stack([x, y]),
                                atol=1e-15)
+
+
+def _between_saved_points_run(mode_after_free):
+    """20 saved points (save_every 4): free, then ``mode_after_free`` from point 10 on, the
+    controller's transition counter rising at 10 and an impact recorded at 10."""
+    n1 = 20
+    mode = np.zeros(n1, int)
+    mode[10:] = mode_after_free
+    b = np.zeros((n1, 1), bool)
+    b[10:] = True
+    counter = np.zeros(n1, int)
+    counter[10:] = 1
+    records = {"mode": mode, "B": b, "B_target": np.ones((n1, 1), bool),
+               "V": np.linspace(1.0, 0.5, n1), "v_tau0": np.zeros(n1), "transitions": counter}
+    imp = np.zeros((n1, 1))
+    u = np.zeros((n1, 1))
+    u[9, 0], imp[10, 0] = -0.3, 0.1
+    return make_traj(n1, 1, 1 / 64, save_every=4, impulses=imp, normal_velocity=u,
+                     records=records)
+
+
+def test_transition_whose_pre_and_post_phases_fall_between_saved_points():
+    """FREE -> CONSTRAINED at the saved points (PRE and POST inside one saving window):
+    the counter of transitions rises there, so the transition is found, completed at that
+    point, with the impact of the window."""
+    (tr,) = transitions(_between_saved_points_run(CONSTRAINED))
+    assert tr.tau0 == tr.end == 10 * 4 / 64 and tr.completed
+    assert tr.first_impact == 10 * 4 / 64 and tr.impacts == 1
+
+
+def test_transition_whose_post_phase_falls_between_saved_points():
+    """PRE, then CONSTRAINED at the next saved point: completed there, its impact found."""
+    traj = _between_saved_points_run(CONSTRAINED)
+    mode = np.asarray(traj.records["mode"]).copy()
+    mode[8:10] = PRE
+    counter = np.asarray(traj.records["transitions"]).copy()
+    counter[8:] = 1
+    traj = eqx.tree_at(lambda tr: tr.records, traj,
+                       {**traj.records, "mode": mode, "transitions": counter})
+    (tr,) = transitions(traj)
+    assert tr.tau0 == 8 * 4 / 64 and tr.end == 10 * 4 / 64 and tr.completed
+    assert tr.first_impact == 10 * 4 / 64 and tr.impacts == 1
+
+
+def test_results_read_as_mappings_of_their_fields():
+    (tr,) = transitions(_between_saved_points_run(CONSTRAINED))
+    assert "tau0" in tr and "nope" not in tr and len(tr) == len(tr.to_dict())
+    assert list(tr) == list(tr.to_dict()) and dict(tr.to_dict()) == {k: tr[k] for k in tr}
+    assert tr.get("nope", 3) == 3
+    with pytest.raises(KeyError):
+        tr["nope"]

@@ -51,7 +51,21 @@ def test_a_step_coarse_for_the_link_loop_is_warned_about_and_fails():
     direction (lambda_min(M(q0)) = 0.0127) with gamma1 = 18.8 and h = 1.68e-3 gives
     h x rate = 2.5: simulate warns, and the run fails within 0.05 s (fuzz: every run up to
     1.54 stayed OK)."""
+    import jax.numpy as jnp
+
     sc = fc.scenarios.load("three-link-floor", gamma1=18.8, h=1.68e-3)
+    # the rate from the model itself: M(q) = Pi^T M(X) Pi, Pi = (dQ/dX)^-1 by central
+    # differences of the task coordinates
+    coords, x0 = sc.controller.coords, np.asarray(sc.q0)[:3]
+    eps = 1e-6
+    dq = np.column_stack([(np.asarray(coords(jnp.asarray(x0 + eps * e)))
+                           - np.asarray(coords(jnp.asarray(x0 - eps * e)))) / (2 * eps)
+                          for e in np.eye(3)])
+    pi = np.linalg.inv(dq)
+    mq = pi.T @ np.asarray(coords.rigid.mass_matrix(jnp.asarray(x0))) @ pi
+    rate = 18.8 / np.min(np.linalg.eigvalsh(mq))
+    assert rate * 1.68e-3 == pytest.approx(2.5, abs=0.05)
+    assert sc.controller.sampling_rate(sc.q0) == pytest.approx(rate, rel=1e-6)
     with pytest.warns(RuntimeWarning, match=r"h x rate = 2\.5 > 1"):
         traj = fc.simulate(sc, n_steps=200, progress=False)
     assert traj.first_failure() is not None

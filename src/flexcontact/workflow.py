@@ -4,9 +4,9 @@
     summary = fc.run_scenario(fc.scenarios.load("paper-8.1", rounds=1), "runs/one-round")
 
 ``run_scenario`` is what ``flexcontact run NAME --out DIR`` does for every scenario. It
-reads everything it needs from the run context the scenario gives its trajectory
-(``Scenario.meta``: the period, the task's constraints and coordinates, the figures
-to draw), so no scenario needs code of its own.
+reads the run context the scenario gives its trajectory (``Scenario.meta``: the period,
+the task's constraints and coordinates, the figures to draw) and, for the end-effector
+figures, the scenario's arm and wall; no scenario needs code of its own.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+__all__ = ["FIGURES", "run_scenario"]
 
 
 def _figure_task(traj, summary, sc):
@@ -73,10 +75,15 @@ def run_scenario(sc, out, *, progress: bool = True) -> dict:
         The summary (the content of ``summary.json``).
     """
     from . import io
+    from ._checks import ConfigError
     from .analysis import basic_summary, closed_loop_summary
     from .integrate import simulate
     from .report import save_figure
 
+    unknown = [name for name in sc.extras.get("figures", ()) if name not in FIGURES]
+    if unknown:
+        raise ConfigError(f"extras['figures']: unknown figure(s) {unknown}; allowed: "
+                          f"{', '.join(FIGURES)}")
     out = Path(out)
     t_start = time.perf_counter()
     traj = simulate(sc, progress=progress)

@@ -1,8 +1,10 @@
 """The analysis' results as small frozen types.
 
 Each is a frozen dataclass with ``to_dict()`` (JSON-ready, the form ``summary.json``
-holds) and read access by key (``tr["tau0"]`` is ``tr.tau0``), so code written against
-the JSON documents reads the objects as well.
+holds) and read access as a mapping of its fields (``tr["tau0"]`` is ``tr.tau0``;
+``"tau0" in tr``, iteration over the field names, ``len``, ``keys``, ``get``), so code
+written against the JSON documents reads the objects as well. Equality is the
+dataclass's (``tr == tr.to_dict()`` is False: compare ``to_dict()``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,15 @@ class _Result:
     def keys(self) -> tuple[str, ...]:
         """The field names, in order."""
         return tuple(f.name for f in dataclasses.fields(self))
+
+    def __contains__(self, key) -> bool:
+        return key in self.keys()
+
+    def __iter__(self):
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return len(self.keys())
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,7 +9,7 @@ from ._results import Round, Transition
 
 # Modes of flexcontact.control.MODE (kept numeric here so that a saved trajectory can
 # be analysed without building a controller).
-_FREE, _PRE, _POST = 0, 1, 2
+_FREE, _PRE, _POST, _CONSTRAINED = 0, 1, 2, 3
 
 
 def end_effector_path(traj, arm) -> np.ndarray:
@@ -42,9 +42,13 @@ def transitions(traj, period: float | None = None) -> list[Transition]:
     out = []
     prev = np.r_[-1, mode[:-1]]
     # A transition starts where the mode enters PRE, or POST directly from outside a
-    # transition (with save_every > 1 a short PRE phase can fall between saved points).
+    # transition, or where the controller's transition counter rises (with save_every > 1
+    # a short PRE or POST phase can fall between saved points).
     prev_in = (prev == _PRE) | (prev == _POST)
-    starts = np.nonzero(((mode == _PRE) & (prev != _PRE)) | ((mode == _POST) & ~prev_in))[0]
+    counter = np.asarray(rec["transitions"]) if "transitions" in rec else np.zeros(len(mode))
+    rises = np.r_[False, np.diff(counter) > 0]
+    starts = np.nonzero(((mode == _PRE) & (prev != _PRE)) | ((mode == _POST) & ~prev_in)
+                        | rises)[0]
     for k0 in starts:
         pre_left = np.nonzero(mode[k0:] != _PRE)[0]
         k_next = k0 + int(pre_left[0]) if pre_left.size else None
@@ -53,7 +57,13 @@ def transitions(traj, period: float | None = None) -> list[Transition]:
         if k_imp is not None:
             left = np.nonzero(mode[k_imp:] != _POST)[0]
             k_end = k_imp + int(left[0]) if left.size else None
-        if k_imp is None and k_next is not None:
+        elif k_next is not None and mode[k_next] >= _CONSTRAINED:
+            # PRE, then constrained at the next saved point: the impacts and t_f fell
+            # between two saved points; the transition ended there.
+            k_end = k_next
+            hits = [ev for ev in events if float(t[k0]) <= ev.t <= float(t[k_next])]
+            k_imp = int(np.searchsorted(t, hits[0].t)) if hits else None
+        if k_end is None and k_imp is None and k_next is not None:
             # Left before any impact: the window ends with the PRE phase.
             t_end_idx = k_next - 1
         else:

@@ -294,7 +294,7 @@ class SwitchingController(Controller):
         model = system.model
         if force_law not in ("27", "30"):
             raise ConfigError(f"force_law = {force_law!r}: expected '27' or '30'")
-        if damping not in ("task", "links", "links-diagonal"):
+        if damping not in ("task", "links"):
             raise ConfigError(f"damping = {damping!r}: expected 'task' (gamma1 s1, the "
                               "report) or 'links' (gamma1 Pi^T Pi s1)")
         if not hasattr(model, "rigid"):
@@ -491,8 +491,6 @@ class SwitchingController(Controller):
         (``damping="links"``)."""
         if self.damping == "links":
             return self.gains.gamma1 * (pi.T @ pi)
-        if self.damping == "links-diagonal":
-            return self.gains.gamma1 * jnp.diag(jnp.sum(pi * pi, axis=0))
         return self.gains.gamma1
 
     def _rigid_controller_terms(self, q, v, cs, parts, ref, star, t_):

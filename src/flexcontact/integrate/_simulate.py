@@ -221,7 +221,8 @@ def _warn_coarse_control(controller, init, h: float) -> None:
     """Warn when h exceeds 1 / the controller's fastest loop rate at the initial state
     (its ``loop_rate(q0)``, 1/s, where it has one): the input is held over each step."""
     rate = float(init["control_rate"])
-    if math.isfinite(rate) and rate * h > COARSE_STEP:
+    # strictly beyond the limit (flexible-joint-stop's defaults sit at 1.0, stable to 1.2)
+    if math.isfinite(rate) and rate * h > COARSE_STEP * (1.0 + 1e-9):
         import warnings
 
         warnings.warn(

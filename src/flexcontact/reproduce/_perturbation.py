@@ -45,6 +45,13 @@ class TorquePulse(Controller):
         """The inner controller's number of inputs."""
         return self.inner.n_inputs(system)
 
+    def loop_rate(self, q):
+        """The inner controller's ``loop_rate`` (NaN where it has none): the pulse adds no
+        feedback."""
+        if hasattr(self.inner, "loop_rate"):
+            return self.inner.loop_rate(q)
+        return jnp.asarray(jnp.nan)
+
     def __call__(self, t, q, v, state, contact):
         """``(u + du, state, record)``: the inner controller's output with du = ``torque``
         on [t_on, t_on + duration) while its ``phase`` record is 0 (free motion; always

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import math
 import time
 from pathlib import Path
@@ -170,12 +172,10 @@ class Run:
         """The run's rigid links (the model of its scenario, rebuilt from the run context
         for a loaded run; computed once)."""
         if getattr(self, "_arm", None) is None:
-            from .. import scenarios
-
             meta = self.traj.meta or {}
             name = meta.get("scenario", self.config["scenario"])
             params = meta.get("params", self.config["params"])
-            self._arm = scenarios.load(name, **params).system.model.rigid
+            self._arm = _scenario_arm(name, json.dumps(params, sort_keys=True))
         return self._arm
 
     @property
@@ -223,6 +223,15 @@ class Run:
 
             self._impacts = impact_events(self.traj)
         return self._impacts
+
+
+@functools.lru_cache(maxsize=32)
+def _scenario_arm(name: str, params_json: str):
+    """The rigid links of scenario ``name`` built with ``params`` (JSON): the runs of one
+    model share it."""
+    from .. import scenarios
+
+    return scenarios.load(name, **json.loads(params_json)).system.model.rigid
 
 
 def build(spec: RunSpec, quick: bool):
