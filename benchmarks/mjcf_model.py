@@ -43,21 +43,6 @@ from _common import environment, median, timed, write_json_atomic  # noqa: E402
 
 DEFAULT_OUT = os.path.join(HERE, "results", "mjcf_model.json")
 
-PAPER_ARM_XML = """
-<mujoco model="paper-arm">
-  <option gravity="0 -{g} 0"/>
-  <worldbody>
-    <body name="link1">
-      <joint name="q1" type="hinge" axis="0 0 1"/>
-      <inertial pos="0.25 0 0" mass="1" diaginertia="0.5 0.5 0.5"/>
-      <body name="link2" pos="0.5 0 0">
-        <joint name="q2" type="hinge" axis="0 0 1"/>
-        <inertial pos="0.25 0 0" mass="1" diaginertia="0.5 0.5 0.5"/>
-        <site name="tip" pos="0.5 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
 
 
 def models():
@@ -65,7 +50,7 @@ def models():
 
     g = fc.model.PAPER_ARM["gravity"]
     return {"paper_arm": fc.model.paper_arm(),
-            "mjcf": fc.model.from_mjcf(PAPER_ARM_XML.format(g=g))}
+            "mjcf": fc.model.from_mjcf(fc.model.paper_arm_mjcf(g))}
 
 
 def mass_matrix_cost(arm, repeats: int) -> dict:

@@ -18,37 +18,13 @@ import flexcontact as fc  # noqa: E402
 from flexcontact import ConfigError  # noqa: E402
 from flexcontact.analysis import impact_events  # noqa: E402
 from flexcontact.model import (  # noqa: E402
-    PAPER_ARM,
     ContactSystem,
     FlexibleJointModel,
     from_mjcf,
     from_urdf,
     paper_arm,
+    paper_arm_mjcf,
 )
-
-
-def paper_arm_xml(gravity=PAPER_ARM["gravity"]) -> str:
-    """The report's two-link arm as MJCF: the plane of motion is x-y, the hinges turn
-    about +z (so q_i is the angle of link i relative to link i-1, counter-clockwise, as
-    in ``PlanarArm``), links along +x at q = 0, gravity along -y. Only I_zz matters."""
-    (l1, l2), (m1, m2) = PAPER_ARM["lengths"], PAPER_ARM["masses"]
-    (c1, c2), (i1, i2) = PAPER_ARM["com"], PAPER_ARM["inertias"]
-    return f"""
-<mujoco model="paper-arm">
-  <option gravity="0 {-gravity} 0"/>
-  <worldbody>
-    <body name="link1">
-      <joint name="q1" type="hinge" axis="0 0 1"/>
-      <inertial pos="{c1} 0 0" mass="{m1}" diaginertia="{i1} {i1} {i1}"/>
-      <body name="link2" pos="{l1} 0 0">
-        <joint name="q2" type="hinge" axis="0 0 1"/>
-        <inertial pos="{c2} 0 0" mass="{m2}" diaginertia="{i2} {i2} {i2}"/>
-        <site name="tip" pos="{l2} 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
-
 
 #: A spatial 3-link arm with a slide joint: a yaw hinge with an offset anchor and a
 #: reference angle, a tilted slide with armature and a spring, a pitch hinge; rotated
@@ -105,7 +81,7 @@ def mujoco_terms(xml, q, v):
 
 # ----- (a) the report's arm -------------------------------------------------------------
 def test_paper_arm_from_mjcf_equals_paper_arm():
-    arm = from_mjcf(paper_arm_xml())
+    arm = from_mjcf(paper_arm_mjcf())
     ref = paper_arm()
     assert arm.ndof == 2 and arm.joint_names == ("q1", "q2") and arm.site_names == ("tip",)
     qs = jnp.asarray(np.random.default_rng(1).uniform(-np.pi, np.pi, (50, 2)))
@@ -183,7 +159,7 @@ def test_model_is_jittable_and_differentiable():
 def mjcf_paper_scenario(sc):
     """paper-8.1 with the MJCF arm in place of paper_arm(): the same flexible joints, the
     floor and wall as half-planes on the tip site, the same task and gains."""
-    arm = from_mjcf(paper_arm_xml(sc.params["g"]))
+    arm = from_mjcf(paper_arm_mjcf(sc.params["g"]))
     fm = sc.system.model
     wall_x = sc.params["wall_x"]
     system = ContactSystem(

@@ -1,6 +1,13 @@
 """Lagrangian models, flexible joints, unilateral constraints and planar arms."""
 
-from ._arm import PAPER_ARM, PlanarArm, PointMass, paper_arm, paper_flexible_arm
+from ._arm import (
+    PAPER_ARM,
+    PlanarArm,
+    PointMass,
+    paper_arm,
+    paper_arm_mjcf,
+    paper_flexible_arm,
+)
 from ._constraints import (
     Constraint,
     ContactSystem,
@@ -30,6 +37,7 @@ __all__ = [
     "from_mjcf",
     "from_urdf",
     "paper_arm",
+    "paper_arm_mjcf",
     "paper_flexible_arm",
     "wall",
 ]

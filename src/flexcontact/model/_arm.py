@@ -157,6 +157,32 @@ def paper_arm(gravity: float | None = None) -> PlanarArm:
                      p["gravity"] if gravity is None else gravity)
 
 
+def paper_arm_mjcf(gravity: float | None = None) -> str:
+    """The report's rigid two-link arm as MJCF text (for ``from_mjcf``), with the numbers
+    of ``PAPER_ARM``: motion in the x-y plane, hinges about +z (q_i the angle of link i
+    relative to link i-1, counter-clockwise, as in ``PlanarArm``), links along +x at
+    q = 0, gravity along -y, a site ``tip`` at the end of link 2. Only I_zz matters."""
+    p = PAPER_ARM
+    g = p["gravity"] if gravity is None else gravity
+    (l1, l2), (m1, m2) = p["lengths"], p["masses"]
+    (c1, c2), (i1, i2) = p["com"], p["inertias"]
+    return f"""
+<mujoco model="paper-arm">
+  <option gravity="0 {-g} 0"/>
+  <worldbody>
+    <body name="link1">
+      <joint name="q1" type="hinge" axis="0 0 1"/>
+      <inertial pos="{c1} 0 0" mass="{m1}" diaginertia="{i1} {i1} {i1}"/>
+      <body name="link2" pos="{l1} 0 0">
+        <joint name="q2" type="hinge" axis="0 0 1"/>
+        <inertial pos="{c2} 0 0" mass="{m2}" diaginertia="{i2} {i2} {i2}"/>
+        <site name="tip" pos="{l2} 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
 def paper_flexible_arm(stiffness=None, motor_inertia=None, gravity: float | None = None
                        ) -> FlexibleJointModel:
     """The report's flexible two-link arm: K = diag(2000, 2000), J = diag(0.1, 0.1)."""
