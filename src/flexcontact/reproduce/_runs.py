@@ -241,8 +241,9 @@ def build(spec: RunSpec, quick: bool):
 
     t_final = spec.t_final(quick)
     params = dict(spec.params)
-    if spec.scenario == "paper-8.1":
-        period = float(params.get("period", 10.0))
+    defaults = scenarios.spec(spec.scenario).defaults
+    if "rounds" in defaults:  # a periodic scenario: its length in rounds of its period
+        period = float(params.get("period", defaults.get("period", 10.0)))
         params["rounds"] = max(1, math.ceil(t_final / period - 1e-9))
     else:
         params["t_final"] = t_final
@@ -259,7 +260,7 @@ def build(spec: RunSpec, quick: bool):
 def simulate_run(spec: RunSpec, quick: bool) -> Run:
     """Simulate one run of the reproduction.
 
-    The scenario is loaded with the spec's overrides (``paper-8.1`` with enough
+    The scenario is loaded with the spec's overrides (a periodic scenario with enough
     ``rounds`` for the length, the others with ``t_final``), its controller wrapped in a
     ``TorquePulse`` (the spec's pulse, or none), and simulated in chunks of 1000 saved
     points so that runs of one controller structure share a compiled program.

@@ -34,8 +34,8 @@ _tip_batch = eqx.filter_jit(eqx.filter_vmap(_tip))
 
 
 def is_closed_loop(sc) -> bool:
-    ctrl = sc.controller
-    return ctrl is not None and all(hasattr(ctrl, a) for a in ("task", "coords"))
+    """Whether the scenario runs the switching controller (its run context has a task)."""
+    return sc.meta()["task"] is not None
 
 
 def _float(x) -> float:
