@@ -50,7 +50,9 @@ class Trajectory(eqx.Module):
     save_every: int = eqx.field(static=True, default=1)
     """Steps between saved points (static)."""
     meta: dict = eqx.field(static=True, default_factory=dict)
-    """Free-form metadata: scenario name, parameters, constraint names, backend (static)."""
+    """The run context (``Scenario.meta``: scenario, parameters, version, model, period,
+    task, figures) and what the run used (``backend``); free-form for a bare system
+    (static)."""
 
     @property
     def lam(self):
