@@ -30,6 +30,7 @@ nav:
       - Reproducing Section 8: reproduction.md
       - Parameter sweeps: sweeps.md
       - Performance: performance.md
+      - Architecture: architecture.md
   - API reference:
       - flexcontact: api/flexcontact.md
       - flexcontact.model: api/model.md
@@ -40,7 +41,7 @@ nav:
       - flexcontact.scenarios: api/scenarios.md
       - flexcontact.sweep: api/sweep.md
       - flexcontact.io: api/io.md
-      - flexcontact.report: api/report.md
+      - flexcontact.plots: api/plots.md
       - flexcontact.reproduce: api/reproduce.md
       - Command line and caches: api/cli.md
 

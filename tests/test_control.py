@@ -483,7 +483,7 @@ def test_singular_task_coordinates_are_a_recorded_status():
 def test_reach_now_skips_the_constrained_phase_and_takes_its_own_duration():
     """Reach(when="now", duration=T): the corner transition starts at the floor's t_f
     (no constrained floor phase in between) and its signal lasts T, not cubic_time."""
-    q_nc = Circle()
+    q_nc = Circle(centre=(0.7, 0.0), radius=0.5, period=10.0)
     task = Task(q_nc, [Reach([0]), Reach([1], when="now", duration=2.0),
                        Leave([0], when="now", duration="cycle_end"),
                        Leave([1], when="cycle_end", duration=0.5)], period=10.0)

@@ -10,7 +10,16 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
+
+from . import reproduce as rp
+from . import scenarios
+from . import sweep as sw
+from ._checks import ConfigError, check_output_dir, check_output_file
+from .analysis import summary_lines
+from .compilation_cache import enable
+from .workflow import run_scenario
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Simulate and control flexible-joint systems with impacts.")
@@ -30,9 +39,6 @@ def _main() -> None:
     Compiled programs are kept in ~/.cache/flexcontact/jax between commands
     (FLEXCONTACT_JAX_CACHE=DIR picks another folder, =none turns the cache off).
     """
-    from ._checks import ConfigError
-    from .compilation_cache import enable
-
     try:
         enable()
     except ConfigError as exc:
@@ -46,8 +52,6 @@ def _fail(message: str) -> None:
 
 
 def _path(path) -> str:
-    from rich.markup import escape
-
     return escape(str(path))
 
 
@@ -60,9 +64,6 @@ def run(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
 ):
     """Run SCENARIO and write OUT/trajectory.h5 and OUT/summary.json."""
-    from . import scenarios
-    from ._checks import ConfigError, check_output_dir
-
     if list_:
         _list_scenarios()
         return
@@ -76,14 +77,10 @@ def run(
         out = check_output_dir("--out", out)  # before anything is simulated
     except ConfigError as exc:
         _fail(str(exc))
-    from .workflow import run_scenario
-
     try:
         summary = run_scenario(sc, out, progress=progress)
     except ConfigError as exc:
         _fail(str(exc))
-    from .analysis import summary_lines
-
     for line in summary_lines(summary):
         print(line, flush=True)
     console.print(f"[green]wrote[/] {_path(out / 'trajectory.h5')} and "
@@ -103,9 +100,6 @@ def reproduce(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show progress bars"),
 ):
     """Run the studies of Section 8; write figures, tables, claims.json, data and report.html."""
-    from . import reproduce as rp
-    from ._checks import ConfigError, check_output_dir
-
     if redraw is None and out is None:
         _fail("give an output folder with --out DIR (or --redraw DIR)")
     try:
@@ -127,8 +121,6 @@ def reproduce(
 
 
 def _list_scenarios() -> None:
-    from . import scenarios
-
     table = Table(title="scenarios")
     table.add_column("name", style="bold")
     table.add_column("description")
@@ -161,9 +153,6 @@ def sweep(
     list_examples: bool = typer.Option(False, "--list-examples", help="list the shipped specs"),
 ):
     """Run the parameter sweep SPEC: every run batched with vmap, chunks spread over Dask."""
-    from . import sweep as sw
-    from ._checks import ConfigError
-
     if list_examples:
         for name in sw.examples():
             console.print(f"{name}: {sw.load_spec(f'example:{name}').description}")
@@ -209,13 +198,10 @@ def plot_sweep(
     logy: bool = typer.Option(False, "--logy"),
 ):
     """Plot a metric of a sweep against a parameter (PNG, written atomically)."""
-    from ._checks import ConfigError, check_output_file
-    from .sweep import plot_sweep as plot
-
     try:
         if png is not None:
             png = check_output_file("--png", png)
-        path = plot(out, x, y, by=by, path=png, logx=logx, logy=logy)
+        path = sw.plot_sweep(out, x, y, by=by, path=png, logx=logx, logy=logy)
     except ConfigError as exc:
         _fail(str(exc))
     console.print(f"[green]wrote[/] {_path(path)}")

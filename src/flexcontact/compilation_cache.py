@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import os
 
+import jax
+
+from ._checks import ConfigError
+
 ENV_CACHE = "FLEXCONTACT_JAX_CACHE"
 """Environment variable naming the cache folder ("none" disables the cache)."""
 
@@ -31,8 +35,6 @@ def enable(cache_dir: str | None = None) -> str | None:
     variable is "none"). A cache already configured in this process is kept.
     Raises ``ConfigError`` when the folder cannot be created or written.
     """
-    import jax
-
     cache_dir = default_cache_dir() if cache_dir is None else cache_dir
     if not cache_dir or cache_dir == "none":
         return None
@@ -46,8 +48,6 @@ def enable(cache_dir: str | None = None) -> str | None:
 
 def prepare(cache_dir: str) -> None:
     """Create the cache folder; ``ConfigError`` when it cannot be created or written."""
-    from ._checks import ConfigError
-
     try:
         os.makedirs(cache_dir, exist_ok=True)
     except OSError as exc:

@@ -15,42 +15,35 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from . import io, plots
+from ._checks import ConfigError
+from .analysis import basic_summary, closed_loop_summary, end_effector_path
+from .integrate import simulate
+
 __all__ = ["FIGURES", "run_scenario"]
 
 
-def _figure_task(traj, summary, sc):
-    from .report import figure_task
+class _Finished:
+    """A finished run as the ``plots.figure_*_of`` functions read it."""
 
-    task = traj.meta["task"]
-    return figure_task(traj, task["coordinates"], traj.meta["constraints"],
-                       tuple(task["constraints"]))
-
-
-def _figure_2(traj, summary, sc):
-    from .analysis import end_effector_path
-    from .report import figure_2
-
-    tip = end_effector_path(traj, sc.system.model.rigid)
-    return figure_2(traj, tip, traj.meta["period"], sc.params.get("wall_x", 0.7))
+    def __init__(self, traj, summary, sc):
+        self.traj, self.summary = traj, summary
+        self.t = traj.t
+        self.period = traj.meta["period"]
+        self.transitions = summary["transitions"]
+        self.tip = end_effector_path(traj, sc.system.model.rigid)
+        self.note = None
 
 
-def _figure_3(traj, summary, sc):
-    from .report import figure_3
-
-    return figure_3(traj, summary["transitions"])
-
-
-def _figure_4(traj, summary, sc):
-    from .report import figure_4
-
-    return figure_4(traj, traj.meta["period"])
+def _draw(fn):
+    return lambda traj, summary, sc: fn(_Finished(traj, summary, sc))
 
 
 FIGURES: dict[str, tuple[str, Callable]] = {
-    "task": ("task.png", _figure_task),
-    "figure_2": ("figure2.png", _figure_2),
-    "figure_3": ("figure3.png", _figure_3),
-    "figure_4": ("figure4.png", _figure_4),
+    "task": ("task.png", lambda traj, summary, sc: plots.figure_task_of(traj)),
+    "figure_2": ("figure2.png", _draw(plots.figure_2_of)),
+    "figure_3": ("figure3.png", _draw(plots.figure_3_of)),
+    "figure_4": ("figure4.png", _draw(plots.figure_4_of)),
 }
 """The figures a run can draw, name -> (file name, ``fn(traj, summary, scenario)``):
 ``task`` (task coordinates, V and contact forces against time, any closed loop) and the
@@ -74,12 +67,6 @@ def run_scenario(sc, out, *, progress: bool = True) -> dict:
     Returns:
         The summary (the content of ``summary.json``).
     """
-    from . import io
-    from ._checks import ConfigError
-    from .analysis import basic_summary, closed_loop_summary
-    from .integrate import simulate
-    from .report import save_figure
-
     unknown = [name for name in sc.extras.get("figures", ()) if name not in FIGURES]
     if unknown:
         raise ConfigError(f"extras['figures']: unknown figure(s) {unknown}; allowed: "
@@ -101,5 +88,5 @@ def run_scenario(sc, out, *, progress: bool = True) -> dict:
     io.write_json(out / "summary.json", summary)
     for name in traj.meta.get("figures", []):
         filename, draw = FIGURES[name]
-        save_figure(draw(traj, summary, sc), out / filename)
+        plots.save_figure(draw(traj, summary, sc), out / filename)
     return summary

@@ -8,6 +8,7 @@ import ctypes
 import hashlib
 import math
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -31,7 +32,6 @@ CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").spl
 
 
 def _cpu_model() -> str:
-    import platform
 
     try:
         with open("/proc/cpuinfo") as f:

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..control import MODE
 from ._basic import impact_events, run_period
 from ._results import ConstrainedPhase
 
 FORCE_SETTLE = 0.2
 """How long after the start of a constrained phase the force error
 ``force_rms_relative_error`` of ``constrained_phases`` is measured from, s."""
-_CONSTRAINED, _RELEASE = 3, 4
+_CONSTRAINED, _RELEASE = MODE.CONSTRAINED, MODE.RELEASE
 
 
 def constrained_phases(traj, period: float | None = None,

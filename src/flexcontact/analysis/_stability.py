@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 
 from .._checks import ConfigError
+from ..control import MODE
 
 #: Codes of the ``mode`` record.
-MODE_FREE, MODE_PRE, MODE_POST, MODE_CONSTRAINED, MODE_RELEASE = 0, 1, 2, 3, 4
-_MODES = (MODE_FREE, MODE_PRE, MODE_POST, MODE_CONSTRAINED, MODE_RELEASE)
+MODE_PRE, MODE_POST = MODE.PRE, MODE.POST
+_MODES = tuple(int(m) for m in MODE)
 
 #: Default floor for (b), relative to max V (see ``weak_stability``).
 V_FLOOR_REL = 1e-18

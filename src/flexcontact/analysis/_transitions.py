@@ -2,22 +2,23 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ._basic import basic_summary, impact_events, run_period
+from .._checks import ConfigError
+from ..control import MODE
+from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
+from ._phases import constrained_phases
 from ._results import Round, Transition
+from ._stability import weak_stability
 
-# Modes of flexcontact.control.MODE (kept numeric here so that a saved trajectory can
-# be analysed without building a controller).
-_FREE, _PRE, _POST, _CONSTRAINED = 0, 1, 2, 3
+_PRE, _POST, _CONSTRAINED = MODE.PRE, MODE.POST, MODE.CONSTRAINED
 
 
 def end_effector_path(traj, arm) -> np.ndarray:
     """Tip positions (x, y) of the arm along a run (a ``Trajectory``, or its positions q
     as an ``(N+1, ndof)`` array), ``(N+1, 2)``."""
-    import jax
-    import jax.numpy as jnp
-
     q = np.asarray(getattr(traj, "q", traj))
     fk = jax.jit(jax.vmap(arm.end_effector))
     return np.asarray(fk(jnp.asarray(q[:, :arm.ndof])))
@@ -123,11 +124,6 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     (``arm``: the rigid model, for end-effector errors when it has an end-effector;
     ``period``: the task's cycle; None: the run context's, else the whole run is one
     round)."""
-    from .._checks import ConfigError
-    from ._basic import IMPACT_SPEED
-    from ._phases import constrained_phases
-    from ._stability import weak_stability
-
     period = run_period(traj, period)
     summary = basic_summary(traj)
     tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None

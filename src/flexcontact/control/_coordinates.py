@@ -42,6 +42,7 @@ from jax.experimental import jet
 from .._checks import ConfigError
 from .._linalg import small_solve
 from ..model import Constraint, HalfPlane, PlanarArm, RigidModel
+from ._reference import TipPath
 
 #: Condition bound of dQ/dX beyond which a step of the controller counts as failed.
 SINGULAR_CONDITION = 1e8
@@ -315,8 +316,6 @@ class TaskCoordinates(eqx.Module):
         on the tip and (one constraint) the tip's coordinate along the surface. ``rest``
         gives the remaining coordinates (absolute angles of links 3..n) as a function of
         time (e.g. ``ConstantPath``)."""
-        from ._reference import TipPath
-
         if not _tip_half_planes(self.rigid, self.constraints):
             raise ConfigError("tip_path needs half-plane constraints on a planar arm's tip; "
                               "give q_nc in task coordinates instead")

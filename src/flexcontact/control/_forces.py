@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from .._linalg import small_solve
+from ..lcp import solve
 
 
 def masked_solve(a, b, mask):
@@ -91,8 +92,6 @@ def detachment_contact_force(mass, w, fdot, force_term, kf, detach, keep, c1, c2
 def state_contact_force(mass, w, fdot, force, mask):
     """Contact force that keeps the touching constraints ``mask`` from accelerating inwards:
     0 <= W^T M^-1 (force + W lambda) + fdot  _|_  lambda >= 0 on ``mask`` (an LCP)."""
-    from ..lcp import solve
-
     minv_w = small_solve(mass, w)
     delassus = w.T @ minv_w
     vec = w.T @ small_solve(mass, force) + fdot

@@ -10,13 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental import jet
 
-from .._checks import check_positive
+from .._checks import as_array, check_finite, check_positive, is_concrete
 
 
 class Circle(eqx.Module):
     """p(t) = centre + radius (cos(2 pi t / period + phase), sin(2 pi t / period + phase)).
 
-    The report's 8.1 path: centre (0.7, 0), radius 0.5, phase pi/2, period 10 s.
+    The report's paths are the ``centre`` and ``radius`` parameters of the scenarios
+    ``paper-8.1`` and ``paper-8.3``.
     """
 
     centre: jax.Array
@@ -28,7 +29,9 @@ class Circle(eqx.Module):
     phase: jax.Array
     """The angle at t = 0, rad (scalar)."""
 
-    def __init__(self, centre=(0.7, 0.0), radius=0.5, period=10.0, phase=jnp.pi / 2):
+    def __init__(self, centre, radius, period, phase=0.0):
+        if is_concrete(centre):
+            check_finite("centre", as_array("centre", centre, (2,)))
         check_positive("radius", radius)
         check_positive("period", period)
         self.centre = jnp.asarray(centre, dtype=jnp.float64)

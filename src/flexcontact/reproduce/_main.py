@@ -7,9 +7,14 @@ import dataclasses
 import time
 from pathlib import Path
 
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from .. import __version__, io
 from .._checks import ConfigError
+from ..plots import save_figure
 from ._claims import evaluate
 from ._figures import FIGURES
+from ._html import write_html
 from ._runs import RUNS, load_runs, save_run, simulate_run
 from ._tables import table1, table2, table3, write_csv
 
@@ -117,8 +122,6 @@ def reproduce(out, only=None, quick=False, progress=True, console=None) -> dict:
     sim_wall = time.perf_counter() - t_start
     manifest = write_outputs(out, runs, ids, quick=quick, simulation_wall_s=sim_wall)
     manifest["wall_time_s"] = time.perf_counter() - t_start
-    from .. import io
-
     io.write_json(out / "manifest.json", manifest)
     return manifest
 
@@ -140,26 +143,20 @@ def redraw(out, only=None) -> dict:
     t0 = time.perf_counter()
     manifest = write_outputs(out, runs, ids, quick=quick, simulation_wall_s=None)
     manifest["redraw_wall_s"] = time.perf_counter() - t0
-    from .. import io
-
     io.write_json(out / "manifest.json", manifest)
     return manifest
 
 
 def write_outputs(out: Path, runs: dict, ids, quick: bool, simulation_wall_s) -> dict:
-    from .. import __version__, io
-    from ..report import save_figure
-    from ._html import write_html
-
     figures, tables = {}, {}
     for sid in ids:
         st = STUDIES[sid]
         for num in st.figures:
-            needed, draw, _ = FIGURES[num]
-            if not all(r in runs for r in needed):
+            fig = FIGURES[num]
+            if not all(r in runs for r in fig.runs):
                 continue
             path = out / "figures" / f"fig{num:02d}.png"
-            save_figure(draw(runs), path)
+            save_figure(fig.draw(*(runs[r] for r in fig.runs)), path)
             figures[num] = path
         for num in st.tables:
             tab = TABLES[num](runs)
@@ -177,7 +174,8 @@ def write_outputs(out: Path, runs: dict, ids, quick: bool, simulation_wall_s) ->
                 "figures": sorted(figures), "tables": sorted(tables),
                 "verdicts": {v: sum(1 for c in claims if c["verdict"] == v)
                              for v in ("reproduced", "differs", "not-run")}}
-    write_html(out / "report.html", ids, STUDIES, FIGURES, figures, tables, claims, runs,
+    specs = {n: (f.runs, f.draw, f.caption) for n, f in FIGURES.items()}
+    write_html(out / "report.html", ids, STUDIES, specs, figures, tables, claims, runs,
                manifest)
     return manifest
 
@@ -190,8 +188,6 @@ class _Progress:
         self.owner, self.weights = owner, weights
         if not enabled:
             return
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
         self.p = Progress(TextColumn("{task.description:<28}"), BarColumn(),
                           TextColumn("{task.completed:>6.0f}/{task.total:.0f} s simulated"),
                           TextColumn("{task.fields[now]}"), TimeElapsedColumn())

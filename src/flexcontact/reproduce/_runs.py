@@ -11,6 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import __version__, analysis, io, scenarios
+from ..integrate import simulate
+from ._perturbation import TorquePulse
+
 #: Saved points per compiled chunk: every run uses the same chunk so that runs with the
 #: same controller structure share one compiled program (parameters are traced).
 CHUNK = 1000
@@ -131,6 +135,15 @@ class Run:
     """Whether it was run with the quick lengths (``--quick``)."""
 
     @property
+    def note(self) -> str | None:
+        """A line for its figures when the run failed or was shortened (``--quick``), else
+        None."""
+        notes = [f"{self.spec.id}: {self.status}"] if not self.ok else []
+        if self.quick:
+            notes.append(f"{self.spec.id}: --quick, {self.config['t_final']:g} s")
+        return "; ".join(notes) or None
+
+    @property
     def period(self) -> float:
         """The task's period, s, from the trajectory's run context (``Scenario.meta``;
         files written before the context carried it: the ``period`` parameter, 10 s)."""
@@ -183,9 +196,7 @@ class Run:
         """The end effector (x, y) of the run's arm at the saved points, m, shape
         ``(N+1, 2)`` (computed once)."""
         if not hasattr(self, "_tip"):
-            from ..analysis import end_effector_path
-
-            self._tip = end_effector_path(np.asarray(self.traj.q), self.arm)
+            self._tip = analysis.end_effector_path(np.asarray(self.traj.q), self.arm)
         return self._tip
 
     @property
@@ -193,9 +204,7 @@ class Run:
         """The transitions I_k = [tau_0, t_f] of the run, in order
         (``flexcontact.analysis.transitions`` with ``period``, computed once)."""
         if not hasattr(self, "_transitions"):
-            from ..analysis import transitions
-
-            self._transitions = transitions(self.traj, self.period)
+            self._transitions = analysis.transitions(self.traj, self.period)
         return self._transitions
 
     def floor_transitions(self) -> list[dict]:
@@ -209,9 +218,7 @@ class Run:
         error of the tip against p_d (m) (``flexcontact.analysis.rounds``, computed
         once)."""
         if not hasattr(self, "_rounds"):
-            from ..analysis import rounds
-
-            self._rounds = rounds(self.traj, self.tip, self.period)
+            self._rounds = analysis.rounds(self.traj, self.tip, self.period)
         return self._rounds
 
     @property
@@ -219,9 +226,7 @@ class Run:
         """The impacts of the run (``flexcontact.analysis.impact_events``, computed
         once)."""
         if not hasattr(self, "_impacts"):
-            from ..analysis import impact_events
-
-            self._impacts = impact_events(self.traj)
+            self._impacts = analysis.impact_events(self.traj)
         return self._impacts
 
 
@@ -229,16 +234,11 @@ class Run:
 def _scenario_arm(name: str, params_json: str):
     """The rigid links of scenario ``name`` built with ``params`` (JSON): the runs of one
     model share it."""
-    from .. import scenarios
-
     return scenarios.load(name, **json.loads(params_json)).system.model.rigid
 
 
 def build(spec: RunSpec, quick: bool):
     """The scenario (with the perturbation wrapper) and the run's configuration."""
-    from .. import scenarios
-    from ._perturbation import TorquePulse
-
     t_final = spec.t_final(quick)
     params = dict(spec.params)
     defaults = scenarios.spec(spec.scenario).defaults
@@ -273,9 +273,6 @@ def simulate_run(spec: RunSpec, quick: bool) -> Run:
         The ``Run``; its ``config`` holds the wall time and the status (a failed step is
         reported there, not raised).
     """
-    from .. import __version__
-    from ..integrate import simulate
-
     sc, ctrl, config = build(spec, quick)
     t0 = time.perf_counter()
     traj = simulate(sc, controller=ctrl, t_final=config["t_final"], chunk=CHUNK, progress=False,
@@ -298,8 +295,6 @@ def save_run(run: Run, folder: Path) -> Path:
 
 def load_runs(folder: Path) -> dict[str, Run]:
     """Every ``*.h5`` of a reproduction's ``data/`` folder, keyed by run id."""
-    from .. import io
-
     out = {}
     for path in sorted(Path(folder).glob("*.h5")):
         attrs = io.read_attrs(path)

@@ -16,7 +16,13 @@ from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
-from .._checks import ConfigError
+import equinox as eqx
+import jax
+import numpy as np
+
+from .. import __version__
+from .._checks import ConfigError, check_int, check_interval, check_positive
+from ..integrate import MAX_STEPS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,9 +71,9 @@ class Scenario:
         ``flexible``), ``period`` (s, or None), ``figures`` (the figures its run draws)
         and ``task`` (None without a switching controller; else ``controller``,
         ``constraints``: the 0-based rows of the system's constraints that are the task's,
-        ``constraint_names``, ``coordinates``, ``phases``, ``flexible``)."""
-        from .. import __version__
-
+        ``constraint_names``, ``coordinates``, ``phases``, ``flexible``, ``tip_path``: the
+        tip's desired point path, ``tip_path_summary``, or None when the task is not given
+        as a tip path)."""
         model = self.system.model
         names = self.system.constraint_names()
         ctrl = self.controller
@@ -77,13 +83,28 @@ class Scenario:
             task = {"controller": type(ctrl).__name__, "constraints": rows,
                     "constraint_names": [names[i] for i in rows],
                     "coordinates": list(ctrl.coords.names), "phases": ctrl.phase_labels(),
-                    "flexible": bool(ctrl.flexible)}
+                    "flexible": bool(ctrl.flexible),
+                    "tip_path": tip_path_summary(getattr(ctrl.task.q_nc, "point", None))}
         figures = self.extras.get("figures", ("task",) if task is not None else ())
         return {"scenario": self.name, "params": dict(self.params), "constraints": names,
                 "flexcontact_version": __version__,
                 "model": {"type": type(model).__name__, "ndof": int(model.ndof),
                           "flexible": hasattr(model, "rigid")},
                 "period": self.period, "figures": list(figures), "task": task}
+
+
+def tip_path_summary(point) -> dict | None:
+    """A point path p(t) as JSON-ready data: ``type`` (its class name) and its array
+    fields as numbers or lists (a ``Circle``: ``centre``, ``radius``, ``period``,
+    ``phase``); None for None or a path that is not an ``equinox.Module``."""
+    if not isinstance(point, eqx.Module):
+        return None
+    out = {"type": type(point).__name__}
+    for f in dataclasses.fields(point):
+        value = getattr(point, f.name)
+        if isinstance(value, (jax.Array, np.ndarray, float, int)):
+            out[f.name] = np.asarray(value).tolist()
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,8 +288,6 @@ def check_common_params(params: dict) -> None:
     """``POSITIVE_PARAMS`` > 0, ``COUNT_PARAMS`` integers >= 1 and the theta-method's
     ``theta`` in (0, 1], where present; raises ``ConfigError`` naming the parameter, its
     value and what is allowed."""
-    from .._checks import check_int, check_interval, check_positive
-
     if "theta" in params:
         check_interval("theta", params["theta"], 0.0, 1.0, lo_open=True)
     for key in POSITIVE_PARAMS:
@@ -280,8 +299,6 @@ def check_common_params(params: dict) -> None:
 
 
 def _check_length(name: str, t_final, h) -> None:
-    from ..integrate import MAX_STEPS
-
     try:
         ratio = float(t_final) / float(h)
     except (TypeError, ValueError, ZeroDivisionError):

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
-from ..control import Circle, Gains, Leave, Reach, SwitchingController, Task
+from ..control import Circle, Gains, Leave, Reach, SwitchingController, Task, TaskCoordinates
 from ..integrate import MoreauJean
 from ..model import ContactSystem, floor, paper_flexible_arm, wall
 from ._base import Scenario, register, spec
@@ -34,7 +34,9 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
                 wall(arm, p["wall_x"], name=f"wall x <= {p['wall_x']:g}")],
         restitution=p["e"])
     gains = paper_gains(p)
-    circle = Circle(centre=(p["wall_x"], 0.0), radius=0.5, period=p["period"], phase=np.pi / 2)
+    # The circle starts at its top, (cx, cy + r), and turns anticlockwise (scenarios.md).
+    circle = Circle(centre=tuple(p["centre"]), radius=p["radius"], period=p["period"],
+                    phase=np.pi / 2)
     if p["corner"] not in ("approach", "aim"):
         raise ConfigError(f"corner = {p['corner']!r}: expected 'approach' (the report's (25) "
                           "on the wall) or 'aim' (the authors': from the floor's t_f on)")
@@ -55,8 +57,6 @@ def build_paper_two_constraint(name: str, p: dict) -> Scenario:
 
 def _controller(system, circle, events, p, gains, names) -> SwitchingController:
     """The report's controller for a task on the arm's tip with the given events."""
-    from ..control import TaskCoordinates
-
     indices = list(range(len(system.constraints)))
     scale = task_scale(p)
     coords = TaskCoordinates(system.model.rigid, system.constraints, scale=scale,

@@ -26,6 +26,7 @@ from ..control import (
     SwitchingController,
     Task,
     TaskCoordinates,
+    time_derivatives,
 )
 from ..integrate import MoreauJean
 from ..model import (
@@ -46,8 +47,6 @@ def _on_path_start(ctrl: SwitchingController, guess):
     """A start on the desired motion at t = 0, moving with it: X0 = psi(q_nc(0)) (Newton from
     ``guess``), X0' = Pi q_nc'(0); the motors at the static deflection theta0 = X0 + K^-1
     G(X0) with theta0' = X0'. Returns (q0, v0) of the flexible model."""
-    from ..control import time_derivatives
-
     q_nc, q_nc1 = time_derivatives(ctrl.q_nc, jnp.asarray(0.0), 1)
     coords = ctrl.coords
     x0 = coords.to_links(q_nc, jnp.asarray(guess, jnp.float64))

@@ -1,89 +1,28 @@
-"""``plot-sweep``: one metric against one parameter, from a results store, as a PNG."""
+"""``plot-sweep``: one metric against one parameter, from a results store, as a PNG
+(drawn by ``flexcontact.plots.figure_sweep``)."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-import numpy as np
-
 from .._checks import ConfigError
-from ..io import atomic_path
+from ..plots import column_values, figure_sweep, save_figure
+from ._store import read_store
 
-_INDEXED = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>-?\d+)\]$")
-
-
-def column_values(df, expr: str) -> np.ndarray:
-    """Values of ``expr``: a column name, or ``name[i]`` for element i of a list column
-    (e.g. ``tr_H[2]``: H of the third transition; NaN where a run has fewer)."""
-    m = _INDEXED.match(expr)
-    name, index = (m["name"], int(m["index"])) if m else (expr, None)
-    if name not in df.columns:
-        raise ConfigError(f"no column {name!r} in the results; available: "
-                          f"{', '.join(map(str, df.columns))}")
-    col = df[name]
-    if index is None:
-        values = col.tolist()
-        if any(isinstance(v, (list, tuple, np.ndarray)) for v in values):
-            raise ConfigError(f"column {name!r} holds a list per run; pick an element, "
-                              f"e.g. {name}[0]")
-    else:
-        values = []
-        for v in col.tolist():
-            seq = list(v) if isinstance(v, (list, tuple, np.ndarray)) else []
-            ok = -len(seq) <= index < len(seq)
-            values.append(seq[index] if ok else np.nan)
-    try:
-        return np.asarray([np.nan if v is None else v for v in values], dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"column {expr!r} is not numeric") from None
+__all__ = ["column_values", "plot_sweep"]
 
 
 def plot_sweep(out, x: str, y: str, *, by: str | None = None, path=None, logx: bool = False,
                logy: bool = False) -> Path:
     """Plot ``y`` against ``x`` (one line per value of ``by``) for the runs with status ok;
     writes the PNG atomically (default ``OUT/plot-<y>-vs-<x>.png``) and returns its path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ._store import read_store
-
     df = read_store(out)
     ok = df[df["status"] == "ok"] if "status" in df.columns else df
     if ok.empty:
         raise ConfigError(f"{out}: no run with status ok to plot")
-    xs, ys = column_values(ok, x), column_values(ok, y)
-    groups = [(None, np.ones(len(ok), bool))]
-    if by is not None:
-        keys = column_values(ok, by)
-        groups = [(k, keys == k) for k in np.unique(keys[~np.isnan(keys)])]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for key, sel in groups:
-        order = np.argsort(xs[sel], kind="stable")
-        xv, yv = xs[sel][order], ys[sel][order]
-        # Lines join the points of a grid axis; scattered samples (several y per x, or
-        # many distinct x) are drawn as points only.
-        distinct = np.unique(xv).size
-        line = distinct == xv.size and distinct <= 50
-        ax.plot(xv, yv, "o-" if line else "o", markersize=6 if line else 3,
-                alpha=1.0 if line else 0.6, label=None if key is None else f"{by} = {key:g}")
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
-    if logx:
-        ax.set_xscale("log")
-    if logy:
-        ax.set_yscale("log")
-    if by is not None:
-        ax.legend(loc="upper right")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(f"{y} vs {x} ({len(ok)} runs)")
+    fig = figure_sweep(ok, x, y, by=by, logx=logx, logy=logy)
     safe = lambda s: re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_")  # noqa: E731
     path = Path(path) if path is not None else Path(out) / f"plot-{safe(y)}-vs-{safe(x)}.png"
-    try:
-        with atomic_path(path, ".png") as tmp:
-            fig.savefig(tmp, dpi=120, format="png", bbox_inches="tight")
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)
     return path

@@ -19,8 +19,20 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+import uuid
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from .. import __version__, scenarios
 from .._checks import ConfigError
 from ..compilation_cache import default_cache_dir
 from ..compilation_cache import prepare as prepare_cache
@@ -41,12 +53,20 @@ MAX_VALIDATION_BUILDS = 24
 log = logging.getLogger(__name__)
 
 
+def _distributed():
+    """The ``distributed`` package (the sweep extra), imported on first use."""
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError("sweeps on Dask need the sweep extra (distributed is missing): pip "
+                          "install 'flexcontact[sweep]'") from None
+    return distributed
+
+
 def connect(address: str, timeout: float = CONNECT_TIMEOUT):
     """A ``distributed.Client`` on ``address`` with at least one worker, or ``ConfigError``."""
-    from distributed import Client
-
     try:
-        client = Client(address, timeout=timeout, set_as_default=False)
+        client = _distributed().Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--scheduler {address!r}: cannot connect within {timeout:g} s "
                           f"({type(exc).__name__}: {exc}); give the address of a running "
@@ -84,7 +104,6 @@ def _representatives(spec: SweepSpec, runs) -> list:
 
 def validate_builds(spec: SweepSpec, runs) -> dict:
     """Build the representative scenarios; returns {structure key: n_steps}."""
-    from .. import scenarios
 
     steps: dict[str, int] = {}
     for run in _representatives(spec, runs):
@@ -119,15 +138,6 @@ class _Progress:
         self._p = None
         if not enabled:
             return
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         self._p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(),
                            TextColumn("runs"), TimeElapsedColumn(), TimeRemainingColumn(),
                            console=console)
@@ -163,8 +173,6 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     Raises:
         ConfigError: on any problem found before running.
     """
-    from rich.console import Console
-
     t_start = time.perf_counter()
     console = console or Console(stderr=True)
     spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
@@ -225,7 +233,6 @@ def _run_locked(spec, runs, out: Path, *, resume, scheduler, client, workers, n_
             "name": spec.name, "varied": spec.varied_names, "settings": spec.settings(),
             "chunk_size": spec.chunk_size, "n_runs": len(runs),
             "created": (manifest or {}).get("created", _store._now())}
-    from .. import __version__
 
     base["flexcontact_version"] = __version__
     # A new sweep claims the folder by creating its manifest exclusively.
@@ -287,20 +294,15 @@ def _execute(chunks, spec, client, workers: int, cache_dir):
         return
     with contextlib.ExitStack() as stack:
         if client is None:
-            from distributed import Client, LocalCluster
-
-            cluster = stack.enter_context(LocalCluster(
+            dask = _distributed()
+            cluster = stack.enter_context(dask.LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address=None, silence_logs=logging.ERROR))
-            client = stack.enter_context(Client(cluster, set_as_default=False))
+            client = stack.enter_context(dask.Client(cluster, set_as_default=False))
         yield from _execute_dask(chunks, spec, client, cache_dir)
 
 
 def _execute_dask(chunks, spec, client, cache_dir):
-    import uuid
-
-    from distributed import as_completed
-
     futures = {}
     token = uuid.uuid4().hex[:8]
     for ch in chunks:
@@ -308,7 +310,7 @@ def _execute_dask(chunks, spec, client, cache_dir):
                             key=f"flexcontact-chunk-{ch.chunk_id}-{token}")
         futures[fut] = ch
     try:
-        for fut in as_completed(list(futures), loop=client.loop):
+        for fut in _distributed().as_completed(list(futures), loop=client.loop):
             ch = futures[fut]
             try:
                 result = fut.result()

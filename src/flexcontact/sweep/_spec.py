@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import scenarios
 from .._checks import ConfigError
 
 MAX_RUNS = 10_000
@@ -243,8 +244,6 @@ def parse_spec(data: dict, origin: str = "spec") -> SweepSpec:
         ConfigError: naming the key at fault (unknown keys, parameters the scenario lacks,
             bad ranges or distributions, unequal ``zip`` lengths).
     """
-    from .. import scenarios
-
     if not isinstance(data, dict):
         raise ConfigError(f"{origin}: a spec is a TOML table; got {type(data).__name__}")
     _check_depth(data, origin)
@@ -461,8 +460,6 @@ def expand(spec: SweepSpec, *, max_runs: int | None = MAX_RUNS) -> list[Run]:
     Every run's parameters go through ``flexcontact.scenarios.resolve_params`` (types,
     unknown keys); ``max_runs`` (None: no limit) guards against accidental huge grids.
     """
-    from .. import scenarios
-
     n = count_runs(spec)
     if n > HARD_MAX_RUNS:
         raise ConfigError(f"the sweep has {n:,} runs; at most {HARD_MAX_RUNS:,} are allowed "
@@ -502,8 +499,6 @@ def structure_key(spec: SweepSpec, run: Run) -> str:
     length: every non-float parameter and the stepper/length parameters. This is
     conservative; the worker checks the actual structure and splits if needed.
     """
-    from .. import scenarios
-
     defaults = scenarios.spec(spec.scenario).defaults
     parts = {}
     for key, default in defaults.items():

@@ -48,11 +48,22 @@ def _fsync(path) -> None:
         os.close(fd)
 
 
+def _arrow():
+    """(pyarrow, pyarrow.parquet, pandas): the sweep extra's table libraries, imported on
+    first use (``pip install 'flexcontact[sweep]'``)."""
+    try:
+        import pandas
+        import pyarrow
+        import pyarrow.parquet
+    except ImportError as exc:
+        raise ConfigError(f"sweeps need the sweep extra ({exc.name} is missing): pip install "
+                          "'flexcontact[sweep]'") from None
+    return pyarrow, pyarrow.parquet, pandas
+
+
 def write_parquet(path, rows: list[dict]) -> None:
     """Write ``rows`` (dicts, missing keys -> null) as one Parquet file, atomically."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+    pa, pq, _ = _arrow()
     keys: list[str] = []
     for row in rows:
         keys.extend(k for k in row if k not in keys)
@@ -171,8 +182,7 @@ def write_plan(out, runs) -> None:
 
 def _read_chunks(out, on_corrupt=None):
     """DataFrames of the readable chunk files (unreadable ones are reported, not used)."""
-    import pyarrow.parquet as pq
-
+    _, pq, _ = _arrow()
     frames = []
     for path in chunk_files(out):
         try:
@@ -199,9 +209,7 @@ def read_store(out, *, include_missing: bool = False, all_results: bool = False)
     without a result, with status "missing". ``all_results``: also keep results of
     runs that are not in the current plan (from an earlier spec resumed in ``out``).
     """
-    import pandas as pd
-    import pyarrow.parquet as pq
-
+    _, pq, pd = _arrow()
     out = Path(out)
     if read_manifest(out) is None:
         raise ConfigError(f"{out} holds no sweep (no manifest.json)")

@@ -1,34 +1,37 @@
-"""The figure of any closed-loop task: coordinates, V, and contact forces, phases shaded."""
+"""The figure of any closed-loop task: task coordinates, V and contact forces against
+time, the phases shaded by mode."""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ._common import TASK_MODE_COLOURS, phase_spans, subplots
 
 
 def _shade(ax, t, phase, mode):
-    colors = {0: None, 1: "tab:orange", 2: "tab:red", 3: "tab:green", 4: "tab:purple"}
-    start = 0
-    for k in range(1, len(phase) + 1):
-        if k == len(phase) or phase[k] != phase[start]:
-            c = colors.get(int(mode[start]))
-            if c is not None:
-                ax.axvspan(t[start], t[k - 1], color=c, alpha=0.12, lw=0)
-            start = k
+    for lo, hi, k in phase_spans(t, phase):
+        colour = TASK_MODE_COLOURS.get(int(mode[k]))
+        if colour is not None:
+            ax.axvspan(lo, hi, color=colour, alpha=0.12, lw=0)
 
 
 def figure_task(traj, coordinate_names, constraint_names, task_constraints):
     """Three panels against time: task coordinates q and q_d; V (21); contact force
     lambda = P / h and lambda_d on the task's constraints. Shading: orange transition
-    before its first impact, red after it, green constrained, purple release."""
+    before its first impact, red after it, green constrained, purple release.
+
+    Args:
+        traj: the closed-loop ``Trajectory`` (records ``q``, ``q_d``, ``V``, ``lambda_d``,
+            ``phase``, ``mode``).
+        coordinate_names: the names of the task coordinates.
+        constraint_names: the names of the system's constraints.
+        task_constraints: the 0-based rows of the system's constraints that are the task's.
+    """
     rec = traj.records
     t = np.asarray(traj.t)
     phase, mode = np.asarray(rec["phase"]), np.asarray(rec["mode"])
     q, qd = np.asarray(rec["q"]), np.asarray(rec["q_d"])
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
+    fig, axes = subplots(3, 1, figsize=(10, 8.5), sharex=True)
     a, b, c = axes
     for i, name in enumerate(coordinate_names):
         line, = a.plot(t, q[:, i], lw=1.1, label=f"{name}")
@@ -54,3 +57,11 @@ def figure_task(traj, coordinate_names, constraint_names, task_constraints):
         _shade(ax, t, phase, mode)
     fig.tight_layout()
     return fig
+
+
+def figure_task_of(traj):
+    """The task figure of a closed-loop trajectory, from its run context
+    (``traj.meta["task"]``: the coordinates and the task's constraints)."""
+    task = traj.meta["task"]
+    return figure_task(traj, task["coordinates"], traj.meta["constraints"],
+                       tuple(task["constraints"]))

@@ -1,4 +1,4 @@
-"""flexcontact.report: every figure function draws a real PNG from synthetic runs.
+"""flexcontact.plots: every figure function draws a real PNG from synthetic runs.
 
 The inputs are written by hand (a tip on the report's circle clipped by the floor and
 the wall, a decaying V, a torque, shaded phases), so no simulation runs. Each PNG is
@@ -15,11 +15,12 @@ import zlib
 from types import SimpleNamespace
 
 import matplotlib.image as mpimg
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
-from flexcontact import report
+import flexcontact.plots as plots
+from flexcontact.control import Circle
 
 DPI = 120
 PERIOD = 10.0
@@ -31,6 +32,8 @@ TIP = np.column_stack([np.minimum(P_D[:, 0], 0.7), np.maximum(P_D[:, 1], 0.0)])
 V = 0.5 * np.exp(-0.8 * (T % PERIOD)) + 1e-6
 U = np.column_stack([3 * np.sin(ANGLE), np.cos(3 * ANGLE)])
 TAUS = [2.0, 12.0]
+PATH = {"type": "Circle", "centre": [0.7, 0.0], "radius": 0.5, "period": PERIOD,
+        "phase": np.pi / 2}
 
 
 def _modes():
@@ -65,32 +68,32 @@ def _cases():
     traj = _traj()
     y, y_star = TIP[:, 1], traj.records["q_star"][:, 0]
     return {  # name -> (figure, figsize in inches, has a note)
-        "figure_1": (lambda: report.figure_1(
+        "figure_1": (lambda: plots.figure_1(
             T, TIP, P_D, P_D, {"A": 2.0, "A'": 2.3, "A''": 3.0, "C": None}, PERIOD,
             note=NOTE), (12, 4.8), True),
-        "figure_2": (lambda: report.figure_2(traj, TIP, PERIOD, 0.7), (12, 4.8), False),
-        "figure_3": (lambda: report.figure_3(traj, TRANSITIONS), (8, 4.8), False),
-        "figure_4": (lambda: report.figure_4(traj, PERIOD), (9, 4.2), False),
-        "figure_5": (lambda: report.figure_5(TIP, T, 11.0, note=NOTE), (6.5, 5.5), True),
-        "figure_6": (lambda: report.figure_6(ROUNDS), (7, 4.2), False),
-        "figure_7": (lambda: report.figure_7(T, TIP, P_D), (12, 4.8), False),
-        "figure_8": (lambda: report.figure_8(T, V), (3 * 4.2, 4), False),
-        "figure_coordinates": (lambda: report.figure_coordinates(T, TIP, P_D, "round 1"),
+        "figure_2": (lambda: plots.figure_2(traj, TIP, PERIOD, 0.7, PATH), (12, 4.8), False),
+        "figure_3": (lambda: plots.figure_3(traj, TRANSITIONS), (8, 4.8), False),
+        "figure_4": (lambda: plots.figure_4(traj, PERIOD), (9, 4.2), False),
+        "figure_5": (lambda: plots.figure_5(TIP, T, 11.0, note=NOTE), (6.5, 5.5), True),
+        "figure_6": (lambda: plots.figure_6(ROUNDS), (7, 4.2), False),
+        "figure_7": (lambda: plots.figure_7(T, TIP, P_D), (12, 4.8), False),
+        "figure_8": (lambda: plots.figure_8(T, V), (3 * 4.2, 4), False),
+        "figure_coordinates": (lambda: plots.figure_coordinates(T, TIP, P_D, "round 1"),
                                (12, 4.2), False),
-        "figure_torque": (lambda: report.figure_torque(T, U, PERIOD, "U_1"), (9, 4.2), False),
-        "figure_14": (lambda: report.figure_14(T, y, y_star, P_D[:, 1], PERIOD), (9, 4.2),
+        "figure_torque": (lambda: plots.figure_torque(T, U, PERIOD, "U_1"), (9, 4.2), False),
+        "figure_14": (lambda: plots.figure_14(T, y, y_star, P_D[:, 1], PERIOD), (9, 4.2),
                       False),
-        "figure_path_and_y": (lambda: report.figure_path_and(T, TIP, None, PERIOD, "path"),
+        "figure_path_and_y": (lambda: plots.figure_path_and(T, TIP, None, PERIOD, "path"),
                               (12, 4.8), False),
-        "figure_path_and_u": (lambda: report.figure_path_and(T, TIP, U, PERIOD, "path",
+        "figure_path_and_u": (lambda: plots.figure_path_and(T, TIP, U, PERIOD, "path",
                                                              right_kind="u"), (12, 4.8), False),
-        "figure_17": (lambda: report.figure_17([("gamma2 = 1", T, y, y_star, TAUS),
+        "figure_17": (lambda: plots.figure_17([("gamma2 = 1", T, y, y_star, TAUS),
                                                 ("gamma2 = 3", T, y, y_star, TAUS)]),
                       (9, 4), False),
-        "figure_18": (lambda: report.figure_18([("a", T, U), ("b", T, 2 * U), ("c", T, -U)],
+        "figure_18": (lambda: plots.figure_18([("a", T, U), ("b", T, 2 * U), ("c", T, -U)],
                                                PERIOD), (13.5, 4), False),
-        "figure_19": (lambda: report.figure_19(T, V, PERIOD, TRANSITIONS[0]), (12, 4.2), False),
-        "figure_task": (lambda: report.figure_task(traj, ["y", "0.7 - x"],
+        "figure_19": (lambda: plots.figure_19(T, V, PERIOD, TRANSITIONS[0]), (12, 4.2), False),
+        "figure_task": (lambda: plots.figure_task(traj, ["y", "0.7 - x"],
                                                    ["floor y >= 0", "wall x <= 0.7"], [0]),
                         (10, 8.5), False),
     }
@@ -134,11 +137,11 @@ def _check_png(path, figsize, note):
 def test_figure_is_a_real_png(name, tmp_path):
     build, figsize, note = CASES[name]
     fig = build()
-    assert isinstance(fig, plt.Figure)
+    assert isinstance(fig, Figure)
     assert tuple(fig.get_size_inches()) == pytest.approx(figsize)
     path = tmp_path / f"{name}.png"
-    report.save_figure(fig, path)
-    assert not plt.fignum_exists(fig.number)  # save_figure closes it
+    plots.save_figure(fig, path)
+    assert fig.canvas.manager is None  # not held by pyplot: nothing to close
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary left
     _check_png(path, figsize, note)
 
@@ -146,7 +149,7 @@ def test_figure_is_a_real_png(name, tmp_path):
 def test_the_paths_are_drawn_in_their_colours(tmp_path):
     """figure_2: the end-effector in tab:blue, q_d in tab:red, both visible."""
     path = tmp_path / "f2.png"
-    report.save_figure(report.figure_2(_traj(), TIP, PERIOD), path)
+    plots.save_figure(plots.figure_2(_traj(), TIP, PERIOD, 0.7, PATH), path)
     rgb = _check_png(path, (12, 4.8), False)
 
     def share(colour):
@@ -158,8 +161,8 @@ def test_the_paths_are_drawn_in_their_colours(tmp_path):
 
 def test_a_note_makes_the_figure_taller(tmp_path):
     a, b = tmp_path / "plain.png", tmp_path / "note.png"
-    report.save_figure(report.figure_6(ROUNDS), a)
-    report.save_figure(report.figure_6(ROUNDS, note=NOTE), b)
+    plots.save_figure(plots.figure_6(ROUNDS), a)
+    plots.save_figure(plots.figure_6(ROUNDS, note=NOTE), b)
     (wa, ha), (wb, hb) = _png_size(a.read_bytes()), _png_size(b.read_bytes())
     assert hb > ha + 10 and wb >= wa
 
@@ -167,7 +170,36 @@ def test_a_note_makes_the_figure_taller(tmp_path):
 def test_saved_figures_respect_the_umask(tmp_path):
     old = os.umask(0o027)
     try:
-        report.save_figure(report.figure_6(ROUNDS), tmp_path / "f6.png")
+        plots.save_figure(plots.figure_6(ROUNDS), tmp_path / "f6.png")
     finally:
         os.umask(old)
     assert stat.S_IMODE(os.stat(tmp_path / "f6.png").st_mode) == 0o640
+
+
+def test_circle_points_follow_the_controllers_circle():
+    """plots.circle_points (NumPy, from the run context's summary) against the
+    controller's own Circle (JAX) at 50 times over two turns."""
+    circle = Circle(centre=(0.4, -0.1), radius=0.3, period=7.0, phase=0.25)
+    path = {"type": "Circle", "centre": [0.4, -0.1], "radius": 0.3, "period": 7.0,
+            "phase": 0.25}
+    t = np.linspace(0.0, 14.0, 50)
+    expected = np.stack([np.asarray(circle(tk)) for tk in t])
+    np.testing.assert_allclose(plots.circle_points(path, t), expected, rtol=0, atol=1e-14)
+    radius = np.hypot(*(plots.circle_points(path, t) - [0.4, -0.1]).T)
+    np.testing.assert_allclose(radius, 0.3, atol=1e-14)
+
+
+def test_the_circle_comes_from_the_run_context(tmp_path):
+    """figure_2 with the tip path summary draws a dashed grey circle; without one (a task
+    not given as a tip path) it draws none: fewer grey pixels. (The circle is moved off
+    the drawn paths, which would cover it.)"""
+    with_path, without = tmp_path / "with.png", tmp_path / "without.png"
+    off = dict(PATH, centre=[0.45, 0.35], radius=0.2)
+    plots.save_figure(plots.figure_2(_traj(), TIP, PERIOD, 0.7, off), with_path)
+    plots.save_figure(plots.figure_2(_traj(), TIP, PERIOD, 0.7, None), without)
+
+    def grey(path):  # tab:gray, (127, 127, 127)
+        rgb = mpimg.imread(path)[..., :3]
+        return np.mean(np.all(np.abs(rgb - 127 / 255) < 0.05, axis=2))
+
+    assert grey(with_path) > grey(without) + 1e-4
