@@ -6,10 +6,11 @@
 but the data from ``out/data``.
 """
 
-from ._claims import CLAIMS, NotRun, evaluate
+from ._claims import CLAIMS, Claim, ClaimResult, Measurement, NotRun, evaluate
 from ._main import STUDIES, check_ids, redraw, reproduce
 from ._perturbation import TorquePulse
 from ._runs import RUNS, Run, RunSpec, load_runs, simulate_run
 
-__all__ = ["CLAIMS", "RUNS", "STUDIES", "NotRun", "Run", "RunSpec", "TorquePulse", "check_ids",
-           "evaluate", "load_runs", "redraw", "reproduce", "simulate_run"]
+__all__ = ["CLAIMS", "RUNS", "STUDIES", "Claim", "ClaimResult", "Measurement", "NotRun", "Run",
+           "RunSpec", "TorquePulse", "check_ids", "evaluate", "load_runs", "redraw", "reproduce",
+           "simulate_run"]

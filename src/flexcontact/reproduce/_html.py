@@ -41,15 +41,15 @@ def _table(tab) -> str:
 
 
 def _claims(claims) -> str:
+    """The claims' table: each ``ClaimResult`` with its expected, measured and verdict."""
     rows = []
     for c in claims:
-        reason = c.get("reason", "")
         rows.append(
-            f"<tr class='{c['verdict']}'><td>{html.escape(c['id'])}</td>"
-            f"<td>{html.escape(c['claim'])}</td><td><pre>{html.escape(_fmt(c['expected']))}</pre>"
-            f"</td><td><pre>{html.escape(_fmt(c['measured']))}</pre></td>"
-            f"<td><b>{c['verdict']}</b>{' (quick)' if c.get('quick') else ''}"
-            f"<br>{html.escape(reason)}</td></tr>")
+            f"<tr class='{c.verdict}'><td>{html.escape(c.id)}</td>"
+            f"<td>{html.escape(c.claim)}</td><td><pre>{html.escape(_fmt(c.expected))}</pre>"
+            f"</td><td><pre>{html.escape(_fmt(c.measured))}</pre></td>"
+            f"<td><b>{c.verdict}</b>{' (quick)' if c.quick else ''}"
+            f"<br>{html.escape(c.reason or '')}</td></tr>")
     return ("<table class='claims'><tr><th>id</th><th>claim</th><th>expected</th>"
             "<th>measured</th><th>verdict</th></tr>" + "".join(rows) + "</table>")
 
@@ -88,7 +88,7 @@ def write_html(path, ids, studies, figure_specs, figures, tables, claims, runs, 
         for num in st.tables:
             if num in tables:
                 parts.append(_table(tables[num]))
-        parts.append(_claims([c for c in claims if c["section"] == sid]))
+        parts.append(_claims([c for c in claims if c.section == sid]))
     parts.append("</body></html>")
     with atomic_path(path, ".html") as tmp:
         tmp.write_text("\n".join(parts))

@@ -6,7 +6,15 @@ import csv
 import io as _io
 
 from ..io import atomic_path
-from ._claims import E_RUNS, K_RUNS, REPORT_TABLE1, REPORT_TABLE2, REPORT_TABLE3, bounce_height
+from ._claims import (
+    E_RUNS,
+    K_RUNS,
+    REPORT_PERTURBED_ROUND,
+    REPORT_TABLE1,
+    REPORT_TABLE2,
+    REPORT_TABLE3,
+    bounce_height,
+)
 
 
 def _ratio(a, b):
@@ -26,9 +34,10 @@ def table1(runs) -> dict | None:
         ours = v[k - 1] if k <= len(v) else None
         rows.append({"round": k, "report": rep, "flexcontact": ours, "ratio": _ratio(ours, rep),
                      "flexcontact_unperturbed": vb[k - 1] if k <= len(vb) else None,
-                     "note": ("perturbed (ours and the report's)" if k == 5 else "")
+                     "note": ("perturbed (ours and the report's)"
+                              if k == REPORT_PERTURBED_ROUND else "")
                      + (f"; ours perturbed in round {k_pert} (--quick)"
-                        if k_pert != 5 and k == k_pert else "")})
+                        if k_pert != REPORT_PERTURBED_ROUND and k == k_pert else "")})
     return {"title": "Table 1: V(tau_0^k) of the floor transitions", "rows": rows}
 
 
