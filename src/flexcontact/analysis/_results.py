@@ -2,44 +2,15 @@
 
 Each is a frozen dataclass with ``to_dict()`` (JSON-ready, the form ``summary.json``
 holds) and read access as a mapping of its fields (``tr["tau0"]`` is ``tr.tau0``;
-``"tau0" in tr``, iteration over the field names, ``len``, ``keys``, ``get``), so code
-written against the JSON documents reads the objects as well. Equality is the
-dataclass's (``tr == tr.to_dict()`` is False: compare ``to_dict()``).
+``"tau0" in tr``, iteration over the field names, ``len``, ``keys``, ``get``): the
+shared base ``flexcontact._results.Result``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-
-class _Result:
-    """Mapping-style read access and ``to_dict`` for the frozen result types."""
-
-    def to_dict(self) -> dict:
-        """The fields as a JSON-ready dict (field name -> value)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-
-    def __getitem__(self, key: str):
-        if key not in self.keys():
-            raise KeyError(key)
-        return getattr(self, key)
-
-    def get(self, key: str, default=None):
-        """The field ``key``, or ``default`` if there is none."""
-        return getattr(self, key) if key in self.keys() else default
-
-    def keys(self) -> tuple[str, ...]:
-        """The field names, in order."""
-        return tuple(f.name for f in dataclasses.fields(self))
-
-    def __contains__(self, key) -> bool:
-        return key in self.keys()
-
-    def __iter__(self):
-        return iter(self.keys())
-
-    def __len__(self) -> int:
-        return len(self.keys())
+from .._results import Result as _Result
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,6 +21,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from .. import control
+from .._results import Result
 
 #: Table 1 of the report: V(tau_0^k) of the floor transitions of rounds 1-6 (round 5
 #: perturbed).
@@ -175,7 +176,7 @@ class Claim:
 
 
 @dataclasses.dataclass(frozen=True)
-class ClaimResult:
+class ClaimResult(Result):
     """A claim checked on the runs: one entry of ``claims.json``.
 
     ``to_dict()`` is the JSON entry (``reason`` and ``run_status`` only where they are
@@ -214,26 +215,6 @@ class ClaimResult:
                 continue
             out[f.name] = list(v) if f.name == "runs" else v
         return out
-
-    def keys(self) -> tuple[str, ...]:
-        """The keys of the JSON entry, in order."""
-        return tuple(self.to_dict())
-
-    def get(self, key: str, default=None):
-        """The entry's ``key``, or ``default`` if it has none."""
-        return self.to_dict().get(key, default)
-
-    def __getitem__(self, key: str):
-        return self.to_dict()[key]
-
-    def __contains__(self, key) -> bool:
-        return key in self.keys()
-
-    def __iter__(self):
-        return iter(self.keys())
-
-    def __len__(self) -> int:
-        return len(self.keys())
 
 
 # ----- reading the runs ------------------------------------------------------------------

@@ -81,7 +81,7 @@ def write_html(path, ids, studies, figure_specs, figures, tables, claims, runs, 
                 parts.append(f"<p>Figure {num}: not drawn (its runs were not simulated).</p>")
                 continue
             data = base64.b64encode(figures[num].read_bytes()).decode("ascii")
-            cap = figure_specs[num][2]
+            cap = figure_specs[num].caption
             parts.append(f"<figure id='fig{num}'><img alt='Figure {num}' "
                          f"src='data:image/png;base64,{data}'><figcaption>Figure {num} (ours): "
                          f"{html.escape(cap)}</figcaption></figure>")

@@ -174,8 +174,7 @@ def write_outputs(out: Path, runs: dict, ids, quick: bool, simulation_wall_s) ->
                 "figures": sorted(figures), "tables": sorted(tables),
                 "verdicts": {v: sum(1 for c in claims if c["verdict"] == v)
                              for v in ("reproduced", "differs", "not-run")}}
-    specs = {n: (f.runs, f.draw, f.caption) for n, f in FIGURES.items()}
-    write_html(out / "report.html", ids, STUDIES, specs, figures, tables, claims, runs,
+    write_html(out / "report.html", ids, STUDIES, FIGURES, figures, tables, claims, runs,
                manifest)
     return manifest
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import __version__, analysis, io, scenarios
 from ..integrate import simulate
+from ._claims import REPORT_PERTURBED_ROUND
 from ._perturbation import TorquePulse
 
 #: Saved points per compiled chunk: every run uses the same chunk so that runs with the
@@ -84,8 +85,9 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     # floor's t_f and aims beyond the wall over P/5, instead of (25) on the wall coordinate.
     _r("corner-aim", "this controller, the wall aimed at from the floor's t_f over P/5",
        t_full=10.0, t_quick=10.0, corner="aim", corner_time=2.0),
-    RunSpec("perturbed", "this controller, K = 2000, perturbed in round 5", "paper-8.1",
-            dict(STUDY_PARAMS), 60.0, 35.0, perturb_round=5, perturb_round_quick=3),
+    RunSpec("perturbed", f"this controller, K = 2000, perturbed in round "
+            f"{REPORT_PERTURBED_ROUND}", "paper-8.1", dict(STUDY_PARAMS), 60.0, 35.0,
+            perturb_round=REPORT_PERTURBED_ROUND, perturb_round_quick=3),
     _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),
     _r("flex-K1000", "this controller, K = 1000", t_full=20.0, t_quick=15.0, K=1000.0),
     # Table 3 counts the impacts of I_k = [tau_0, t_f]; t_f by the authors' rule (3 steps of
