@@ -3,7 +3,7 @@
 Each ``figure_*`` function draws from arrays or a ``Trajectory`` and returns a Matplotlib
 figure; ``save_figure`` writes it as PNG atomically. The ``figure_*_of`` functions draw
 the same figure from a finished run of the reproduction (an object with ``t``, ``tip``,
-``traj``, ``transitions``, ``period``, ``note``: ``flexcontact.reproduce.Run``).
+``traj``, ``transitions``, ``period``, ``note``: ``flexcontact.reproduce.StudyRun``).
 
 - Section 4.2: ``figure_1`` (one round and the switching instants);
 - Section 8.1: ``figure_2`` (path, V), ``figure_3`` (floor transitions), ``figure_4``

@@ -4,7 +4,7 @@ verdict.
 A ``Claim`` holds the claim in words, the numbers it is checked against (``expected``:
 the report's values, and the check's factors and tolerances, each written once here) and
 the function that measures it. The claim's text and its expected outcome (``statement``)
-are formatted from those numbers. A measuring function takes ``runs`` (run id -> ``Run``)
+are formatted from those numbers. A measuring function takes ``runs`` (run id -> ``StudyRun``)
 and the claim's ``expected`` values, and returns a ``Measurement``; it raises ``NotRun``
 when a run it needs is missing or too short (``--quick``). ``evaluate`` turns each claim
 into a ``ClaimResult``, the form ``claims.json`` holds.
@@ -154,7 +154,7 @@ class Claim:
         """The claim checked on ``runs``: its verdict and what was measured.
 
         Args:
-            runs: run id -> ``Run``; runs the claim needs may be missing (verdict
+            runs: run id -> ``StudyRun``; runs the claim needs may be missing (verdict
                 ``not-run``, the reason naming them).
         """
         quick = any(runs[r].quick for r in self.runs if r in runs)
@@ -778,7 +778,7 @@ def evaluate(runs: dict, sections=None) -> list[ClaimResult]:
     """Every claim of ``sections`` checked on ``runs``, in order.
 
     Args:
-        runs: run id -> ``Run``.
+        runs: run id -> ``StudyRun``.
         sections: the sections to check (such as ``{"8.1", "8.4"}``), or None for all.
 
     Returns:

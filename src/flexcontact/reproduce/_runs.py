@@ -121,7 +121,7 @@ e = 0), ``corner-aim``, ``perturbed`` (Table 1), ``flex-K200`` and ``flex-K1000`
 
 
 @dataclasses.dataclass
-class Run:
+class StudyRun:
     """A finished (or loaded) simulation with what the studies need from it."""
 
     spec: RunSpec
@@ -259,7 +259,7 @@ def build(spec: RunSpec, quick: bool):
     return sc, ctrl, config
 
 
-def simulate_run(spec: RunSpec, quick: bool) -> Run:
+def simulate_run(spec: RunSpec, quick: bool) -> StudyRun:
     """Simulate one run of the reproduction.
 
     The scenario is loaded with the spec's overrides (a periodic scenario with enough
@@ -272,8 +272,8 @@ def simulate_run(spec: RunSpec, quick: bool) -> Run:
         quick: use ``t_quick`` and ``perturb_round_quick`` (``--quick``).
 
     Returns:
-        The ``Run``; its ``config`` holds the wall time and the status (a failed step is
-        reported there, not raised).
+        The ``StudyRun``; its ``config`` holds the wall time and the status (a failed step
+        is reported there, not raised).
     """
     sc, ctrl, config = build(spec, quick)
     t0 = time.perf_counter()
@@ -283,19 +283,19 @@ def simulate_run(spec: RunSpec, quick: bool) -> Run:
     config["status"] = "ok" if traj.first_failure() is None else (
         f"failed: {traj.failure_message()}")
     config["flexcontact_version"] = __version__
-    run = Run(spec, traj.to_numpy(), config, quick)
+    run = StudyRun(spec, traj.to_numpy(), config, quick)
     run._arm = sc.system.model.rigid
     return run
 
 
-def save_run(run: Run, folder: Path) -> Path:
+def save_run(run: StudyRun, folder: Path) -> Path:
     path = Path(folder) / f"{run.spec.id}.h5"
     run.traj.save(path, attrs={"config": run.config, "package_version": run.config.get(
         "flexcontact_version")})
     return path
 
 
-def load_runs(folder: Path) -> dict[str, Run]:
+def load_runs(folder: Path) -> dict[str, StudyRun]:
     """Every ``*.h5`` of a reproduction's ``data/`` folder, keyed by run id."""
     out = {}
     for path in sorted(Path(folder).glob("*.h5")):
@@ -304,5 +304,6 @@ def load_runs(folder: Path) -> dict[str, Run]:
         if not isinstance(config, dict) or config.get("run") not in RUNS:
             continue
         traj = io.load_trajectory(path)
-        out[config["run"]] = Run(RUNS[config["run"]], traj, config, bool(config.get("quick")))
+        out[config["run"]] = StudyRun(RUNS[config["run"]], traj, config,
+                                      bool(config.get("quick")))
     return out
