@@ -29,7 +29,9 @@ def default_cache_dir() -> str:
 
 
 def enable(cache_dir: str | None = None) -> str | None:
-    """Turn JAX's persistent cache on (programs that took more than 0.5 s to compile).
+    """Turn JAX's persistent cache on, for every compiled program (also the small ones:
+    a warm `flexcontact run` reads its dozen small checks from the cache instead of
+    compiling them again, about 0.6 s of its start).
 
     Returns the folder in use, or None when disabled (``cache_dir`` or the environment
     variable is "none"). A cache already configured in this process is kept.
@@ -42,7 +44,7 @@ def enable(cache_dir: str | None = None) -> str | None:
         return jax.config.jax_compilation_cache_dir
     prepare(cache_dir)
     jax.config.update("jax_compilation_cache_dir", cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return cache_dir
 
 

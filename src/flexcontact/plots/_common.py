@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import matplotlib
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..control import MODE_SHORT_LABELS
@@ -23,8 +24,12 @@ TASK_MODE_COLOURS = {0: None, 1: "tab:orange", 2: "tab:red", 3: "tab:green", 4: 
 def subplots(nrows=1, ncols=1, **kw):
     """A new figure and its axes, as ``matplotlib.pyplot.subplots`` returns them, without
     pyplot: the figure belongs to no global state (nothing to close, safe in threads) and
-    is drawn with Agg; ``figsize`` goes to the figure, the rest to ``Figure.subplots``."""
+    is drawn with Agg; ``figsize`` goes to the figure, the rest to ``Figure.subplots``.
+
+    The figure gets its Agg canvas here: without one, every text extent (legends, tight
+    layout, ``bbox_inches="tight"``) would draw the whole figure to find a renderer."""
     fig = Figure(figsize=kw.pop("figsize", None))
+    FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
