@@ -127,8 +127,7 @@ def _batch(batch: int, steps: int, repeats: int) -> dict:
         dt, out = timed(run)
         runs.append(dt)
     steady = median(runs)
-    _, saved = out
-    status = np.asarray(saved["status"])
+    status = np.asarray(out.status)
     return {
         "steps": steps,
         "batch": batch,
@@ -140,7 +139,7 @@ def _batch(batch: int, steps: int, repeats: int) -> dict:
         "compile_s": first - steady,
         "maxrss_mib": maxrss_mib(),
         "maxrss_after_setup_mib": rss_setup,
-        "newton_iterations_max": int(np.max(saved["iterations"])),
+        "newton_iterations_max": int(np.max(out.newton_iterations)),
         "status_max": int(status.max()),
         "n_failed": int(np.sum(status.reshape(batch, -1).max(axis=1) != 0)),
     }

@@ -59,13 +59,12 @@ def _batch_call(scs, batch: int, backend: str | None = None):
     n_steps = int(round(members[0].t_final / float(members[0].stepper.h)))
 
     def call():
-        _, saved = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
-                                               n_steps=n_steps, controllers=ctrls,
-                                               batched_controller=True, save_every=SAVE_EVERY,
-                                               backend=backend)
-        jax.block_until_ready(saved)
-        bad = int(np.max(np.asarray(saved["status"])))
-        return bad
+        traj = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
+                                           n_steps=n_steps, controllers=ctrls,
+                                           batched_controller=True, save_every=SAVE_EVERY,
+                                           backend=backend)
+        jax.block_until_ready(traj)
+        return int(np.max(np.asarray(traj.status)))
 
     return call, n_steps
 

@@ -204,16 +204,20 @@ def test_batches_agree_with_the_xla_path(name, batched_controller):
                   batched_controller=True)
     elif members[0].controller is not None:
         kw.update(controllers=members[0].controller)
-    _, c = simulate_batch(systems, q0, v0, backend="c", **kw)
-    _, x = simulate_batch(systems, q0, v0, backend="xla", **kw)
-    for key in ("q", "v", "gap", "impulse", "ke", "normal_velocity", "u"):
-        np.testing.assert_allclose(np.asarray(c[key]), np.asarray(x[key]), rtol=1e-9,
-                                   atol=1e-9, err_msg=key)
-    for key in ("status", "iterations", "active"):
-        np.testing.assert_array_equal(np.asarray(c[key]), np.asarray(x[key]), err_msg=key)
-    for key in x["rec"]:
-        np.testing.assert_allclose(np.asarray(c["rec"][key], float),
-                                   np.asarray(x["rec"][key], float), rtol=1e-8, atol=1e-9,
+    c = simulate_batch(systems, q0, v0, backend="c", **kw)
+    x = simulate_batch(systems, q0, v0, backend="xla", **kw)
+    assert c.meta["backend"] == "c" and x.meta["backend"] == "xla"
+    assert c.q.shape == x.q.shape == (len(members), 1200 // 4 + 1, members[0].system.ndof)
+    for key in ("q", "v", "gaps", "impulses", "kinetic_energy", "normal_velocity", "u"):
+        np.testing.assert_allclose(np.asarray(getattr(c, key)), np.asarray(getattr(x, key)),
+                                   rtol=1e-9, atol=1e-9, err_msg=key)
+    for key in ("status", "newton_iterations", "active"):
+        np.testing.assert_array_equal(np.asarray(getattr(c, key)), np.asarray(getattr(x, key)),
+                                      err_msg=key)
+    assert sorted(c.records) == sorted(x.records)
+    for key in x.records:
+        np.testing.assert_allclose(np.asarray(c.records[key], float),
+                                   np.asarray(x.records[key], float), rtol=1e-8, atol=1e-9,
                                    err_msg=key)
 
 

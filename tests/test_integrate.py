@@ -298,7 +298,7 @@ def test_penetration_beyond_the_bound_is_its_own_status():
     the contact (synthetic history: closed at 1 m/s with h = 1e-3, so the bound is 1e-2);
     runs within the bound stay OK."""
     from flexcontact.integrate import STEP_STATUS
-    from flexcontact.integrate._simulate import _penetration_status, penetration_bound
+    from flexcontact.integrate._trajectory import _penetration_status, penetration_bound
 
     h = 1e-3
     gaps = np.array([[2e-3], [1e-3], [-5e-3], [-5e-3], [-2e-2], [1e-3]])
@@ -310,6 +310,12 @@ def test_penetration_beyond_the_bound_is_its_own_status():
     # a worse status is kept
     worse = _penetration_status(np.full(6, STEP_STATUS.NONFINITE, np.int32), gaps, vn, h)
     assert np.all(worse == STEP_STATUS.NONFINITE)
+    # a batch: each member against its own contact episodes (the second one sank at rest
+    # without an impact, so its bound is 1e-6 and the -5e-3 points are deep)
+    batch = _penetration_status(np.zeros((2, 6), np.int32), np.stack([gaps, gaps]),
+                                np.stack([vn, np.zeros_like(vn)]), h)
+    assert batch[0].tolist() == status.tolist()
+    assert batch[1].tolist() == [0, 0] + [STEP_STATUS.PENETRATION] * 3 + [0]
     for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
         traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)
         assert traj.first_failure() is None and np.min(traj.gaps) < 0
@@ -377,3 +383,131 @@ def test_trajectory_energy_of_a_falling_ball():
     np.testing.assert_allclose(energy["total"], m * g * h0, rtol=1e-6)
     np.testing.assert_allclose(energy["kinetic"], 0.5 * m * (g * traj.t) ** 2, rtol=1e-6,
                                atol=1e-9)
+
+
+# ------------------------------------------------------------------ simulate_batch
+
+ARRAY_FIELDS = ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active",
+                "kinetic_energy", "newton_iterations", "status")
+
+
+def _batch(scs, **kw):
+    """The arguments of simulate_batch for the scenarios ``scs`` (one structure)."""
+    systems = fc.integrate.stack_trees([s.system for s in scs])
+    q0 = np.stack([np.asarray(s.q0) for s in scs])
+    v0 = np.stack([np.asarray(s.v0) for s in scs])
+    if scs[0].controller is not None:
+        kw.update(controllers=fc.integrate.stack_trees([s.controller for s in scs]),
+                  batched_controller=True)
+    return systems, q0, v0, dict(stepper=scs[0].stepper, meta=[s.meta() for s in scs], **kw)
+
+
+def _assert_member_is_the_run(member, single):
+    """A batch member against ``simulate`` of the same scenario: every array to round-off
+    (integers and flags exactly); the input and records up to the point before the last
+    (the batch repeats that one at the final point)."""
+    for name in ARRAY_FIELDS:
+        a, b = np.asarray(getattr(member, name)), np.asarray(getattr(single, name))
+        assert a.shape == b.shape and a.dtype == b.dtype, (name, a.shape, b.shape)
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_allclose(member.u[:-1], single.u[:-1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(member.u[-1], member.u[-2])
+    assert sorted(member.records) == sorted(single.records)
+    for name, rec in single.records.items():
+        np.testing.assert_allclose(np.asarray(member.records[name][:-1], float),
+                                   np.asarray(rec[:-1], float), rtol=1e-12, atol=1e-12,
+                                   err_msg=name)
+        np.testing.assert_array_equal(member.records[name][-1], member.records[name][-2])
+    assert member.h == single.h and member.save_every == single.save_every
+    assert member.meta == single.meta
+
+
+@pytest.mark.parametrize("backend", ["auto", "xla"])
+def test_batched_trajectory_members_equal_single_runs(backend):
+    """simulate_batch of three balls (e, height) against simulate of each: the same
+    arrays, shapes (B, N+1, ...), statuses and run context (its backend included)."""
+    scs = [fc.scenarios.load("bouncing-ball", e=e, height=hh)
+           for e, hh in ((0.0, 1.0), (0.5, 0.3), (0.9, 0.6))]
+    systems, q0, v0, kw = _batch(scs)
+    traj = fc.integrate.simulate_batch(systems, q0, v0, n_steps=700, save_every=1,
+                                       backend=backend, **kw)
+    assert traj.batch_size == 3 and traj.n_steps == 700
+    assert traj.t.shape == (3, 701) and traj.q.shape == traj.v.shape == (3, 701, 2)
+    assert traj.gaps.shape == traj.impulses.shape == traj.active.shape == (3, 701, 1)
+    assert traj.status.shape == traj.kinetic_energy.shape == (3, 701)
+    assert traj.u.shape[:2] == (3, 701)
+    assert traj.failure_message() == [None, None, None]
+    assert [len(impact_events(traj[i])) for i in range(3)] != [0, 0, 0]
+    for i, sc in enumerate(scs):
+        member = traj[i]
+        assert member.batch_size is None and member.meta["params"] == sc.params
+        _assert_member_is_the_run(member, fc.simulate(sc, n_steps=700, backend=backend,
+                                                      progress=False))
+
+
+def test_batched_closed_loop_members_equal_single_runs():
+    """A batched controller with records (flexible-joint-stop, two stiffnesses and
+    restitutions, one point in 5 saved): each member is simulate's run."""
+    scs = [fc.scenarios.load("flexible-joint-stop", rounds=1, K=k, e=e)
+           for k, e in ((100.0, 0.0), (150.0, 0.5))]
+    systems, q0, v0, kw = _batch(scs)
+    traj = fc.integrate.simulate_batch(systems, q0, v0, n_steps=2000, save_every=5, **kw)
+    assert traj.t.shape == (2, 401) and traj.records["V"].shape == (2, 401)
+    assert traj.meta["backend"] in ("c", "xla") and len(traj.meta["members"]) == 2
+    for i, sc in enumerate(scs):
+        _assert_member_is_the_run(traj[i], fc.simulate(sc, n_steps=2000, save_every=5,
+                                                        progress=False))
+
+
+def test_batched_trajectory_indexing_failures_and_energy():
+    scs = [fc.scenarios.load("bouncing-ball", e=e) for e in (0.2, 0.4, 0.6, 0.8)]
+    systems, q0, v0, kw = _batch(scs)
+    traj = fc.integrate.simulate_batch(systems, q0, v0, n_steps=300, save_every=3, **kw)
+    assert traj[-1].meta == traj[3].meta and traj[-1].meta["params"]["e"] == 0.8
+    part = traj[1:3]
+    assert part.batch_size == 2 and [m["params"]["e"] for m in part.meta["members"]] == [
+        0.4, 0.6]
+    np.testing.assert_array_equal(part[1].q, traj[2].q)
+    assert [m.meta["params"]["e"] for m in traj] == [0.2, 0.4, 0.6, 0.8]  # iteration
+    with pytest.raises(IndexError):
+        traj[4]
+    with pytest.raises(TypeError, match="single-run"):
+        traj[0][0]
+    assert traj.first_failure() == [None] * 4
+    # one shared run context instead of one per member
+    shared = fc.integrate.simulate_batch(systems, q0, v0, n_steps=300, save_every=3,
+                                         stepper=kw["stepper"], meta={"study": "x"})
+    assert shared[2].meta == shared.meta == {"study": "x", "backend": shared.meta["backend"]}
+    with pytest.raises(fc.ConfigError, match="list of 4 dicts"):
+        fc.integrate.simulate_batch(systems, q0, v0, n_steps=300, stepper=kw["stepper"],
+                                    meta=[{}, {}])
+    energy = traj.energy(systems)
+    assert energy["total"].shape == (4, 101)
+    for i, sc in enumerate(scs):
+        np.testing.assert_allclose(energy["total"][i], traj[i].energy(sc.system)["total"],
+                                   rtol=1e-13)
+
+
+def test_simulate_batch_inside_jit():
+    """simulate_batch traced inside a caller's jit gives the concrete call's trajectory
+    (XLA; the penetration check through a host callback)."""
+    scs = [fc.scenarios.load("bouncing-ball", e=e) for e in (0.0, 0.7)]
+    systems, q0, v0, kw = _batch(scs)
+    kw.pop("meta")
+
+    @jax.jit
+    def run(q0):
+        return fc.integrate.simulate_batch(systems, q0, v0, n_steps=600, save_every=1,
+                                           backend="xla", **kw)
+
+    traced = run(jnp.asarray(q0))
+    concrete = fc.integrate.simulate_batch(systems, q0, v0, n_steps=600, save_every=1,
+                                           backend="xla", **kw)
+    assert isinstance(traced, fc.Trajectory) and traced.batch_size == 2
+    assert traced.meta == {"backend": "xla"} == concrete.meta
+    for name in ARRAY_FIELDS + ("u",):
+        np.testing.assert_array_equal(np.asarray(getattr(traced, name)),
+                                      getattr(concrete, name), err_msg=name)

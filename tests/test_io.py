@@ -91,6 +91,23 @@ def test_round_trip_of_jax_arrays_and_of_a_run_without_constraints(tmp_path):
     assert back.gaps.shape == (17, 0) and back.records == {}
 
 
+def test_round_trip_of_a_batched_trajectory(tmp_path):
+    """A batched trajectory (simulate_batch) saves with its batch axis and its members'
+    run contexts, and loads back batched: every member as it was."""
+    scs = [fc.scenarios.load("bouncing-ball", e=e) for e in (0.3, 0.8)]
+    systems = fc.integrate.stack_trees([s.system for s in scs])
+    q0 = np.stack([s.q0 for s in scs])
+    v0 = np.stack([s.v0 for s in scs])
+    traj = fc.integrate.simulate_batch(systems, q0, v0, stepper=scs[0].stepper, n_steps=400,
+                                       save_every=4, meta=[s.meta() for s in scs])
+    io.save_trajectory(traj, tmp_path / "batch.h5")
+    back = io.load_trajectory(tmp_path / "batch.h5")
+    assert back.batch_size == 2 and back.q.shape == (2, 101, 2) and back.n_steps == 400
+    assert io.read_attrs(tmp_path / "batch.h5")["meta"]["members"][1]["params"]["e"] == 0.8
+    for i in range(2):
+        _assert_same(traj[i], back[i])
+
+
 # NumPy scalars in the static meta: Equinox warns, the file stores plain JSON values
 @pytest.mark.filterwarnings("ignore:A JAX array is being set as static")
 def test_meta_values_are_stored_as_json(tmp_path):

@@ -1,16 +1,10 @@
 """Moreau–Jean event-capturing time-stepping, simulate() and the Trajectory."""
 
+from ._batch import simulate_batch, stack_trees
 from ._controller import ContactInfo, Controller, FunctionInput, ZeroInput
-from ._simulate import (
-    MAX_STEPS,
-    assemble_trajectory,
-    check_initial_state,
-    simulate,
-    simulate_batch,
-    stack_trees,
-)
+from ._simulate import MAX_STEPS, check_initial_state, simulate
 from ._stepper import STEP_STATUS, MoreauJean, StepResult, moreau_jean_step
-from ._trajectory import Trajectory
+from ._trajectory import Trajectory, assemble_trajectory
 
 __all__ = [
     "MAX_STEPS",

@@ -17,8 +17,10 @@ import ctypes
 import hashlib
 import os
 import pickle
+import platform
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -26,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import ConfigError
 from .._scalarize import (
     CBackendUnsupported,
     build,
@@ -35,6 +38,7 @@ from .._scalarize import (
     emit_function,
 )
 from .._scalarize._c import _PRELUDE, _Aval, _cast
+from ._loop import _one_step
 from ._stepper import STEP_STATUS
 
 # ----- the simulation chunk -------------------------------------------------------------
@@ -79,8 +83,6 @@ class CChunk:
     """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict)."""
 
     def __init__(self, system, stepper, controller, t0, carry, k_end):
-        from ._simulate import _one_step
-
         dyn, static = eqx.partition((system, stepper, controller, t0, k_end), eqx.is_array)
         c_dyn, c_static = eqx.partition(carry, eqx.is_array)
         self._par_leaves, self._par_tree = jax.tree_util.tree_flatten(dyn)
@@ -237,15 +239,15 @@ class CChunk:
 
 # ----- warm starts: the emitted program cached by the structure ---------------------------
 _SOURCE_HASH: list = []
+#: flexcontact's own folder (the package whose source ``_package_hash`` reads).
+_PACKAGE_ROOT = Path(__file__).parent.parent
 
 
 def _package_hash() -> str:
     """A hash of flexcontact's own source (any change of the code is a new key)."""
     if not _SOURCE_HASH:
-        import flexcontact
-
         h = hashlib.sha256()
-        root = Path(flexcontact.__file__).parent
+        root = _PACKAGE_ROOT
         for path in sorted(root.rglob("*.py")):
             h.update(str(path.relative_to(root)).encode())
             h.update(path.read_bytes())
@@ -284,8 +286,6 @@ def warm_key(tree) -> str | None:
     if " at 0x" in defs:
         return None
     shapes = ";".join(f"{np.shape(x)}:{np.asarray(x).dtype}" for x in leaves)
-    import platform
-
     text = "\0".join([_package_hash(), jax.__version__, np.__version__,
                       platform.python_version(), defs, shapes, *parts])
     return hashlib.sha256(text.encode()).hexdigest()[:32]
@@ -332,8 +332,6 @@ _FAILED: dict = {}
 def resolve_backend(backend: str | None) -> str:
     """"xla" or "c" for ``backend`` (None: ``$FLEXCONTACT_BACKEND``, else "auto"; "auto":
     C on a CPU-only JAX with a C compiler on the PATH, XLA otherwise)."""
-    from .._checks import ConfigError
-
     if backend is None:
         backend = os.environ.get(ENV_BACKEND, "auto") or "auto"
     if backend not in BACKENDS:
@@ -396,8 +394,6 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
     member a C loop with its own parameters and carry, the members split over
     ``workers`` threads (the C calls release the GIL). Returns (final carries, saved
     dict) with a leading batch axis, as the XLA path does."""
-    from concurrent.futures import ThreadPoolExecutor
-
     n_batch = int(np.shape(jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))[0])[0])
     k_end = jnp.asarray(n_steps, jnp.int64)
 

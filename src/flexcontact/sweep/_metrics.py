@@ -1,13 +1,13 @@
-"""Per-run metrics from the arrays of one batched call.
+"""Per-run metrics from the batched ``Trajectory`` of one ``simulate_batch`` call.
 
-Each batch member is assembled into a ``flexcontact.integrate.Trajectory`` (the
-initial point prepended as ``simulate`` does) and measured with the library's own
-analysis functions (``basic_summary``, ``transitions``, ``rounds``), i.e. the
-quantities of ``closed_loop_summary``, flattened into one table row.
+Each batch member (``traj[b]``, a single-run ``Trajectory`` with its own run context)
+is measured with the library's own analysis functions (``basic_summary``,
+``transitions``, ``rounds``), i.e. the quantities of ``closed_loop_summary``,
+flattened into one table row.
 
-``simulate_batch`` records the controller outputs at the start of each saved
-window and returns no record at the final time, so the last record is repeated
-for the final point (no phase change, no jump of V there).
+``simulate_batch`` evaluates no controller after the last step: the input and the
+records at the final point repeat the ones before (no phase change, no jump of V
+there).
 """
 
 from __future__ import annotations
@@ -19,9 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def _initial(system, q0, v0):
-    return (system.gap(q0), system.gap_jacobian(q0) @ v0, system.model.kinetic_energy(q0, v0))
+from ..analysis import basic_summary, rounds, transitions
 
 
 def _tip(system, q):
@@ -29,7 +27,6 @@ def _tip(system, q):
     return jax.vmap(arm.end_effector)(q[:, :arm.ndof])
 
 
-_initial_batch = eqx.filter_jit(eqx.filter_vmap(_initial))
 _tip_batch = eqx.filter_jit(eqx.filter_vmap(_tip))
 
 
@@ -42,32 +39,14 @@ def _float(x) -> float:
     return float("nan") if x is None else float(x)
 
 
-def batch_rows(scs, systems, q0, v0, saved, n_steps: int, save_every: int) -> list[dict]:
-    """One metrics dict for each of the first ``len(scs)`` batch members (``scs[b]`` built
-    member ``b``; members beyond are padding)."""
-    from ..analysis import basic_summary, rounds, transitions
-    from ..integrate import assemble_trajectory
-
-    saved = jax.tree_util.tree_map(np.asarray, saved)
-    g0, u0, ke0 = (np.asarray(x) for x in _initial_batch(systems, jnp.asarray(q0),
-                                                          jnp.asarray(v0)))
-    q_full = np.concatenate([np.asarray(q0)[:, None], saved["q"]], axis=1)
+def batch_rows(scs, systems, traj) -> list[dict]:
+    """One metrics dict for each of the first ``len(scs)`` members of the batched
+    trajectory ``traj`` (``scs[b]`` built member ``b`` of the batched system ``systems``;
+    members beyond are padding)."""
     closed = is_closed_loop(scs[0])
-    tips = np.asarray(_tip_batch(systems, jnp.asarray(q_full))) if closed else None
-    h = float(scs[0].stepper.h)
-    rows = []
-    for b, sc in enumerate(scs):
-        # The batch runs save no record at the end of the run: the last one repeats.
-        member = {k: saved[k][b] for k in ("q", "v", "impulse", "gap", "normal_velocity",
-                                            "active", "ke", "iterations", "status")}
-        last_pad = lambda x: np.concatenate([x, x[-1:]])  # noqa: E731
-        traj = assemble_trajectory(
-            0.0, h, save_every, np.asarray(q0)[b], np.asarray(v0)[b], g0[b], u0[b], ke0[b],
-            member, last_pad(saved["u"][b]),
-            {k: last_pad(v[b]) for k, v in saved.get("rec", {}).items()}, sc.meta())
-        rows.append(_row(traj, sc, tips[b] if closed else None, rounds, transitions,
-                         basic_summary))
-    return rows
+    tips = np.asarray(_tip_batch(systems, jnp.asarray(traj.q))) if closed else None
+    return [_row(traj[b], sc, tips[b] if closed else None, rounds, transitions,
+                 basic_summary) for b, sc in enumerate(scs)]
 
 
 def _row(traj, sc, tip, rounds_fn, transitions_fn, basic_fn) -> dict:

@@ -11,7 +11,13 @@ import os
 import socket
 import time
 
-from .. import compilation_cache
+import jax
+import numpy as np
+
+from .. import compilation_cache, scenarios
+from .._checks import ConfigError
+from ..integrate import MAX_STEPS, simulate_batch, stack_trees
+from ._metrics import batch_rows
 
 
 def payload(spec, chunk, cache_dir: str | None) -> dict:
@@ -25,9 +31,6 @@ def payload(spec, chunk, cache_dir: str | None) -> dict:
 
 def n_steps_of(h: float, t_final: float, save_every: int) -> int:
     """Steps of a run of length ``t_final`` (as ``simulate``: round(t_final / h))."""
-    from .._checks import ConfigError
-    from ..integrate import MAX_STEPS
-
     ratio = float(t_final) / h
     if not ratio <= MAX_STEPS:
         raise ConfigError(f"t_final = {float(t_final):g} s is {ratio:.3g} steps of h = {h:g} s; "
@@ -42,9 +45,6 @@ def n_steps_of(h: float, t_final: float, save_every: int) -> int:
 
 
 def _signature(sc, n_steps):
-    import jax
-    import numpy as np
-
     tree = (sc.system, sc.controller)
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     shapes = tuple((np.shape(x), np.asarray(x).dtype.str) for x in leaves)
@@ -63,14 +63,6 @@ def run_chunk(task: dict) -> dict:
     t_start = time.perf_counter()
     if task.get("cache_dir"):  # None: the worker keeps its own setting
         compilation_cache.enable(task["cache_dir"])
-    import jax
-    import numpy as np
-
-    from .. import scenarios
-    from .._checks import ConfigError
-    from ..integrate import simulate_batch, stack_trees
-    from ._metrics import batch_rows
-
     rows: dict[str, dict] = {}
     groups: list[tuple[tuple, list]] = []
     for run in task["runs"]:
@@ -97,6 +89,7 @@ def run_chunk(task: dict) -> dict:
         # Pad to the chunk's batch size (one compiled shape per structure and worker).
         pad = max(0, task["batch_size"] - len(scs)) if len(groups) == 1 else 0
         batch = scs + [scs[-1]] * pad
+        metas = [s.meta() for s in scs]
         systems = stack_trees([s.system for s in batch])
         q0 = np.stack([np.asarray(s.q0) for s in batch])
         v0 = np.stack([np.asarray(s.v0) for s in batch])
@@ -105,12 +98,13 @@ def run_chunk(task: dict) -> dict:
             kwargs = dict(controllers=stack_trees([s.controller for s in batch]),
                           batched_controller=True)
         t0 = time.perf_counter()
-        _, saved = simulate_batch(systems, q0, v0, stepper=batch[0].stepper, n_steps=n_steps,
-                                  save_every=task["save_every"], **kwargs)
-        saved = jax.block_until_ready(saved)
+        traj = simulate_batch(systems, q0, v0, stepper=batch[0].stepper, n_steps=n_steps,
+                              save_every=task["save_every"], meta=metas + metas[-1:] * pad,
+                              **kwargs)
+        traj = jax.block_until_ready(traj)
         t_sim += time.perf_counter() - t0
         # metrics of the real members only (the padding copies are dropped)
-        out = batch_rows(scs, systems, q0, v0, saved, n_steps, task["save_every"])
+        out = batch_rows(scs, systems, traj)
         for (rid, _), row in zip(members, out, strict=True):
             rows[rid] = {"run_id": rid, **row}
     t_end = time.perf_counter()
