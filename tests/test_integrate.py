@@ -404,8 +404,8 @@ def _batch(scs, **kw):
 
 def _assert_member_is_the_run(member, single):
     """A batch member against ``simulate`` of the same scenario: every array to round-off
-    (integers and flags exactly); the input and records up to the point before the last
-    (the batch repeats that one at the final point)."""
+    (integers and flags exactly), the input and the records at the final point
+    included."""
     for name in ARRAY_FIELDS:
         a, b = np.asarray(getattr(member, name)), np.asarray(getattr(single, name))
         assert a.shape == b.shape and a.dtype == b.dtype, (name, a.shape, b.shape)
@@ -413,14 +413,12 @@ def _assert_member_is_the_run(member, single):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
         else:
             np.testing.assert_array_equal(a, b, err_msg=name)
-    np.testing.assert_allclose(member.u[:-1], single.u[:-1], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(member.u[-1], member.u[-2])
+    np.testing.assert_allclose(member.u, single.u, rtol=1e-12, atol=1e-12)
     assert sorted(member.records) == sorted(single.records)
     for name, rec in single.records.items():
-        np.testing.assert_allclose(np.asarray(member.records[name][:-1], float),
-                                   np.asarray(rec[:-1], float), rtol=1e-12, atol=1e-12,
+        np.testing.assert_allclose(np.asarray(member.records[name], float),
+                                   np.asarray(rec, float), rtol=1e-12, atol=1e-12,
                                    err_msg=name)
-        np.testing.assert_array_equal(member.records[name][-1], member.records[name][-2])
     assert member.h == single.h and member.save_every == single.save_every
     assert member.meta == single.meta
 

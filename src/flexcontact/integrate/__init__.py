@@ -2,7 +2,7 @@
 
 from ._batch import simulate_batch, stack_trees
 from ._controller import ContactInfo, Controller, FunctionInput, ZeroInput
-from ._simulate import MAX_STEPS, check_initial_state, simulate
+from ._simulate import MAX_STEPS, check_initial_state, resolve_steps, simulate
 from ._stepper import STEP_STATUS, MoreauJean, StepResult, moreau_jean_step
 from ._trajectory import Trajectory, assemble_trajectory
 
@@ -15,6 +15,7 @@ __all__ = [
     "MoreauJean",
     "StepResult",
     "Trajectory",
+    "resolve_steps",
     "ZeroInput",
     "assemble_trajectory",
     "check_initial_state",

@@ -16,7 +16,7 @@ import numpy as np
 from .._checks import ConfigError, as_array, check_int, check_spd
 from ._cbackend import CBackendUnsupported, resolve_backend, run_batch
 from ._controller import Controller, ZeroInput
-from ._loop import _initial_carry, _run_chunk
+from ._loop import _initial_carry, _run_chunk, _window
 from ._simulate import (
     INITIAL_GAP_TOLERANCE,
     MAX_STEPS,
@@ -100,8 +100,15 @@ def _batch_meta(meta, n_batch: int) -> dict:
 
 def _batched_run(system, stepper, controller, t0, q0, v0, n_steps, save_every):
     carry = _initial_carry(system, stepper, controller, t0, q0, v0)
+    k_end = jnp.asarray(n_steps, jnp.int64)
     carry, saved = _run_chunk(system, stepper, controller, t0, carry, n_steps // save_every,
-                              save_every, jnp.asarray(n_steps, jnp.int64))
+                              save_every, k_end)
+    # The input and records at t_N: the controller call of one more (frozen) step, in
+    # the same program, as ``simulate`` makes its last window.
+    _, last = _window(system, stepper, controller, t0, carry, 1, k_end)
+    saved["u"] = jnp.concatenate([saved["u"], last["u"][None]])
+    saved["rec"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]),
+                                          saved["rec"], last["rec"])
     return carry, saved
 
 
@@ -147,9 +154,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     Returns:
         a batched ``Trajectory``: every array with the leading axes ``(B, N+1)``, N =
         ``n_steps / save_every`` (index 0 the initial state, as for ``simulate``);
-        ``traj[i]`` is member i, equal to ``simulate`` of that member except that the
-        input and the records at the final point repeat the ones before (the batch
-        evaluates no controller after its last step). Each member's failed steps are in
+        ``traj[i]`` is member i, equal to ``simulate`` of that member (the input and
+        the records at the final point included). Each member's failed steps are in
         its ``status`` row; ``traj.failure_message()`` lists one message (or None) per
         member. Usable inside ``jax.jit`` (traced arrays, the same static fields).
     """
@@ -186,11 +192,7 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
     if not tracing:
         saved = jax.tree_util.tree_map(np.asarray, saved)
         q0, v0 = np.asarray(q0), np.asarray(v0)
-    xp = jnp if tracing else np
-    # No controller call after the last step: the final input and records repeat.
-    last = lambda x: xp.concatenate([x, x[:, -1:]], axis=1)  # noqa: E731
-    u = last(saved.pop("u"))
-    records = jax.tree_util.tree_map(last, saved.pop("rec"))
+    u, records = saved.pop("u"), saved.pop("rec")  # (B, N+1, ...): also at t_N
     return assemble_trajectory(t0, float(stepper.h), save_every, q0, v0, init["gap"],
                                init["normal_velocity"], init["ke"], saved, u, records,
                                {**meta, **used})

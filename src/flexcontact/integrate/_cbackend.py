@@ -416,9 +416,18 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
 
     def one(b):
         buf = np.ascontiguousarray(cbuf[b])
-        rows[b] = runner.run_buffers(params[b], buf, n_windows, save_every)
+        main = runner.run_buffers(params[b], buf, n_windows, save_every)
         cbuf[b] = buf
+        # One more window of one frozen step (k = n_steps): its input and records are
+        # those at t_N, as simulate's last window.
+        last = runner.run_buffers(params[b], np.array(buf), 1, 1)
+        rows[b] = (main, last)
 
     with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
         list(pool.map(one, range(n_batch)))
-    return runner.carry_from_buffer(cbuf, (n_batch,)), runner.unpack(np.stack(rows))
+    saved = runner.unpack(np.stack([main for main, _ in rows]))
+    last = runner.unpack(np.stack([lst for _, lst in rows]))
+    saved["u"] = np.concatenate([saved["u"], last["u"]], axis=1)
+    saved["rec"] = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b], axis=1),
+                                          saved["rec"], last["rec"])
+    return runner.carry_from_buffer(cbuf, (n_batch,)), saved

@@ -62,13 +62,11 @@ class Trajectory(eqx.Module):
     status: Any
     """``STEP_STATUS`` of the step ending at t_k (worst over a window), ``(N+1,)``."""
     u: Any
-    """Input computed at t_k and held over [t_k, t_k + h], ``(N+1, n_inputs)``. In a
-    batched trajectory the input at the final point t_N repeats the one before (the
-    batch evaluates no controller after its last step; ``simulate`` does)."""
+    """Input computed at t_k and held over [t_k, t_k + h], ``(N+1, n_inputs)`` (at the
+    final point t_N: the controller's output there, held over no step)."""
     records: dict
     """Controller outputs computed at t_k, name -> ``(N+1, ...)`` (for the switching
-    controller see ``SwitchingController``; empty without a recording controller). In a
-    batched trajectory the final point repeats the one before, as for ``u``."""
+    controller see ``SwitchingController``; empty without a recording controller)."""
     h: float = eqx.field(static=True)
     """The time step, s (static)."""
     save_every: int = eqx.field(static=True, default=1)

@@ -36,9 +36,10 @@ from .. import __version__, scenarios
 from .._checks import ConfigError
 from ..compilation_cache import default_cache_dir
 from ..compilation_cache import prepare as prepare_cache
+from ..integrate import resolve_steps
 from . import _store
 from ._spec import MAX_RUNS, SweepSpec, expand, load_spec, make_chunks, structure_key
-from ._worker import n_steps_of, payload, run_chunk
+from ._worker import payload, run_chunk
 
 #: Seconds to wait for an existing scheduler (and for it to have a worker).
 CONNECT_TIMEOUT = 5.0
@@ -110,7 +111,7 @@ def validate_builds(spec: SweepSpec, runs) -> dict:
         try:
             sc = scenarios.load(spec.scenario, **run.params)
             t_final = spec.t_final if spec.t_final is not None else sc.t_final
-            n = n_steps_of(float(sc.stepper.h), t_final, spec.save_every)
+            n = resolve_steps(sc.stepper, t_final, save_every=spec.save_every)
         except ConfigError as exc:
             raise ConfigError(f"run {run.varied}: {exc}") from None
         steps[structure_key(spec, run)] = n

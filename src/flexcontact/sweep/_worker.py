@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import compilation_cache, scenarios
 from .._checks import ConfigError
-from ..integrate import MAX_STEPS, simulate_batch, stack_trees
+from ..integrate import resolve_steps, simulate_batch, stack_trees
 from ._metrics import batch_rows
 
 
@@ -27,21 +27,6 @@ def payload(spec, chunk, cache_dir: str | None) -> dict:
         "save_every": spec.save_every, "batch_size": chunk.batch_size, "cache_dir": cache_dir,
         "runs": [{"run_id": r.run_id, "params": r.params} for r in chunk.runs],
     }
-
-
-def n_steps_of(h: float, t_final: float, save_every: int) -> int:
-    """Steps of a run of length ``t_final`` (as ``simulate``: round(t_final / h))."""
-    ratio = float(t_final) / h
-    if not ratio <= MAX_STEPS:
-        raise ConfigError(f"t_final = {float(t_final):g} s is {ratio:.3g} steps of h = {h:g} s; "
-                          f"at most {MAX_STEPS:,} steps are allowed (MAX_STEPS)")
-    n_steps = int(round(ratio))
-    if n_steps < 1:
-        raise ConfigError(f"t_final = {t_final} is shorter than one step h = {h}")
-    if n_steps % save_every:
-        raise ConfigError(f"the run has {n_steps} steps (t_final = {t_final}, h = {h}), not a "
-                          f"multiple of save_every = {save_every}")
-    return n_steps
 
 
 def _signature(sc, n_steps):
@@ -70,7 +55,7 @@ def run_chunk(task: dict) -> dict:
         try:
             sc = scenarios.load(task["scenario"], **run["params"])
             t_final = task["t_final"] if task["t_final"] is not None else sc.t_final
-            n_steps = n_steps_of(float(sc.stepper.h), t_final, task["save_every"])
+            n_steps = resolve_steps(sc.stepper, t_final, save_every=task["save_every"])
         except ConfigError as exc:
             rows[rid] = {"run_id": rid, "status": "config_error", "message": str(exc)}
             continue
