@@ -316,9 +316,12 @@ def test_penetration_beyond_the_bound_is_its_own_status():
                                 np.stack([vn, np.zeros_like(vn)]), h)
     assert batch[0].tolist() == status.tolist()
     assert batch[1].tolist() == [0, 0] + [STEP_STATUS.PENETRATION] * 3 + [0]
-    for over, n in [({}, 2000), ({"h": 0.05, "e": 0.5}, 400)]:
-        traj = fc.simulate(fc.scenarios.load("bouncing-ball", **over), n_steps=n)
-        assert traj.first_failure() is None and np.min(traj.gaps) < 0
+    traj = fc.simulate(fc.scenarios.load("bouncing-ball"), n_steps=2000)
+    assert traj.first_failure() is None and np.min(traj.gaps) < 0
+    # a coarse step sinks deeper (and is warned about before the run), within its bound
+    with pytest.warns(RuntimeWarning, match="h = 0.05 s is coarse"):
+        traj = fc.simulate(fc.scenarios.load("bouncing-ball", h=0.05, e=0.5), n_steps=400)
+    assert traj.first_failure() is None and np.min(traj.gaps) < 0
     # Saving one step in 500, the impact's approach speed is not among the saved points:
     # an e = 0 ball resting h |v_n^-| = 4.3 mm deep (v_n^- = -4.43 m/s) is not flagged.
     traj = fc.simulate(fc.scenarios.load("bouncing-ball", e=0.0), n_steps=2000,
