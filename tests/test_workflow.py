@@ -16,7 +16,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def stop_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("stop")
     sc = fc.scenarios.load("flexible-joint-stop", rounds=2)
-    summary = fc.run_scenario(sc, out, progress=False)
+    summary = fc.run_scenario(sc, out, progress=False).summary
     return sc, out, summary
 
 
@@ -47,7 +47,7 @@ def test_closed_loop_run_writes_its_files_and_context(stop_run):
 
 def test_uncontrolled_run_has_no_task(tmp_path):
     sc = fc.scenarios.load("bouncing-ball")
-    summary = fc.run_scenario(sc, tmp_path, progress=False)
+    summary = fc.run_scenario(sc, tmp_path, progress=False).summary
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json", "trajectory.h5"]
     traj = io.load_trajectory(tmp_path / "trajectory.h5")
     assert traj.meta["task"] is None and traj.meta["period"] is None
@@ -58,3 +58,36 @@ def test_uncontrolled_run_has_no_task(tmp_path):
     y0, g = sc.params["height"], sc.params["g"]
     first = analysis.impact_events(traj)[0]["t"]
     assert abs(first - np.sqrt(2 * y0 / g)) <= 2 * sc.stepper.h
+
+
+def test_run_scenario_with_a_wrapped_controller_and_named_files(tmp_path):
+    """The reproduction's path: a controller wrapper (a torque pulse on the motors), the
+    files named by the run, no figures, extra HDF5 attributes; the run context stays the
+    scenario's and the wrapper acts (the input differs from the plain run's only while
+    the pulse is on)."""
+    from flexcontact.reproduce import TorquePulse
+
+    sc = fc.scenarios.load("flexible-joint-stop", rounds=1)
+    plain = fc.run_scenario(sc, tmp_path / "plain", progress=False, figures=())
+    pulse = TorquePulse(sc.controller, 0.5, 0.1, [0.3])
+    done = fc.run_scenario(sc, tmp_path / "pulse", progress=False, controller=pulse,
+                           figures=(), name="run-1", attrs={"config": {"run": "run-1"}},
+                           meta={"run": "run-1"})
+    assert sorted(p.name for p in (tmp_path / "pulse").iterdir()) == ["run-1.h5", "run-1.json"]
+    assert done.files == {"trajectory": tmp_path / "pulse" / "run-1.h5",
+                          "summary": tmp_path / "pulse" / "run-1.json"}
+    assert io.read_attrs(done.files["trajectory"])["config"] == {"run": "run-1"}
+    assert done.trajectory.meta["task"] == sc.meta()["task"]
+    assert done.trajectory.meta["run"] == "run-1"
+    assert json.loads(done.files["summary"].read_text())["status"] == done.summary["status"]
+    t = np.asarray(done.trajectory.t)
+    du = np.abs(np.asarray(done.trajectory.u) - np.asarray(plain.trajectory.u))[:, 0]
+    assert np.all(du[t < 0.5 - 1e-9] == 0.0)  # identical before the pulse
+    assert du[(t > 0.5) & (t < 0.6)].max() > 0.1  # the pulse is applied
+
+
+def test_run_scenario_refuses_unknown_figures_before_simulating(tmp_path):
+    sc = fc.scenarios.load("bouncing-ball")
+    with pytest.raises(fc.ConfigError, match="figures: unknown figure"):
+        fc.run_scenario(sc, tmp_path, progress=False, figures=("figure_99",))
+    assert not list(tmp_path.iterdir())

@@ -78,7 +78,7 @@ def run(
     except ConfigError as exc:
         _fail(str(exc))
     try:
-        summary = run_scenario(sc, out, progress=progress)
+        summary = run_scenario(sc, out, progress=progress).summary
     except ConfigError as exc:
         _fail(str(exc))
     for line in summary_lines(summary):

@@ -1,7 +1,8 @@
 """One path from a scenario to its results: simulate, analyse, write, draw.
 
     import flexcontact as fc
-    summary = fc.run_scenario(fc.scenarios.load("paper-8.1", rounds=1), "runs/one-round")
+    result = fc.run_scenario(fc.scenarios.load("paper-8.1", rounds=1), "runs/one-round")
+    result.summary["transitions"][0]["V_tau0"]
 
 ``run_scenario`` is what ``flexcontact run NAME --out DIR`` does for every scenario. It
 reads the run context the scenario gives its trajectory (``Scenario.meta``: the period,
@@ -11,16 +12,18 @@ figures, the scenario's arm and wall; no scenario needs code of its own.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from . import io, plots
 from ._checks import ConfigError
 from .analysis import basic_summary, closed_loop_summary, end_effector_path
 from .integrate import simulate
 
-__all__ = ["FIGURES", "run_scenario"]
+__all__ = ["FIGURES", "ScenarioRun", "run_scenario", "summarize"]
 
 
 class _Finished:
@@ -51,42 +54,85 @@ report's Figures 2-4 (the two-constraint circle of Section 8.1). A scenario name
 own in ``extras["figures"]``."""
 
 
-def run_scenario(sc, out, *, progress: bool = True) -> dict:
+@dataclasses.dataclass(frozen=True)
+class ScenarioRun:
+    """What ``run_scenario`` did: the trajectory, its summary and the files it wrote."""
+
+    trajectory: Any
+    """The ``Trajectory`` (with its run context, ``meta``)."""
+    summary: dict
+    """The summary, as written to the summary file (see ``summarize``)."""
+    files: dict
+    """What was written, ``"trajectory"``, ``"summary"`` and each figure's name -> its
+    path."""
+
+
+def summarize(traj, sc) -> dict:
+    """The summary of a run of the scenario ``sc``: for a closed loop (a run context with
+    a task) ``analysis.closed_loop_summary`` (transitions, rounds, constrained phases,
+    Proposition 2, V(tau_0)) with the task's phase labels and coordinates, else
+    ``analysis.basic_summary`` (steps, impacts, penetration, energy)."""
+    task = traj.meta.get("task")
+    if task is None:
+        return basic_summary(traj, sc)
+    summary = closed_loop_summary(traj, sc.system.model.rigid, traj.meta.get("period"))
+    summary["phase_labels"] = task["phases"]
+    summary["task_coordinates"] = task["coordinates"]
+    return summary
+
+
+def _check_figures(names, what: str) -> tuple:
+    names = tuple(names)
+    unknown = [name for name in names if name not in FIGURES]
+    if unknown:
+        raise ConfigError(f"{what}: unknown figure(s) {unknown}; allowed: {', '.join(FIGURES)}")
+    return names
+
+
+def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int | None = None,
+                 meta: dict | None = None, figures=None, name: str | None = None,
+                 attrs: dict | None = None) -> ScenarioRun:
     """Simulate a scenario and write its results to the folder ``out``.
 
-    Writes ``trajectory.h5`` (the trajectory and its run context), ``summary.json`` (for a
-    closed loop: transitions, rounds, constrained phases, Proposition 2, V(tau_0); else
-    steps, impacts, penetration, energy) and the scenario's figures (``FIGURES``), each
-    file atomically.
+    Writes the trajectory with its run context (``trajectory.h5``), the summary
+    (``summary.json``, see ``summarize``) and the scenario's figures (``FIGURES``), each
+    file atomically. ``flexcontact run``, the reproduction of Section 8 (with a
+    perturbing controller wrapper, no figures per run and files named by run) and the
+    user's own scripts take this one path.
 
     Args:
         sc: a ``Scenario`` (``flexcontact.scenarios.load``).
         out: the output folder (created if missing).
         progress: show a progress bar while simulating.
+        controller: a controller to run instead of the scenario's (e.g. a wrapper of
+            it); the run context stays the scenario's.
+        chunk: saved points per compiled chunk (as for ``simulate``).
+        meta: entries added to the run context (``Trajectory.meta``).
+        figures: the names of the figures to draw (``FIGURES``); default: the run
+            context's (``extras["figures"]`` of the scenario).
+        name: the stem of the trajectory and summary files (``NAME.h5``, ``NAME.json``);
+            default ``trajectory.h5`` and ``summary.json``.
+        attrs: further attributes of the HDF5 file, each written as JSON.
 
     Returns:
-        The summary (the content of ``summary.json``).
+        a ``ScenarioRun``: the trajectory, the summary and the paths written.
     """
-    unknown = [name for name in sc.extras.get("figures", ()) if name not in FIGURES]
-    if unknown:
-        raise ConfigError(f"extras['figures']: unknown figure(s) {unknown}; allowed: "
-                          f"{', '.join(FIGURES)}")
+    _check_figures(sc.extras.get("figures", ()), "extras['figures']")
+    if figures is not None:
+        figures = _check_figures(figures, "figures")
     out = Path(out)
     t_start = time.perf_counter()
-    traj = simulate(sc, progress=progress)
+    traj = simulate(sc, controller=controller, chunk=chunk, meta=meta, progress=progress)
     wall = time.perf_counter() - t_start
-    task = traj.meta.get("task")
-    if task is None:
-        summary = basic_summary(traj, sc)
-    else:
-        summary = closed_loop_summary(traj, sc.system.model.rigid, traj.meta.get("period"))
-        summary["phase_labels"] = task["phases"]
-        summary["task_coordinates"] = task["coordinates"]
+    summary = summarize(traj, sc)
     summary["wall_time_s"] = wall
     out.mkdir(parents=True, exist_ok=True)
-    traj.save(out / "trajectory.h5")
-    io.write_json(out / "summary.json", summary)
-    for name in traj.meta.get("figures", []):
-        filename, draw = FIGURES[name]
-        plots.save_figure(draw(traj, summary, sc), out / filename)
-    return summary
+    files = {"trajectory": out / ("trajectory.h5" if name is None else f"{name}.h5"),
+             "summary": out / ("summary.json" if name is None else f"{name}.json")}
+    traj.save(files["trajectory"], attrs=attrs)
+    io.write_json(files["summary"], summary)
+    for fig in traj.meta.get("figures", []) if figures is None else figures:
+        filename, draw = FIGURES[fig]
+        files[fig] = out / filename
+        plots.save_figure(draw(traj, summary, sc), files[fig])
+    return ScenarioRun(traj, summary, files)

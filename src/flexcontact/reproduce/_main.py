@@ -15,7 +15,7 @@ from ..plots import save_figure
 from ._claims import evaluate
 from ._figures import FIGURES
 from ._html import write_html
-from ._runs import RUNS, load_runs, save_run, simulate_run
+from ._runs import RUNS, load_runs, simulate_run
 from ._tables import table1, table2, table3, write_csv
 
 
@@ -113,8 +113,7 @@ def reproduce(out, only=None, quick=False, progress=True, console=None) -> dict:
     try:
         for rid in order:
             bar.start(rid)
-            run = simulate_run(RUNS[rid], quick)
-            save_run(run, out / "data")
+            run = simulate_run(RUNS[rid], quick, out / "data")
             runs[rid] = run
             bar.done(rid)
     finally:

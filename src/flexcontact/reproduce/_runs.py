@@ -6,13 +6,12 @@ import dataclasses
 import functools
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__, analysis, io, scenarios
-from ..integrate import simulate
+from ..workflow import run_scenario
 from ._claims import REPORT_PERTURBED_ROUND
 from ._perturbation import TorquePulse
 
@@ -259,40 +258,44 @@ def build(spec: RunSpec, quick: bool):
     return sc, ctrl, config
 
 
-def simulate_run(spec: RunSpec, quick: bool) -> StudyRun:
-    """Simulate one run of the reproduction.
+def simulate_run(spec: RunSpec, quick: bool, folder) -> StudyRun:
+    """Simulate one run of the reproduction and write its files to ``folder``.
 
     The scenario is loaded with the spec's overrides (a periodic scenario with enough
-    ``rounds`` for the length, the others with ``t_final``), its controller wrapped in a
-    ``TorquePulse`` (the spec's pulse, or none), and simulated in chunks of 1000 saved
-    points so that runs of one controller structure share a compiled program.
+    ``rounds`` for the length, the others with ``t_final``) and run by
+    ``flexcontact.run_scenario`` with its controller wrapped in a ``TorquePulse`` (the
+    spec's pulse, or none), in chunks of 1000 saved points so that runs of one
+    controller structure share a compiled program, and without figures: it writes
+    ``folder/<id>.h5`` (the trajectory, its run context and the run's configuration)
+    and ``folder/<id>.json`` (its summary).
 
     Args:
         spec: the ``RunSpec`` (an entry of ``RUNS``).
         quick: use ``t_quick`` and ``perturb_round_quick`` (``--quick``).
+        folder: the ``data/`` folder of the reproduction.
 
     Returns:
         The ``StudyRun``; its ``config`` holds the wall time and the status (a failed step
         is reported there, not raised).
     """
     sc, ctrl, config = build(spec, quick)
-    t0 = time.perf_counter()
-    traj = simulate(sc, controller=ctrl, t_final=config["t_final"], chunk=CHUNK, progress=False,
-                    meta={"run": spec.id, "quick": quick})
-    config["wall_time_s"] = time.perf_counter() - t0
-    config["status"] = "ok" if traj.first_failure() is None else (
-        f"failed: {traj.failure_message()}")
     config["flexcontact_version"] = __version__
-    run = StudyRun(spec, traj.to_numpy(), config, quick)
+    done = run_scenario(sc, folder, controller=ctrl, chunk=CHUNK, progress=False,
+                        meta={"run": spec.id, "quick": quick}, figures=(), name=spec.id,
+                        attrs={"config": config, "package_version": __version__})
+    config["wall_time_s"] = done.summary["wall_time_s"]
+    config["status"] = done.summary["status"]
+    run = StudyRun(spec, done.trajectory.to_numpy(), config, quick)
     run._arm = sc.system.model.rigid
     return run
 
 
-def save_run(run: StudyRun, folder: Path) -> Path:
-    path = Path(folder) / f"{run.spec.id}.h5"
-    run.traj.save(path, attrs={"config": run.config, "package_version": run.config.get(
-        "flexcontact_version")})
-    return path
+def _summary_of(path: Path) -> dict:
+    """The summary written beside a run's trajectory, or {} (files of earlier versions)."""
+    try:
+        return json.loads(path.with_suffix(".json").read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 def load_runs(folder: Path) -> dict[str, StudyRun]:
@@ -304,6 +307,12 @@ def load_runs(folder: Path) -> dict[str, StudyRun]:
         if not isinstance(config, dict) or config.get("run") not in RUNS:
             continue
         traj = io.load_trajectory(path)
+        summary = _summary_of(path)
+        config = {**config, **{k: summary[k] for k in ("wall_time_s", "status")
+                               if k in summary and k not in config}}
+        if "status" not in config:
+            fail = traj.first_failure()
+            config["status"] = "ok" if fail is None else f"failed: {traj.failure_message()}"
         out[config["run"]] = StudyRun(RUNS[config["run"]], traj, config,
                                       bool(config.get("quick")))
     return out

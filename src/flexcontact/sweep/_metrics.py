@@ -3,11 +3,9 @@
 Each batch member (``traj[b]``, a single-run ``Trajectory`` with its own run context)
 is measured with the library's own analysis functions (``basic_summary``,
 ``transitions``, ``rounds``), i.e. the quantities of ``closed_loop_summary``,
-flattened into one table row.
-
-``simulate_batch`` evaluates no controller after the last step: the input and the
-records at the final point repeat the ones before (no phase change, no jump of V
-there).
+flattened into one table row. (``flexcontact.run_scenario`` writes the full summary
+of one run, Proposition 2 and the constrained phases included; a sweep keeps the
+quantities above, which cost a fraction of a run's simulation per member.)
 """
 
 from __future__ import annotations
