@@ -7,6 +7,7 @@ import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter, NullFormatter
 
 from ..control import MODE_SHORT_LABELS
 from ..io import atomic_path
@@ -31,6 +32,14 @@ def subplots(nrows=1, ncols=1, **kw):
     fig = Figure(figsize=kw.pop("figsize", None))
     FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **kw)
+
+
+def log_y(ax) -> None:
+    """A log scale on the y axis, its ticks labelled in plain text ("1e-08"): the default
+    labels are mathtext, whose first parse in a process costs about 0.1 s a figure."""
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(LogFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
 
 
 def colormap(name: str):

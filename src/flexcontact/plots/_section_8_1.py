@@ -10,6 +10,7 @@ from ._common import (
     MODE_NAMES,
     colormap,
     draw_circle,
+    log_y,
     phase_spans,
     plane_axes,
     subplots,
@@ -38,7 +39,8 @@ def figure_2(traj, tip, period, wall_x=None, path=None):
     a.legend(loc="upper left", fontsize=8)
     t = np.asarray(traj.t)
     sel = t <= period
-    b.semilogy(t[sel], np.maximum(np.asarray(traj.records["V"])[sel], 1e-16), lw=1)
+    b.plot(t[sel], np.maximum(np.asarray(traj.records["V"])[sel], 1e-16), lw=1)
+    log_y(b)
     b.set(xlabel="t (s)", ylabel="V (21)", title="Lyapunov function, first round")
     b.grid(True, which="both", alpha=0.3)
     return fig

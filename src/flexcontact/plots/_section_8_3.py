@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import add_note, draw_circle, plane_axes, record, subplots, tip_path_of
+from ._common import add_note, draw_circle, log_y, plane_axes, record, subplots, tip_path_of
 
 
 def figure_7(t, tip, p_d, path=None, note=None):
@@ -19,8 +19,9 @@ def figure_7(t, tip, p_d, path=None, note=None):
     # Log scale: y decreasing to the floor shows as a straight-ish descent; a contact
     # shows as the curve dropping to the bottom of the axis (clamped at 1e-9 m).
     floor_ = 1e-9
-    b.semilogy(t, np.maximum(tip[:, 1], floor_), lw=1, label="y")
-    b.semilogy(t, np.maximum(p_d[:, 1], floor_), lw=1, ls="--", label="y_d")
+    b.plot(t, np.maximum(tip[:, 1], floor_), lw=1, label="y")
+    b.plot(t, np.maximum(p_d[:, 1], floor_), lw=1, ls="--", label="y_d")
+    log_y(b)
     b.set(xlabel="t (s)", ylabel="y (m), log scale", ylim=(floor_ / 2, 1.0),
           title="y decreasing to the floor (log scale, floor at 1e-9 m)")
     b.legend(fontsize=8, loc="upper right")
@@ -36,7 +37,8 @@ def figure_8(t, v, windows=None, note=None):
     fig, axes = subplots(1, len(windows), figsize=(4.2 * len(windows), 4))
     for ax, (lo, hi) in zip(np.atleast_1d(axes), windows, strict=True):
         sel = (t >= lo) & (t <= hi)
-        ax.semilogy(t[sel], np.maximum(v[sel], 1e-30), lw=1)
+        ax.plot(t[sel], np.maximum(v[sel], 1e-30), lw=1)
+        log_y(ax)
         ax.set(xlabel="t (s)", ylabel="V (21)", title=f"V, {lo:.0f}-{hi:.0f} s")
         ax.grid(True, which="both", alpha=0.3)
     add_note(fig, note)

@@ -9,6 +9,7 @@ from ._common import (
     add_note,
     colormap,
     draw_circle,
+    log_y,
     plane_axes,
     record,
     round_mask,
@@ -87,7 +88,8 @@ def figure_19(t, v, period, transition, note=None):
     to its end t_f (``transition`` of ``flexcontact.analysis.transitions``, or None)."""
     fig, (a, b) = subplots(1, 2, figsize=(12, 4.2))
     sel = round_mask(t, period)
-    a.semilogy(t[sel], np.maximum(v[sel], 1e-16), lw=0.8)
+    a.plot(t[sel], np.maximum(v[sel], 1e-16), lw=0.8)
+    log_y(a)
     a.set(xlabel="t (s)", ylabel="V (21)", title="V over round 1")
     a.grid(True, which="both", alpha=0.3)
     if transition is not None:

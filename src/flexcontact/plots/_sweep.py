@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from .._checks import ConfigError
-from ._common import subplots
+from ._common import log_y, subplots
 
 _INDEXED = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>-?\d+)\]$")
 
@@ -61,7 +61,7 @@ def figure_sweep(df, x: str, y: str, *, by: str | None = None, logx: bool = Fals
     if logx:
         ax.set_xscale("log")
     if logy:
-        ax.set_yscale("log")
+        log_y(ax)
     if by is not None:
         ax.legend(loc="upper right")
     ax.grid(True, alpha=0.3)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import TASK_MODE_COLOURS, phase_spans, subplots
+from ._common import TASK_MODE_COLOURS, log_y, phase_spans, subplots
 
 
 def _shade(ax, t, phase, mode):
@@ -39,7 +39,8 @@ def figure_task(traj, coordinate_names, constraint_names, task_constraints):
     a.axhline(0.0, color="k", lw=0.6)
     a.set(ylabel="task coordinates q", title="Task coordinates (dashed: q_d)")
     a.legend(fontsize=7, ncol=2, loc="upper right")
-    b.semilogy(t, np.maximum(np.asarray(rec["V"]), 1e-30), lw=1)
+    b.plot(t, np.maximum(np.asarray(rec["V"]), 1e-30), lw=1)
+    log_y(b)
     b.set(ylabel="V (21)")
     b.grid(True, which="both", alpha=0.3)
     h = float(traj.h) * int(getattr(traj, "save_every", 1))
