@@ -8,6 +8,7 @@ import pytest
 
 import flexcontact as fc
 from flexcontact._scalarize import CBackendUnsupported, c_function, compiler, scalarized_call
+from flexcontact._scalarize._c import ffi_include_dir
 from flexcontact.integrate._cbackend import resolve_backend
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
@@ -219,6 +220,44 @@ def test_batches_agree_with_the_xla_path(name, batched_controller):
         np.testing.assert_allclose(np.asarray(c.records[key], float),
                                    np.asarray(x.records[key], float), rtol=1e-8, atol=1e-9,
                                    err_msg=key)
+
+
+@pytest.mark.skipif(ffi_include_dir() is None, reason="this jaxlib ships no XLA FFI header")
+@pytest.mark.parametrize("name, batched_controller", [("bouncing-ball", False),
+                                                       ("flexible-joint-stop", True)])
+def test_a_batch_inside_jit_runs_the_c_program_through_jax_ffi(name, batched_controller):
+    """simulate_batch traced by a caller's jit with backend "c": the same compiled C,
+    called as a jax.ffi target, gives the concrete (ctypes) call's trajectory bit for bit,
+    records and the final point included; a second call reuses the compiled program."""
+    from flexcontact.integrate import simulate_batch, stack_trees
+
+    if name == "bouncing-ball":
+        members = [fc.scenarios.load(name, e=e) for e in (0.0, 0.6)]
+    else:
+        members = [fc.scenarios.load(name, rounds=1, K=k, e=e)
+                   for k, e in ((100.0, 0.0), (150.0, 0.5))]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=1500, save_every=5, backend="c")
+    if batched_controller:
+        kw.update(controllers=stack_trees([m.controller for m in members]),
+                  batched_controller=True)
+
+    run = jax.jit(lambda q: simulate_batch(systems, q, v0, **kw))
+    traced = run(jnp.asarray(q0))
+    concrete = simulate_batch(systems, q0, v0, **kw)
+    assert traced.meta == concrete.meta == {"backend": "c"}
+    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
+                "normal_velocity", "newton_iterations", "status", "u"):
+        np.testing.assert_array_equal(np.asarray(getattr(traced, key)),
+                                      np.asarray(getattr(concrete, key)), err_msg=key)
+    assert sorted(traced.records) == sorted(concrete.records)
+    for key in concrete.records:
+        np.testing.assert_array_equal(np.asarray(traced.records[key]),
+                                      np.asarray(concrete.records[key]), err_msg=key)
+    again = run(jnp.asarray(q0) + 0.0)
+    np.testing.assert_array_equal(np.asarray(again.q), np.asarray(traced.q))
 
 
 def test_warm_start_reuses_the_emitted_program(monkeypatch, tmp_path):

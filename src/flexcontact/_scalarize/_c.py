@@ -457,15 +457,29 @@ def cache_dir() -> Path:
     return Path(base)
 
 
-def build(source: str) -> ctypes.CDLL:
+def ffi_include_dir() -> str | None:
+    """The folder of XLA's FFI C header (``xla/ffi/api/c_api.h``, shipped with jaxlib), or
+    None where this jaxlib has none (then no ``jax.ffi`` handler is built)."""
+    try:
+        folder = jax.ffi.include_dir()
+    except Exception:  # noqa: BLE001  (an older or stripped jaxlib)
+        return None
+    return folder if os.path.isfile(os.path.join(folder, "xla", "ffi", "api", "c_api.h")) \
+        else None
+
+
+def build(source: str, include: str | None = None) -> ctypes.CDLL:
     """Compile ``source`` into a shared object (cached by a hash of the source, the
-    compiler and its flags) and load it."""
+    compiler, its flags and the include folder with the jaxlib version) and load it.
+    ``include``: a folder of headers (``ffi_include_dir()`` for a ``jax.ffi`` handler)."""
     cc = compiler()
     if cc is None:
         raise CBackendUnsupported("no C compiler found (set CC, or install gcc)")
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
-    key = hashlib.sha256("\0".join([source, cc, version, *CFLAGS, _cpu_model()]).encode()
-                         ).hexdigest()[:24]
+    flags = [*CFLAGS] + ([] if include is None else ["-I", include])
+    headers = "" if include is None else f"{include}|{jax.lib.__version__}"
+    key = hashlib.sha256("\0".join([source, cc, version, *flags, headers, _cpu_model()]
+                                    ).encode()).hexdigest()[:24]
     d = cache_dir()
     so = d / f"fc_{key}.so"
     try:
@@ -475,7 +489,7 @@ def build(source: str) -> ctypes.CDLL:
                 c_file = Path(tmp) / "step.c"
                 c_file.write_text(source)
                 out = Path(tmp) / "step.so"
-                res = subprocess.run([cc, *CFLAGS, "-o", str(out), str(c_file), "-lm"],
+                res = subprocess.run([cc, *flags, "-o", str(out), str(c_file), "-lm"],
                                      capture_output=True, text=True)
                 if res.returncode != 0:
                     raise CBackendUnsupported(

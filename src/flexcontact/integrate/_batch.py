@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, as_array, check_int, check_spd
-from ._cbackend import CBackendUnsupported, resolve_backend, run_batch
+from ._cbackend import CBackendUnsupported, resolve_backend, run_batch, run_batch_traced
 from ._controller import Controller, ZeroInput
 from ._loop import _initial_carry, _run_chunk, _window
 from ._simulate import (
@@ -147,7 +147,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         save_every: keep one point every ``save_every`` steps (default: only the end).
         backend: as for ``simulate``; with "c" (or "auto" on a CPU with a C compiler)
             each member runs as a C loop, the members split over the cores. Inside a
-            caller's ``jax.jit`` the batch runs as XLA.
+            caller's ``jax.jit`` the same C program runs as a ``jax.ffi`` target (the
+            members one after the other), or as XLA where jaxlib has no FFI header.
         meta: the run context: one dict for every member, or a list of B dicts, one per
             member (``Scenario.meta()`` of each); ``Trajectory.meta`` adds the backend used.
 
@@ -205,17 +206,20 @@ def _run(systems, stepper, controllers, batched_controller: bool, t0, q0, v0, n_
     requested = backend
     backend = resolve_backend(backend)
     used = {"backend": "xla"}
-    if backend == "c" and tracing:
-        used["backend_note"] = "traced inside a caller's jit: XLA used"
-    elif backend == "c":
+    if backend == "c":
         carries = _BATCHED_INIT[batched_controller](systems, stepper, controllers, t0, q0, v0)
         try:
-            _, saved = run_batch(systems, stepper, controllers, batched_controller, t0,
-                                 carries, n_steps, save_every, _n_workers())
+            if tracing:  # the same C program as a jax.ffi target
+                saved = run_batch_traced(systems, stepper, controllers, batched_controller,
+                                         t0, carries, n_steps, save_every)
+            else:  # members as C loops on threads (ctypes)
+                _, saved = run_batch(systems, stepper, controllers, batched_controller, t0,
+                                     carries, n_steps, save_every, _n_workers())
         except CBackendUnsupported as exc:
             if requested == "c":
                 raise ConfigError(f"backend = 'c': {exc}") from exc
-            used["backend_note"] = f"the C backend does not apply ({exc}); XLA used"
+            where = "traced inside a caller's jit" if tracing else "the C backend does not apply"
+            used["backend_note"] = f"{where} ({exc}); XLA used"
         else:
             return saved, {"backend": "c"}
     fn = _BATCHED[batched_controller]

@@ -5,7 +5,10 @@ function by ``flexcontact._scalarize`` (its contract and semantics are documente
 there); this module adds the driver that runs whole chunks of steps with the same
 saved quantities as the XLA program (inputs and records at each window's start,
 impulses summed, statuses and Newton iterations maxed, the state, gaps, gap
-velocities and kinetic energy at its end), builds it, and calls it through ctypes.
+velocities and kinetic energy at its end), builds it, and calls it through ctypes;
+the same object holds a ``jax.ffi`` handler of the driver (XLA's FFI C API, the header
+shipped with jaxlib), so that a batch traced by a caller's ``jit`` runs it as a JAX
+operation (``CChunk.run_traced``).
 The array leaves of the system, the stepper and the controller are inputs of the
 program, so a change of parameters reuses the compiled object; a change of structure
 (another model, task or number of constraints) emits and compiles again.
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import pickle
 import platform
@@ -37,7 +41,7 @@ from .._scalarize import (
     direct_emission,
     emit_function,
 )
-from .._scalarize._c import _PRELUDE, _Aval, _cast
+from .._scalarize._c import _PRELUDE, _Aval, _cast, ffi_include_dir
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
 
@@ -79,8 +83,53 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
 """
 
 
+#: The ``jax.ffi`` handler of ``fc_run`` (XLA's FFI C API): arguments the parameters
+#: ``(..., n_par)``, the carry ``(..., n_carry)`` and ``save_every`` (int64, any shape);
+#: results the new carry and the saved rows ``(..., n_windows, n_row)``; the leading axes
+#: are members, each run as its own loop. The metadata query of the registration is
+#: answered with the API version the header declares.
+_FFI_DRIVER = """
+#include "xla/ffi/api/c_api.h"
+
+XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
+{{
+  for (XLA_FFI_InternalExtension *e = cf->extension_start; e != NULL; e = e->next) {{
+    if (e->type == XLA_FFI_Extension_Metadata) {{
+      XLA_FFI_Metadata *m = ((XLA_FFI_Metadata_Extension *) e)->metadata;
+      m->api_version.major_version = XLA_FFI_API_MAJOR;
+      m->api_version.minor_version = XLA_FFI_API_MINOR;
+      m->traits = 0;
+      return NULL;
+    }}
+  }}
+  if (cf->stage != XLA_FFI_ExecutionStage_EXECUTE) return NULL;
+  const XLA_FFI_Buffer *par = (const XLA_FFI_Buffer *) cf->args.args[0];
+  const XLA_FFI_Buffer *car = (const XLA_FFI_Buffer *) cf->args.args[1];
+  const XLA_FFI_Buffer *every = (const XLA_FFI_Buffer *) cf->args.args[2];
+  XLA_FFI_Buffer *car_out = (XLA_FFI_Buffer *) cf->rets.rets[0];
+  XLA_FFI_Buffer *saved = (XLA_FFI_Buffer *) cf->rets.rets[1];
+  int64_t n_batch = 1;
+  for (int64_t i = 0; i + 1 < car->rank; ++i) n_batch *= car->dims[i];
+  const int64_t n_windows = saved->dims[saved->rank - 2];
+  const int64_t save_every = ((const int64_t *) every->data)[0];
+  const double *p = (const double *) par->data;
+  const double *c = (const double *) car->data;
+  double *co = (double *) car_out->data, *rows = (double *) saved->data;
+  for (int64_t b = 0; b < n_batch; ++b) {{
+    memcpy(co + b * {n_carry}, c + b * {n_carry}, sizeof(double) * {n_carry});
+    fc_run(p + b * {n_par}, co + b * {n_carry}, n_windows, save_every,
+           rows + b * n_windows * {n_row});
+  }}
+  return NULL;
+}}
+"""
+#: ``jax.ffi`` targets registered in this process (one per shared object).
+_FFI_TARGETS: set = set()
+
+
 class CChunk:
-    """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict)."""
+    """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict); also
+    a ``jax.ffi`` target, so that a caller's ``jit`` can run it (``run_traced``)."""
 
     def __init__(self, system, stepper, controller, t0, carry, k_end):
         dyn, static = eqx.partition((system, stepper, controller, t0, k_end), eqx.is_array)
@@ -135,10 +184,21 @@ class CChunk:
                                 o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
                                 o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
         self.source = _PRELUDE + src + st_src + driver
+        include = ffi_include_dir()
+        if include is not None:
+            self.source += _FFI_DRIVER.format(n_par=self._n_par, n_carry=self._n_carry,
+                                              n_row=self._row)
         self.n_equations = len(src.splitlines())
         start = time.perf_counter()
-        self._lib = build(self.source)
+        self._lib = build(self.source, include)
         self.timings["compile_s"] = time.perf_counter() - start
+        self._ffi_name = None
+        if include is not None:
+            self._ffi_name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
+            if self._ffi_name not in _FFI_TARGETS:
+                jax.ffi.register_ffi_target(self._ffi_name, jax.ffi.pycapsule(self._lib.fc_ffi),
+                                            platform="cpu")
+                _FFI_TARGETS.add(self._ffi_name)
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
@@ -205,35 +265,48 @@ class CChunk:
                   saved.ctypes.data_as(dp))
         return saved
 
-    def unpack(self, saved: np.ndarray) -> dict:
-        """The saved dict of the XLA path from raw rows (shape ``batch + (n_windows, row)``)."""
+    def run_traced(self, params, carry_buf, n_windows: int, save_every: int):
+        """``run_buffers`` as a JAX operation (``jax.ffi``), for arrays traced by a caller's
+        ``jit``: (new flat carry, saved rows), leading axes of ``carry_buf`` as members."""
+        if self._ffi_name is None:
+            raise CBackendUnsupported("this jaxlib ships no XLA FFI header")
+        lead = carry_buf.shape[:-1]
+        out = (jax.ShapeDtypeStruct(carry_buf.shape, jnp.float64),
+               jax.ShapeDtypeStruct((*lead, n_windows, self._row), jnp.float64))
+        call = jax.ffi.ffi_call(self._ffi_name, out, vmap_method="broadcast_all")
+        return call(params, carry_buf, jnp.asarray(save_every, jnp.int64))
+
+    def unpack(self, saved) -> dict:
+        """The saved dict of the XLA path from raw rows (shape ``batch + (n_windows, row)``;
+        NumPy, or traced JAX arrays from ``run_traced``)."""
+        xp = jnp if isinstance(saved, jax.core.Tracer) else np
         lead = saved.shape[:-1]
         first_t, slots = self._first
-        firsts = [_cast(saved[..., o:o + int(np.prod(a.shape))].reshape((*lead, *a.shape)),
+        firsts = [_cast(saved[..., o:o + math.prod(a.shape)].reshape((*lead, *a.shape)),
                         a.dtype) for o, a in slots]
         u, rec = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(first_t), firsts)
         accs, pos = [], self._n_first
         for a in self._acc_avals:
-            size = int(np.prod(a.shape))
+            size = math.prod(a.shape)
             accs.append(saved[..., pos:pos + size].reshape((*lead, *a.shape)))
             pos += size
         imp, act, it, st = accs
         ends = {}
         for name in ("q", "v", "gap"):
             a = self._carry_fields[name][1]
-            size = int(np.prod(a.shape))
+            size = math.prod(a.shape)
             ends[name] = _cast(saved[..., pos:pos + size].reshape((*lead, *a.shape)), a.dtype)
             pos += size
         nv = saved[..., pos:pos + self._n_state - 1]
         ke = saved[..., pos + self._n_state - 1]
-        status = st.astype(np.int32)
+        status = st.astype(xp.int32)
         # as on the XLA path: a finite state whose energy, gap or gap velocity overflows
-        finite = np.isfinite(ke) & np.all(np.isfinite(ends["gap"]), axis=-1) & \
-            np.all(np.isfinite(nv), axis=-1)
-        status = np.where((status == STEP_STATUS.OK) & ~finite, int(STEP_STATUS.NONFINITE),
-                          status).astype(np.int32)
+        finite = xp.isfinite(ke) & xp.all(xp.isfinite(ends["gap"]), axis=-1) & \
+            xp.all(xp.isfinite(nv), axis=-1)
+        status = xp.where((status == STEP_STATUS.OK) & ~finite, int(STEP_STATUS.NONFINITE),
+                          status).astype(xp.int32)
         return dict(u=u, rec=rec, impulse=imp, active=act != 0,
-                    iterations=it.astype(np.int32), status=status,
+                    iterations=it.astype(xp.int32), status=status,
                     normal_velocity=nv, ke=ke, **ends)
 
 
@@ -285,7 +358,7 @@ def warm_key(tree) -> str | None:
     defs = str(treedef) + "|" + str(s_def)
     if " at 0x" in defs:
         return None
-    shapes = ";".join(f"{np.shape(x)}:{np.asarray(x).dtype}" for x in leaves)
+    shapes = ";".join(f"{np.shape(x)}:{jnp.result_type(x)}" for x in leaves)
     text = "\0".join([_package_hash(), jax.__version__, np.__version__,
                       platform.python_version(), defs, shapes, *parts])
     return hashlib.sha256(text.encode()).hexdigest()[:32]
@@ -347,7 +420,7 @@ def _structure_key(tree):
     dyn, static = eqx.partition(tree, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
     s_leaves, s_def = jax.tree_util.tree_flatten(static)
-    key = (treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves), s_def,
+    key = (treedef, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves), s_def,
            tuple(s_leaves))
     try:
         hash(key)
@@ -431,3 +504,44 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
     saved["rec"] = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b], axis=1),
                                           saved["rec"], last["rec"])
     return runner.carry_from_buffer(cbuf, (n_batch,)), saved
+
+
+def _flat_traced(tree, batch: int | None = None):
+    """``flat_leaves`` for traced arrays (a caller's ``jit``): a float64 JAX array."""
+    lead = () if batch is None else (batch,)
+    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
+    if not leaves:
+        return jnp.zeros((*lead, 0))
+    return jnp.concatenate([jnp.asarray(x, jnp.float64).reshape((*lead, -1)) for x in leaves],
+                           axis=-1)
+
+
+def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0, carries,
+                     n_steps: int, save_every: int):
+    """``run_batch`` inside a caller's ``jit``: the same compiled C, called through
+    ``jax.ffi`` on the traced arrays (the members one after the other in one call).
+    Returns the saved dict with a leading batch axis, the final input and records (one
+    more frozen step) included, as ``run_batch``."""
+    leaves = jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))
+    n_batch = int(np.shape(leaves[0])[0])
+    k_end = jnp.asarray(n_steps, jnp.int64)
+
+    def member(tree):
+        return jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, tree)
+
+    ctrl0 = member(controllers) if batched_controller else controllers
+    runner = chunk_runner(member(systems), stepper, ctrl0, t0, member(carries), k_end)
+    parts = []
+    for tree, batched in zip((systems, stepper, controllers, t0, k_end),
+                             (True, False, bool(batched_controller), False, False), strict=True):
+        flat = _flat_traced(tree, n_batch if batched else None)
+        parts.append(flat if flat.ndim == 2 else jnp.broadcast_to(flat, (n_batch, flat.size)))
+    params = jnp.concatenate(parts, axis=1)
+    cbuf, rows = runner.run_traced(params, _flat_traced(carries, n_batch),
+                                   n_steps // save_every, save_every)
+    _, last = runner.run_traced(params, cbuf, 1, 1)
+    saved, last = runner.unpack(rows), runner.unpack(last)
+    saved["u"] = jnp.concatenate([saved["u"], last["u"]], axis=1)
+    saved["rec"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1),
+                                          saved["rec"], last["rec"])
+    return saved
