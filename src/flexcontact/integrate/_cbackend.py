@@ -184,13 +184,20 @@ class CChunk:
                                 o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
                                 o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
         self.source = _PRELUDE + src + st_src + driver
-        include = ffi_include_dir()
-        if include is not None:
-            self.source += _FFI_DRIVER.format(n_par=self._n_par, n_carry=self._n_carry,
-                                              n_row=self._row)
         self.n_equations = len(src.splitlines())
         start = time.perf_counter()
-        self._lib = build(self.source, include)
+        include = ffi_include_dir()
+        self._lib = None
+        if include is not None:
+            ffi_source = self.source + _FFI_DRIVER.format(
+                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row)
+            try:
+                self._lib = build(ffi_source, include)
+                self.source = ffi_source
+            except CBackendUnsupported:  # the header does not compile here: ctypes only
+                include = None
+        if self._lib is None:
+            self._lib = build(self.source)
         self.timings["compile_s"] = time.perf_counter() - start
         self._ffi_name = None
         if include is not None:
