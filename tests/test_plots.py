@@ -203,3 +203,21 @@ def test_the_circle_comes_from_the_run_context(tmp_path):
         return np.mean(np.all(np.abs(rgb - 127 / 255) < 0.05, axis=2))
 
     assert grey(with_path) > grey(without) + 1e-4
+
+
+def test_phase_spans_are_the_runs_of_equal_phase():
+    """plots' phase_spans against the runs counted one point at a time, on a random
+    sequence with runs of 1 to 5 points (single-point runs included), and on one point."""
+    from flexcontact.plots._common import phase_spans
+
+    rng = np.random.default_rng(3)
+    phase = np.repeat(np.arange(40), rng.integers(1, 6, size=40))
+    t = np.cumsum(rng.uniform(0.1, 1.0, size=phase.size))
+    expected, start = [], 0
+    for k in range(1, phase.size + 1):
+        if k == phase.size or phase[k] != phase[start]:
+            expected.append((t[start], t[k - 1], start))
+            start = k
+    assert phase_spans(t, phase) == expected
+    assert phase_spans(t[:1], phase[:1]) == [(t[0], t[0], 0)]
+    assert phase_spans(t[:0], phase[:0]) == []

@@ -6,6 +6,7 @@ from __future__ import annotations
 import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatter, NullFormatter
 
@@ -56,12 +57,24 @@ def save_figure(fig, path) -> None:
 
 def phase_spans(t, phase):
     """(start time, end time, index of the first point) of every run of equal ``phase``."""
-    spans, start = [], 0
-    for k in range(1, len(phase) + 1):
-        if k == len(phase) or phase[k] != phase[start]:
-            spans.append((t[start], t[k - 1], start))
-            start = k
-    return spans
+    t, phase = np.asarray(t), np.asarray(phase)
+    if phase.size == 0:
+        return []
+    starts = np.r_[0, np.flatnonzero(phase[1:] != phase[:-1]) + 1]
+    ends = np.r_[starts[1:] - 1, phase.size - 1]
+    return [(t[a], t[b], int(a)) for a, b in zip(starts, ends, strict=True)]
+
+
+def shade_spans(ax, spans, alpha):
+    """Vertical bands over the whole height of ``ax``: ``spans`` = [(start, end, colour)]
+    (time, time, a Matplotlib colour), drawn as one collection (one ``axvspan`` each would
+    cost a patch and a limits update apiece)."""
+    if not spans:
+        return
+    boxes = [[(lo, 0.0), (hi, 0.0), (hi, 1.0), (lo, 1.0)] for lo, hi, _ in spans]
+    ax.add_collection(PolyCollection(boxes, facecolors=[c for _, _, c in spans], alpha=alpha,
+                                     linewidths=0, transform=ax.get_xaxis_transform(),
+                                     zorder=0.5), autolim=False)
 
 
 def circle_points(path, t) -> np.ndarray:

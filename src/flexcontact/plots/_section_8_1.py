@@ -13,6 +13,7 @@ from ._common import (
     log_y,
     phase_spans,
     plane_axes,
+    shade_spans,
     subplots,
     tip_path_of,
     wall_of,
@@ -78,8 +79,8 @@ def figure_4(traj, period, motor=0):
     ax.plot(t[sel], np.asarray(traj.u)[sel, motor], lw=0.8)
     mode = np.asarray(traj.records["mode"])[sel]
     colors = colormap("Pastel1")
-    for lo, hi, k in phase_spans(t[sel], np.asarray(traj.records["phase"])[sel]):
-        ax.axvspan(lo, hi, color=colors(int(mode[k]) % 9), alpha=0.5, lw=0)
+    shade_spans(ax, [(lo, hi, colors(int(mode[k]) % 9)) for lo, hi, k in
+                     phase_spans(t[sel], np.asarray(traj.records["phase"])[sel])], alpha=0.5)
     handles = [Rectangle((0, 0), 1, 1, color=colors(i % 9), alpha=0.5)
                for i in range(len(MODE_NAMES))]
     ax.legend(handles, MODE_NAMES, fontsize=7, ncol=3, loc="upper right")

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import TASK_MODE_COLOURS, log_y, phase_spans, subplots
+from ._common import TASK_MODE_COLOURS, log_y, phase_spans, shade_spans, subplots
 
 
 def _shade(ax, t, phase, mode):
-    for lo, hi, k in phase_spans(t, phase):
-        colour = TASK_MODE_COLOURS.get(int(mode[k]))
-        if colour is not None:
-            ax.axvspan(lo, hi, color=colour, alpha=0.12, lw=0)
+    spans = [(lo, hi, TASK_MODE_COLOURS.get(int(mode[k]))) for lo, hi, k in phase_spans(t, phase)]
+    shade_spans(ax, [s for s in spans if s[2] is not None], alpha=0.12)
 
 
 def figure_task(traj, coordinate_names, constraint_names, task_constraints):
