@@ -9,8 +9,14 @@ difference is the controller's share, and counts the operations of one controlle
 
 from __future__ import annotations
 
-import argparse
 import os
+
+# The optimised C object (CFLAGS) for every run measured here, whatever the cache holds:
+# a single run under flexcontact.integrate._cbackend.QUICK_STEPS would otherwise be
+# built at QUICK_CFLAGS when no optimised object exists yet.
+os.environ.setdefault("FLEXCONTACT_CFLAGS", "-O2 -march=native")
+
+import argparse
 import platform
 import statistics
 import time

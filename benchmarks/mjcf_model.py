@@ -26,9 +26,15 @@ Writes JSON (default ``benchmarks/results/mjcf_model.json``) atomically.
 
 from __future__ import annotations
 
+import os
+
+# The optimised C object (CFLAGS) for every run measured here, whatever the cache holds:
+# a single run under flexcontact.integrate._cbackend.QUICK_STEPS would otherwise be
+# built at QUICK_CFLAGS when no optimised object exists yet.
+os.environ.setdefault("FLEXCONTACT_CFLAGS", "-O2 -march=native")
+
 import argparse
 import dataclasses
-import os
 import sys
 import tempfile
 

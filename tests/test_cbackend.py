@@ -1,6 +1,9 @@
 """The C backend: each construct of the emitter against JAX, and whole runs against the
 XLA path."""
 
+import ctypes
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -309,3 +312,24 @@ def test_an_unusable_c_cache_falls_back_to_xla(monkeypatch, tmp_path):
     monkeypatch.setattr(_cbackend, "_FAILED", {})
     with pytest.raises(fc.ConfigError, match="C cache folder"):
         fc.simulate(sc, n_steps=50, backend="c")
+
+
+def test_a_short_run_gets_a_quick_object_unless_a_fast_one_exists(monkeypatch, tmp_path):
+    """build(quick=True) compiles at QUICK_CFLAGS where no object at CFLAGS exists, and
+    loads the CFLAGS object once there is one; both compute the same function."""
+    from flexcontact._scalarize import _c
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    source = "double fc_twice(double x) { return 2.0 * x + 1.0; }\n"
+    quick = _c.build(source, quick=True)
+    assert len(list(tmp_path.glob("*.so"))) == 1
+    fast = _c.build(source)
+    objects = sorted(tmp_path.glob("*.so"))
+    assert len(objects) == 2 and quick._name != fast._name
+    assert _c.build(source, quick=True)._name == fast._name  # the fast one, now it exists
+    for lib in (quick, fast):
+        fn = lib.fc_twice
+        fn.restype, fn.argtypes = ctypes.c_double, [ctypes.c_double]
+        assert fn(1.25) == 3.5
+    if not os.environ.get("FLEXCONTACT_CFLAGS"):
+        assert _c.QUICK_CFLAGS[0] == "-O1" and _c.CFLAGS[0] == "-O2"

@@ -26,9 +26,16 @@ from ._version import supported_jax, unsupported_message
 #: on). Measured on paper-8.1's step (2-core machine, shared; noisy): -O1 2.3 s to
 #: compile, 4.0 us/step; -O2 2.8 s, 3.6 us/step; -O2 -march=native 2.9 s, 2.9 us/step;
 #: -O3 -march=native 3.4 s, 2.3 us/step. The compile is paid once per structure (the
-#: object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces the first two.
+#: object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces the first two
+#: (and turns ``QUICK_CFLAGS`` off).
 CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split()) + (
     "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
+#: The flags of a short run's object (``build(..., quick=True)``), where no object with
+#: ``CFLAGS`` exists yet: about half the compile (paper-8.1: 1.4 s instead of 2.6 s) for
+#: a quarter more time per step (3.1 instead of 2.5 us), which a run of fewer than about
+#: two million steps gains back.
+QUICK_CFLAGS = ("-O1", "-march=native") + CFLAGS[2:] if not os.environ.get(
+    "FLEXCONTACT_CFLAGS") else CFLAGS
 
 
 def _cpu_model() -> str:
@@ -468,20 +475,34 @@ def ffi_include_dir() -> str | None:
         else None
 
 
-def build(source: str, include: str | None = None) -> ctypes.CDLL:
+def _object(source: str, cc: str, version: str, flags: list, headers: str) -> Path:
+    key = hashlib.sha256("\0".join([source, cc, version, *flags, headers, _cpu_model()]
+                                    ).encode()).hexdigest()[:24]
+    return cache_dir() / f"fc_{key}.so"
+
+
+def build(source: str, include: str | None = None, quick: bool = False) -> ctypes.CDLL:
     """Compile ``source`` into a shared object (cached by a hash of the source, the
     compiler, its flags and the include folder with the jaxlib version) and load it.
-    ``include``: a folder of headers (``ffi_include_dir()`` for a ``jax.ffi`` handler)."""
+
+    Args:
+        source: the C source.
+        include: a folder of headers (``ffi_include_dir()`` for a ``jax.ffi`` handler).
+        quick: for a short run: an object built with ``CFLAGS`` is loaded if there is
+            one, else one is built (or loaded) with ``QUICK_CFLAGS``.
+    """
     cc = compiler()
     if cc is None:
         raise CBackendUnsupported("no C compiler found (set CC, or install gcc)")
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
-    flags = [*CFLAGS] + ([] if include is None else ["-I", include])
+    extra = [] if include is None else ["-I", include]
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
-    key = hashlib.sha256("\0".join([source, cc, version, *flags, headers, _cpu_model()]
-                                    ).encode()).hexdigest()[:24]
-    d = cache_dir()
-    so = d / f"fc_{key}.so"
+    flags = [*CFLAGS, *extra]
+    so = _object(source, cc, version, flags, headers)
+    if quick and not so.exists():
+        flags = [*QUICK_CFLAGS, *extra]
+        so = _object(source, cc, version, flags, headers)
+    d = so.parent
     try:
         d.mkdir(parents=True, exist_ok=True)
         if not so.exists():

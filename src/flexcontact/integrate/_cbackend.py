@@ -131,7 +131,7 @@ class CChunk:
     """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict); also
     a ``jax.ffi`` target, so that a caller's ``jit`` can run it (``run_traced``)."""
 
-    def __init__(self, system, stepper, controller, t0, carry, k_end):
+    def __init__(self, system, stepper, controller, t0, carry, k_end, quick: bool = False):
         dyn, static = eqx.partition((system, stepper, controller, t0, k_end), eqx.is_array)
         c_dyn, c_static = eqx.partition(carry, eqx.is_array)
         self._par_leaves, self._par_tree = jax.tree_util.tree_flatten(dyn)
@@ -192,12 +192,12 @@ class CChunk:
             ffi_source = self.source + _FFI_DRIVER.format(
                 n_par=self._n_par, n_carry=self._n_carry, n_row=self._row)
             try:
-                self._lib = build(ffi_source, include)
+                self._lib = build(ffi_source, include, quick=quick)
                 self.source = ffi_source
             except CBackendUnsupported:  # the header does not compile here: ctypes only
                 include = None
         if self._lib is None:
-            self._lib = build(self.source)
+            self._lib = build(self.source, quick=quick)
         self.timings["compile_s"] = time.perf_counter() - start
         self._ffi_name = None
         if include is not None:
@@ -436,17 +436,23 @@ def _structure_key(tree):
     return key
 
 
-def chunk_runner(system, stepper, controller, t0, carry, k_end) -> CChunk:
+#: Steps of a single run below which a structure without an object at ``CFLAGS`` gets one
+#: at ``QUICK_CFLAGS`` (see there): the shorter compile wins below about 2e6 steps.
+QUICK_STEPS = 2_000_000
+
+
+def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = False) -> CChunk:
     """The compiled C chunk for this structure (built once per process and structure;
-    the shared object is also cached on disk)."""
+    the shared object is also cached on disk). ``quick``: for a short run (``build``)."""
     key = _structure_key((system, stepper, controller, t0, k_end, carry))
+    key = None if key is None else (key, bool(quick))
     if key is not None and key in _FAILED:
         raise CBackendUnsupported(_FAILED[key])
     hit = _CHUNKS.get(key) if key is not None else None
     if hit is not None:
         return hit
     try:
-        runner = CChunk(system, stepper, controller, t0, carry, k_end)
+        runner = CChunk(system, stepper, controller, t0, carry, k_end, quick=quick)
     except CBackendUnsupported as exc:
         if key is not None:
             _FAILED[key] = str(exc)

@@ -21,7 +21,7 @@ from .._checks import (
     check_spd,
 )
 from ..model import ContactSystem
-from ._cbackend import CBackendUnsupported, chunk_runner, resolve_backend
+from ._cbackend import QUICK_STEPS, CBackendUnsupported, chunk_runner, resolve_backend
 from ._controller import Controller, ZeroInput
 from ._loop import _init_jit, _run_chunk_jit
 from ._stepper import MoreauJean
@@ -328,7 +328,8 @@ def _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk: int,
     used = {"backend": "xla"}
     if backend == "c":
         try:
-            runner = chunk_runner(system, stepper, controller, t0a, carry, k_end)
+            runner = chunk_runner(system, stepper, controller, t0a, carry, k_end,
+                                  quick=int(k_end) < QUICK_STEPS)
         except CBackendUnsupported as exc:
             if requested == "c":
                 raise ConfigError(f"backend = 'c': {exc}") from exc
