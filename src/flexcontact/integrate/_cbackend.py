@@ -201,11 +201,15 @@ class CChunk:
         self.timings["compile_s"] = time.perf_counter() - start
         self._ffi_name = None
         if include is not None:
-            self._ffi_name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
-            if self._ffi_name not in _FFI_TARGETS:
-                jax.ffi.register_ffi_target(self._ffi_name, jax.ffi.pycapsule(self._lib.fc_ffi),
-                                            platform="cpu")
-                _FFI_TARGETS.add(self._ffi_name)
+            name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
+            try:
+                if name not in _FFI_TARGETS:
+                    jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(self._lib.fc_ffi),
+                                                platform="cpu")
+                    _FFI_TARGETS.add(name)
+                self._ffi_name = name
+            except Exception:  # noqa: BLE001  (a jax without this API: ctypes only)
+                self._ffi_name = None
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
