@@ -56,6 +56,12 @@ def default_params(prim, dtypes) -> dict:
     """The parameters JAX itself binds ``prim`` with on scalars of ``dtypes`` (the
     re-emitter creates adds, products, maxima of its own: bound with empty parameters,
     a jaxpr would not print where JAX expects some, e.g. ``mul``'s ``out_dtype``)."""
+    try:  # the dtypes as given (hashable): no conversion on the frequent hit
+        hit = _DEFAULT_PARAMS.get((prim.name, *dtypes))
+    except TypeError:
+        hit = None
+    if hit is not None:
+        return hit
     key = (prim.name, tuple(str(np.dtype(d)) for d in dtypes))
     hit = _DEFAULT_PARAMS.get(key)
     if hit is None:
@@ -69,6 +75,10 @@ def default_params(prim, dtypes) -> dict:
             except Exception:  # noqa: BLE001  (a primitive lax does not expose plainly)
                 hit = {}
         _DEFAULT_PARAMS[key] = hit
+    try:
+        _DEFAULT_PARAMS[(prim.name, *dtypes)] = hit
+    except TypeError:
+        pass
     return hit
 
 
