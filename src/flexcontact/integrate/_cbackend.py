@@ -186,34 +186,36 @@ class CChunk:
         self.source = _PRELUDE + src + st_src + driver
         self.n_equations = len(src.splitlines())
         start = time.perf_counter()
-        include = ffi_include_dir()
-        self._lib = None
-        if include is not None:
-            ffi_source = self.source + _FFI_DRIVER.format(
-                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row)
-            try:
-                self._lib = build(ffi_source, include, quick=quick)
-                self.source = ffi_source
-            except CBackendUnsupported:  # the header does not compile here: ctypes only
-                include = None
-        if self._lib is None:
-            self._lib = build(self.source, quick=quick)
+        self._lib, self._ffi_name = self._build(quick)
         self.timings["compile_s"] = time.perf_counter() - start
-        self._ffi_name = None
-        if include is not None:
-            name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
-            try:
-                if name not in _FFI_TARGETS:
-                    jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(self._lib.fc_ffi),
-                                                platform="cpu")
-                    _FFI_TARGETS.add(name)
-                self._ffi_name = name
-            except Exception:  # noqa: BLE001  (a jax without this API: ctypes only)
-                self._ffi_name = None
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
                               ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(ctypes.c_double)]
+
+    def _build(self, quick: bool):
+        """The loaded object, with the ``jax.ffi`` handler where jaxlib's FFI header
+        compiles here, and the name of its registered target (None: ctypes only)."""
+        include = ffi_include_dir()
+        if include is not None:
+            ffi_source = self.source + _FFI_DRIVER.format(
+                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row)
+            try:
+                lib = build(ffi_source, include, quick=quick)
+            except CBackendUnsupported:  # the header does not compile here: ctypes only
+                include = None
+            else:
+                self.source = ffi_source
+        if include is None:
+            return build(self.source, quick=quick), None
+        name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
+        try:
+            if name not in _FFI_TARGETS:
+                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(lib.fc_ffi), platform="cpu")
+                _FFI_TARGETS.add(name)
+        except Exception:  # noqa: BLE001  (a jax without this API: ctypes only)
+            return lib, None
+        return lib, name
 
     def _sources(self, key, step, static, c_leaves):
         """The C sources of the step and of the state quantities (gap velocities, kinetic
