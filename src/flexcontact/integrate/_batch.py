@@ -14,7 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, as_array, check_int, check_spd
-from ._cbackend import CBackendUnsupported, resolve_backend, run_batch, run_batch_traced
+from ._cbackend import (
+    CBackendUnsupported,
+    _structure_key,
+    resolve_backend,
+    run_batch,
+    run_batch_traced,
+)
 from ._controller import Controller, ZeroInput
 from ._loop import _initial_carry, _run_chunk, _window
 from ._simulate import (
@@ -295,12 +301,6 @@ def _n_parts(n_batch: int) -> int:
 
 
 def _signature(batched_controller, args):
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-    shapes = tuple((np.shape(x), str(getattr(x, "dtype", type(x).__name__)))
-                   if eqx.is_array(x) else x for x in leaves)
-    try:
-        key = (batched_controller, treedef, shapes)
-        hash(key)
-    except TypeError:
-        return None
-    return key
+    """The compile key of a part: the structure of its arguments (``_structure_key``)."""
+    key = _structure_key(args)
+    return None if key is None else (batched_controller, key)

@@ -468,79 +468,25 @@ def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = Fa
     return runner
 
 
-def flat_leaves(tree, batch: int | None = None) -> np.ndarray:
+def flat_leaves(tree, batch: int | None = None, xp=np):
     """The array leaves of ``tree`` as one float64 buffer, in flattening order (the C
     program's input order): shape (n,), or (batch, n) for leaves with a leading batch
-    axis."""
+    axis. ``xp``: NumPy (a contiguous buffer for ctypes) or ``jax.numpy`` (traced arrays
+    of a caller's ``jit``)."""
     lead = () if batch is None else (batch,)
     leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
     if not leaves:
-        return np.zeros((*lead, 0))
-    return np.ascontiguousarray(np.concatenate(
-        [np.asarray(x, np.float64).reshape((*lead, -1)) for x in leaves], axis=-1))
+        return xp.zeros((*lead, 0))
+    flat = xp.concatenate([xp.asarray(x, xp.float64).reshape((*lead, -1)) for x in leaves],
+                          axis=-1)
+    return np.ascontiguousarray(flat) if xp is np else flat
 
 
-def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carries,
-              n_steps: int, save_every: int, workers: int):
-    """``simulate_batch`` through C: one compiled step for the batch's structure, each
-    member a C loop with its own parameters and carry, the members split over
-    ``workers`` threads (the C calls release the GIL). Returns (final carries, saved
-    dict) with a leading batch axis, as the XLA path does."""
-    n_batch = int(np.shape(jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))[0])[0])
-    k_end = jnp.asarray(n_steps, jnp.int64)
-
-    def member(tree, b):
-        return jax.tree_util.tree_map(lambda x: x[b] if eqx.is_array(x) else x, tree)
-
-    system0 = member(systems, 0)
-    ctrl0 = member(controllers, 0) if batched_controller else controllers
-    carry0 = member(carries, 0)
-    runner = chunk_runner(system0, stepper, ctrl0, t0, carry0, k_end)
-    # the parameters of every member: the batched leaves indexed, the shared ones as they are
-    parts = [flat_leaves(tree, n_batch if batched else None) for tree, batched in
-             zip((systems, stepper, controllers, t0, k_end),
-                 (True, False, bool(batched_controller), False, False), strict=True)]
-    params = np.ascontiguousarray(np.concatenate(
-        [p if p.ndim == 2 else np.broadcast_to(p, (n_batch, p.size)) for p in parts], axis=1))
-    cbuf = flat_leaves(carries, n_batch)
-    n_windows = n_steps // save_every
-    rows = [None] * n_batch
-
-    def one(b):
-        buf = np.ascontiguousarray(cbuf[b])
-        main = runner.run_buffers(params[b], buf, n_windows, save_every)
-        cbuf[b] = buf
-        # One more window of one frozen step (k = n_steps): its input and records are
-        # those at t_N, as simulate's last window.
-        last = runner.run_buffers(params[b], np.array(buf), 1, 1)
-        rows[b] = (main, last)
-
-    with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
-        list(pool.map(one, range(n_batch)))
-    saved = runner.unpack(np.stack([main for main, _ in rows]))
-    last = runner.unpack(np.stack([lst for _, lst in rows]))
-    saved["u"] = np.concatenate([saved["u"], last["u"]], axis=1)
-    saved["rec"] = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b], axis=1),
-                                          saved["rec"], last["rec"])
-    return runner.carry_from_buffer(cbuf, (n_batch,)), saved
-
-
-def _flat_traced(tree, batch: int | None = None):
-    """``flat_leaves`` for traced arrays (a caller's ``jit``): a float64 JAX array."""
-    lead = () if batch is None else (batch,)
-    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
-    if not leaves:
-        return jnp.zeros((*lead, 0))
-    return jnp.concatenate([jnp.asarray(x, jnp.float64).reshape((*lead, -1)) for x in leaves],
-                           axis=-1)
-
-
-def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0, carries,
-                     n_steps: int, save_every: int):
-    """``run_batch`` inside a caller's ``jit``: the same compiled C, called through
-    ``jax.ffi`` on the traced arrays (the members one after the other in one call).
-    Returns the saved dict with a leading batch axis, the final input and records (one
-    more frozen step) included, as ``run_batch``."""
+def _batch_runner(systems, stepper, controllers, batched_controller: bool, t0, carries,
+                  n_steps: int, xp):
+    """The chunk runner of the batch's structure (built from member 0), the batch size,
+    and every member's parameters, ``(B, n_par)``: the batched leaves indexed, the shared
+    ones repeated."""
     leaves = jax.tree_util.tree_leaves(eqx.filter(carries, eqx.is_array))
     n_batch = int(np.shape(leaves[0])[0])
     k_end = jnp.asarray(n_steps, jnp.int64)
@@ -550,17 +496,59 @@ def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0
 
     ctrl0 = member(controllers) if batched_controller else controllers
     runner = chunk_runner(member(systems), stepper, ctrl0, t0, member(carries), k_end)
-    parts = []
-    for tree, batched in zip((systems, stepper, controllers, t0, k_end),
-                             (True, False, bool(batched_controller), False, False), strict=True):
-        flat = _flat_traced(tree, n_batch if batched else None)
-        parts.append(flat if flat.ndim == 2 else jnp.broadcast_to(flat, (n_batch, flat.size)))
-    params = jnp.concatenate(parts, axis=1)
-    cbuf, rows = runner.run_traced(params, _flat_traced(carries, n_batch),
-                                   n_steps // save_every, save_every)
-    _, last = runner.run_traced(params, cbuf, 1, 1)
-    saved, last = runner.unpack(rows), runner.unpack(last)
-    saved["u"] = jnp.concatenate([saved["u"], last["u"]], axis=1)
-    saved["rec"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1),
+    parts = [flat_leaves(tree, n_batch if batched else None, xp) for tree, batched in
+             zip((systems, stepper, controllers, t0, k_end),
+                 (True, False, bool(batched_controller), False, False), strict=True)]
+    params = xp.concatenate(
+        [p if p.ndim == 2 else xp.broadcast_to(p, (n_batch, p.size)) for p in parts], axis=1)
+    return runner, n_batch, (np.ascontiguousarray(params) if xp is np else params)
+
+
+def _with_final_point(runner, rows, last_rows, xp) -> dict:
+    """The saved dict of the batch's windows, its input and records extended by those of
+    the frozen window at t_N (``last_rows``), as ``simulate``'s last window gives them."""
+    saved, last = runner.unpack(rows), runner.unpack(last_rows)
+    saved["u"] = xp.concatenate([saved["u"], last["u"]], axis=1)
+    saved["rec"] = jax.tree_util.tree_map(lambda a, b: xp.concatenate([a, b], axis=1),
                                           saved["rec"], last["rec"])
     return saved
+
+
+def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carries,
+              n_steps: int, save_every: int, workers: int):
+    """``simulate_batch`` through C: one compiled step for the batch's structure, each
+    member a C loop with its own parameters and carry, the members split over
+    ``workers`` threads (the C calls release the GIL). Returns (final carries, saved
+    dict) with a leading batch axis, as the XLA path does."""
+    runner, n_batch, params = _batch_runner(systems, stepper, controllers, batched_controller,
+                                            t0, carries, n_steps, np)
+    cbuf = flat_leaves(carries, n_batch)
+    n_windows = n_steps // save_every
+    rows, last = [None] * n_batch, [None] * n_batch
+
+    def one(b):
+        buf = np.ascontiguousarray(cbuf[b])
+        rows[b] = runner.run_buffers(params[b], buf, n_windows, save_every)
+        cbuf[b] = buf
+        # One more window of one frozen step (k = n_steps): its input and records are
+        # those at t_N, as simulate's last window.
+        last[b] = runner.run_buffers(params[b], np.array(buf), 1, 1)
+
+    with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
+        list(pool.map(one, range(n_batch)))
+    saved = _with_final_point(runner, np.stack(rows), np.stack(last), np)
+    return runner.carry_from_buffer(cbuf, (n_batch,)), saved
+
+
+def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0, carries,
+                     n_steps: int, save_every: int):
+    """``run_batch`` inside a caller's ``jit``: the same compiled C, called through
+    ``jax.ffi`` on the traced arrays (the members one after the other in one call).
+    Returns the saved dict with a leading batch axis, the final input and records (one
+    more frozen step) included, as ``run_batch``."""
+    runner, n_batch, params = _batch_runner(systems, stepper, controllers, batched_controller,
+                                            t0, carries, n_steps, jnp)
+    cbuf, rows = runner.run_traced(params, flat_leaves(carries, n_batch, jnp),
+                                   n_steps // save_every, save_every)
+    _, last = runner.run_traced(params, cbuf, 1, 1)
+    return _with_final_point(runner, rows, last, jnp)

@@ -39,6 +39,7 @@ REPORT_ROUND1 = {"tau0": 2.18, "first_impact": 2.50, "first_wall_impact": 4.15,
 #: The runs of Table 2 (K -> run id) and of Table 3 (e -> run id).
 K_RUNS = {200.0: "flex-K200", 1000.0: "flex-K1000", 2000.0: "base"}
 E_RUNS = {0.5: "e0.5", 0.7: "e0.7", 0.9: "e0.9"}
+GAMMA_RUNS = {2: "e0.9-g2", 3: "e0.9-g3", 4: "e0.9-g4"}
 
 
 class NotRun(Exception):
@@ -596,7 +597,7 @@ def c_period20(runs, x):
 
 
 def _gamma_runs(runs):
-    return need(runs, "e0.9-g2", "e0.9-g3", "e0.9-g4")
+    return need(runs, *GAMMA_RUNS.values())
 
 
 def c_gamma_accuracy(runs, x):
@@ -752,12 +753,12 @@ CLAIMS: list[Claim] = [
           statement="period {period_s} s: smaller tracking error at tau_0 (V(tau_0)) and no more "
                     "impacts in I_1 than with {base_period_s} s (e = {e})"),
     Claim("8.5-gamma2-accuracy", "8.5", "A larger gamma2 improves the trajectory (Figure 17).",
-          c_gamma_accuracy, ("e0.9-g2", "e0.9-g3", "e0.9-g4"), expected={"gamma2": (2, 3, 4)},
+          c_gamma_accuracy, tuple(GAMMA_RUNS.values()), expected={"gamma2": tuple(GAMMA_RUNS)},
           statement="a larger gamma2 improves the trajectory: rms tracking error decreasing for "
                     "gamma2 = {gamma2}"),
     Claim("8.5-gamma2-control", "8.5", "A larger gamma2 increases the control magnitude "
-          "(Figure 18).", c_gamma_control, ("e0.9-g2", "e0.9-g3", "e0.9-g4"),
-          expected={"gamma2": (2, 3, 4)},
+          "(Figure 18).", c_gamma_control, tuple(GAMMA_RUNS.values()),
+          expected={"gamma2": tuple(GAMMA_RUNS)},
           statement="a larger gamma2 increases the control magnitude (max |U_1|, round 1)"),
     Claim("8.5-V-jumps", "8.5", "For e = {e} V has multiple positive jumps in the first "
           "transition (Figure 19 right).", c_v_multiple_jumps, ("e0.7",),

@@ -7,6 +7,7 @@ import dataclasses
 from collections.abc import Callable
 
 from .. import plots
+from ._claims import GAMMA_RUNS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,10 +26,9 @@ def _one(fn, *args):
     return lambda run: fn(run, *args)
 
 
-#: The runs of Figures 17 and 18 and their labels.
-GAMMA = (("e0.9-g2", "gamma2 = 2"), ("e0.9-g3", "gamma2 = 3"), ("e0.9-g4", "gamma2 = 4"))
-_GAMMA_IDS = tuple(i for i, _ in GAMMA)
-_GAMMA_LABELS = tuple(label for _, label in GAMMA)
+#: The runs of Figures 17 and 18 (the claims' gamma2 runs) and their labels.
+_GAMMA_IDS = tuple(GAMMA_RUNS.values())
+_GAMMA_LABELS = tuple(f"gamma2 = {g}" for g in GAMMA_RUNS)
 
 
 def _gamma(fn):
