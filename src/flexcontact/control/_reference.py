@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import equinox as eqx
 import jax
@@ -89,11 +90,29 @@ N_COEFFS = 8
 SMOOTHSTEP = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0, 0.0, 0.0)
 
 
+def _exact_inverse(rows):
+    """The inverse of a small integer matrix by Gauss-Jordan elimination over the
+    rationals, rounded once to float64 (a floating-point inverse of the matrix below is
+    off by up to 1e-12, and by a different amount on each LAPACK build)."""
+    n = len(rows)
+    aug = [[Fraction(x) for x in row] + [Fraction(int(i == j)) for j in range(n)]
+           for i, row in enumerate(rows)]
+    for col in range(n):
+        pivot = next(r for r in range(col, n) if aug[r][col] != 0)
+        aug[col], aug[pivot] = aug[pivot], aug[col]
+        lead = aug[col][col]
+        aug[col] = [x / lead for x in aug[col]]
+        for r in range(n):
+            if r != col and aug[r][col] != 0:
+                f = aug[r][col]
+                aug[r] = [x - f * y for x, y in zip(aug[r], aug[col], strict=True)]
+    return np.array([[float(x) for x in row[n:]] for row in aug])
+
+
 def _hermite_tail():
     """The matrix giving c_4..c_7 of a degree-7 polynomial from its end derivatives."""
-    a = np.array([[math.factorial(j) / math.factorial(j - k) for j in range(4, 8)]
-                  for k in range(4)])
-    return np.linalg.inv(a)
+    return _exact_inverse([[math.factorial(j) // math.factorial(j - k) for j in range(4, 8)]
+                           for k in range(4)])
 
 
 _HERMITE_INV = _hermite_tail()
