@@ -12,6 +12,7 @@ import pytest
 import flexcontact as fc
 from flexcontact._scalarize import CBackendUnsupported, c_function, compiler, scalarized_call
 from flexcontact._scalarize._c import ffi_include_dir
+from flexcontact._warm import warm_key
 from flexcontact.integrate._cbackend import resolve_backend
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
@@ -292,7 +293,7 @@ def test_warm_start_reuses_the_emitted_program(monkeypatch, tmp_path):
 
     model = LagrangianModel(mass, lambda q, p: 9.81 * p["m"] * q[1], n=2, params={"m": 1.0})
     system = ContactSystem(model, [HalfPlane([0.0, 1.0], 0.0)])
-    assert _cbackend.warm_key((system,)) is None
+    assert warm_key((system,)) is None
 
 
 def test_an_unusable_c_cache_falls_back_to_xla(monkeypatch, tmp_path):

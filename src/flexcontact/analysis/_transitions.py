@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError
+from .._warm import warm_jit
 from ..control import MODE
 from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
 from ._phases import constrained_phases
@@ -16,12 +17,21 @@ from ._stability import weak_stability
 _PRE, _POST, _CONSTRAINED = MODE.PRE, MODE.POST, MODE.CONSTRAINED
 
 
+def _tips(arm, x):
+    return jax.vmap(arm.end_effector)(x)
+
+
+_tips_jit = warm_jit(_tips)
+
+
 def end_effector_path(traj, arm) -> np.ndarray:
     """Tip positions (x, y) of the arm along a run (a ``Trajectory``, or its positions q
-    as an ``(N+1, ndof)`` array), ``(N+1, 2)``."""
+    as an ``(N+1, ndof)`` array), ``(N+1, 2)``.
+
+    One compiled program per arm structure and number of points, reused by every call in
+    the process (the summary and each figure of a run ask for the same path)."""
     q = np.asarray(getattr(traj, "q", traj))
-    fk = jax.jit(jax.vmap(arm.end_effector))
-    return np.asarray(fk(jnp.asarray(q[:, :arm.ndof])))
+    return np.asarray(_tips_jit(arm, jnp.asarray(q[:, :arm.ndof])))
 
 
 def transitions(traj, period: float | None = None) -> list[Transition]:

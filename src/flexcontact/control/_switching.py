@@ -19,6 +19,7 @@ import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
 from .._linalg import small_solve
+from .._warm import warm_jit
 from ..integrate import STEP_STATUS, Controller
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
 from ._forces import constraint_terms, state_contact_force
@@ -832,23 +833,12 @@ class SwitchingController(Controller):
         sample; ``ConfigError`` names the time and the point.
         """
         t = np.linspace(0.0, float(t_end), samples)
-        m = self.m
         coords = self.coords
-
-        @jax.jit
-        def follow(x_start, ts):
-            def body(xp, tt):
-                qq = self.q_nc(tt)
-                qq = qq.at[:m].set(jnp.maximum(qq[:m], 0.0))
-                xn = coords.to_links(qq, xp)
-                return xn, (qq, xn, coords.inverse_residual(qq, xn))
-            qs, xs, res = jax.lax.scan(body, x_start, ts)[1]
-            return coords(x_start), qs, xs, res, jax.vmap(coords.jacobian)(xs)
-
         # one compiled program for the whole check (eager calls would compile each of
         # their operations on its own)
         x_init = jnp.asarray(x0, jnp.float64)
-        q0, qs, xs, res, jac = (np.asarray(a) for a in follow(x_init, jnp.asarray(t)))
+        q0, qs, xs, res, jac = (np.asarray(a) for a in
+                                _path_check_jit(self, x_init, jnp.asarray(t)))
         if not np.all(np.isfinite(qs)):
             k = int(np.argmax(~np.all(np.isfinite(qs), axis=1)))
             raise ConfigError(f"the desired motion q_nc is not finite at t = {t[k]:.4g} s")
@@ -863,4 +853,24 @@ class SwitchingController(Controller):
         coords.check_invertible(xs, t, "the desired motion", jac=jac)
 
 
-_loop_rate_jit = eqx.filter_jit(lambda ctrl, q: ctrl.loop_rate(q))
+def _loop_rate(ctrl, q):
+    return ctrl.loop_rate(q)
+
+
+def _path_check(ctrl, x_start, ts):
+    """The path check of ``SwitchingController.check_path`` as one program: Newton's
+    method from ``x_start`` along q_nc(ts) projected on the admissible domain."""
+    m, coords = ctrl.m, ctrl.coords
+
+    def body(xp, tt):
+        qq = ctrl.q_nc(tt)
+        qq = qq.at[:m].set(jnp.maximum(qq[:m], 0.0))
+        xn = coords.to_links(qq, xp)
+        return xn, (qq, xn, coords.inverse_residual(qq, xn))
+
+    qs, xs, res = jax.lax.scan(body, x_start, ts)[1]
+    return coords(x_start), qs, xs, res, jax.vmap(coords.jacobian)(xs)
+
+
+_loop_rate_jit = warm_jit(_loop_rate)
+_path_check_jit = warm_jit(_path_check)

@@ -20,12 +20,8 @@ import ctypes
 import hashlib
 import math
 import os
-import pickle
-import platform
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -36,12 +32,12 @@ from .._checks import ConfigError
 from .._scalarize import (
     CBackendUnsupported,
     build,
-    cache_dir,
     compiler,
     direct_emission,
     emit_function,
 )
 from .._scalarize._c import _PRELUDE, _Aval, _cast, ffi_include_dir
+from .._warm import load_entry, save_entry, warm_key
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
 
@@ -221,7 +217,7 @@ class CChunk:
         """The C sources of the step and of the state quantities (gap velocities, kinetic
         energy) with the step's output layout: from the warm cache under ``key`` (no
         trace), else emitted from the traced functions and cached."""
-        meta = _load_meta(key)
+        meta = load_entry(key)
         self.warm = meta is not None
         if meta is not None:
             return (meta["src"], meta["st_src"], meta["n_st"], meta["n_in"], meta["n_out"],
@@ -239,7 +235,7 @@ class CChunk:
         zeros = np.zeros(q_aval.shape, q_aval.dtype)
         st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
                                               name="fc_state", timings=self.timings)
-        _save_meta(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
+        save_entry(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
                              out_tree=out_tree,
                              out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
         return src, st_src, n_st, n_in, n_out, out_tree, out_avals
@@ -321,91 +317,6 @@ class CChunk:
         return dict(u=u, rec=rec, impulse=imp, active=act != 0,
                     iterations=it.astype(xp.int32), status=status,
                     normal_velocity=nv, ke=ke, **ends)
-
-
-# ----- warm starts: the emitted program cached by the structure ---------------------------
-_SOURCE_HASH: list = []
-#: flexcontact's own folder (the package whose source ``_package_hash`` reads).
-_PACKAGE_ROOT = Path(__file__).parent.parent
-
-
-def _package_hash() -> str:
-    """A hash of flexcontact's own source (any change of the code is a new key)."""
-    if not _SOURCE_HASH:
-        h = hashlib.sha256()
-        root = _PACKAGE_ROOT
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
-        _SOURCE_HASH.append(h.hexdigest())
-    return _SOURCE_HASH[0]
-
-
-def _stable(leaf) -> str | None:
-    """A text for a static leaf that is the same in every process, or None."""
-    if callable(leaf) and not isinstance(leaf, type):
-        module = getattr(leaf, "__module__", "") or ""
-        name = getattr(leaf, "__qualname__", "") or ""
-        if module.split(".")[0] not in ("flexcontact", "jax", "numpy") or "<" in name \
-                or getattr(leaf, "__closure__", None):
-            return None  # a user's function, a lambda or a closure: not cacheable
-        return f"{module}.{name}"
-    text = repr(leaf)
-    return None if " at 0x" in text or "<" in text else text
-
-
-def warm_key(tree) -> str | None:
-    """A key from the structure of ``tree`` (static parts, leaf shapes and dtypes), the
-    package source and the versions, under which a process may reuse the program another
-    one emitted (no trace); None where a part of the structure is not reproducible across
-    processes (functions of the user's own, lambdas, closures)."""
-    dyn, static = eqx.partition(tree, eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(dyn)
-    s_leaves, s_def = jax.tree_util.tree_flatten(static)
-    parts = []
-    for leaf in s_leaves:
-        text = _stable(leaf)
-        if text is None:
-            return None
-        parts.append(text)
-    defs = str(treedef) + "|" + str(s_def)
-    if " at 0x" in defs:
-        return None
-    shapes = ";".join(f"{np.shape(x)}:{jnp.result_type(x)}" for x in leaves)
-    text = "\0".join([_package_hash(), jax.__version__, np.__version__,
-                      platform.python_version(), defs, shapes, *parts])
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
-
-
-def _meta_path(key: str) -> Path:
-    return cache_dir() / f"fc_{key}.program.pkl"
-
-
-def _load_meta(key: str | None):
-    if key is None or os.environ.get("FLEXCONTACT_C_WARM", "1") == "0":
-        return None
-    path = _meta_path(key)
-    if not path.exists():
-        return None
-    try:
-        with open(path, "rb") as f:
-            return pickle.load(f)
-    except Exception:  # noqa: BLE001  (a damaged entry is re-emitted)
-        return None
-
-
-def _save_meta(key: str | None, meta: dict) -> None:
-    if key is None:
-        return
-    path = _meta_path(key)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pkl")
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(meta, f)
-        os.replace(tmp, path)  # atomic: never a half-written entry under the key
-    except OSError:
-        pass
 
 
 # ----- choosing and caching ---------------------------------------------------------------

@@ -13,6 +13,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._warm import warm_jit
 from ._controller import ContactInfo
 from ._stepper import STEP_STATUS, moreau_jean_step, scalarized_call
 
@@ -107,4 +108,4 @@ def _run_chunk(system, stepper, controller, t0, carry, n_saved: int, save_every:
 
 
 _run_chunk_jit = eqx.filter_jit(_run_chunk)
-_init_jit = eqx.filter_jit(_initial_carry)
+_init_jit = warm_jit(_initial_carry)

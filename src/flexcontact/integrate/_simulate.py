@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import warnings
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,6 +19,7 @@ from .._checks import (
     check_scalar,
     check_spd,
 )
+from .._warm import warm_jit
 from ..model import ContactSystem
 from ._cbackend import QUICK_STEPS, CBackendUnsupported, chunk_runner, resolve_backend
 from ._controller import Controller, ZeroInput
@@ -135,7 +135,7 @@ def _warn_coarse_control(controller, init, h: float) -> None:
 
 
 # One compiled call instead of a few hundred dispatched operations per simulate().
-_initial_quantities_jit = eqx.filter_jit(_initial_quantities)
+_initial_quantities_jit = warm_jit(_initial_quantities)
 
 
 def check_initial_state(system, q0, v0):

@@ -1,0 +1,228 @@
+"""Warm starts: what one process traced, another process reuses without tracing.
+
+A key from the *structure* of the arguments (their static parts, the shapes and dtypes of
+their arrays), a hash of flexcontact's own source and the versions of JAX, NumPy and
+Python identifies a program across processes; the values of the arrays are inputs of
+the program and are not part of the key. Two things are kept under such keys in the C
+cache folder (``flexcontact._scalarize.cache_dir``):
+
+- the C backend's emitted step (``integrate._cbackend``), so that a new process skips
+  the trace and the emission;
+- the small JAX programs of a run (the initial quantities and the initial carry of
+  ``simulate``, the controller's path check, the tip path of the figures), as
+  ``jax.export`` serializations (``warm_jit``): a new process deserializes the lowered
+  program instead of tracing and lowering the Python function again, and XLA's
+  persistent cache gives the compiled code.
+
+Structures holding functions of the user's own (a ``LagrangianModel`` of user functions,
+lambdas, closures) have no key (``warm_key`` returns None): a function cannot be
+identified across processes, so they are traced in every process.
+``FLEXCONTACT_WARM=0`` (or ``FLEXCONTACT_C_WARM=0``) turns the reuse off.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import platform
+import tempfile
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._scalarize import cache_dir
+
+__all__ = ["load_entry", "save_entry", "warm_enabled", "warm_jit", "warm_key"]
+
+_SOURCE_HASH: list = []
+#: flexcontact's own folder (the package whose source ``_package_hash`` reads).
+_PACKAGE_ROOT = Path(__file__).parent
+
+
+def warm_enabled() -> bool:
+    """False where ``FLEXCONTACT_WARM`` or ``FLEXCONTACT_C_WARM`` is "0"."""
+    return all(os.environ.get(name, "1") != "0"
+               for name in ("FLEXCONTACT_WARM", "FLEXCONTACT_C_WARM"))
+
+
+def _package_hash() -> str:
+    """A hash of flexcontact's own source (any change of the code is a new key)."""
+    if not _SOURCE_HASH:
+        h = hashlib.sha256()
+        root = _PACKAGE_ROOT
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+        _SOURCE_HASH.append(h.hexdigest())
+    return _SOURCE_HASH[0]
+
+
+def _stable(leaf) -> str | None:
+    """A text for a static leaf that is the same in every process, or None."""
+    if leaf is None or isinstance(leaf, (str, bytes, bool, int, float, complex)):
+        return repr(leaf)
+    if callable(leaf) and not isinstance(leaf, type):
+        module = getattr(leaf, "__module__", "") or ""
+        name = getattr(leaf, "__qualname__", "") or ""
+        if module.split(".")[0] not in ("flexcontact", "jax", "numpy") or "<" in name \
+                or getattr(leaf, "__closure__", None):
+            return None  # a user's function, a lambda or a closure: not cacheable
+        return f"{module}.{name}"
+    text = repr(leaf)
+    return None if " at 0x" in text or "<" in text else text
+
+
+def _static_text(value) -> str | None:
+    """``_stable`` through tuples, lists and dicts (the static data of a pytree node)."""
+    if isinstance(value, (tuple, list)):
+        items = [_static_text(v) for v in value]
+        return None if None in items else f"{type(value).__name__}({','.join(items)})"
+    if isinstance(value, dict):
+        items = [(_static_text(k), _static_text(v)) for k, v in value.items()]
+        if any(None in kv for kv in items):
+            return None
+        return "{" + ",".join(f"{k}:{v}" for k, v in items) + "}"
+    return _stable(value)
+
+
+def _describe(treedef) -> str | None:
+    """The structure of a pytree as text that is the same in every process: node types by
+    module and name, their static data by ``_stable`` (a model's functions of
+    flexcontact by their names, not by their addresses); None where a part is not
+    reproducible."""
+    data = treedef.node_data()
+    if data is None:
+        return "*"
+    kind, aux = data
+    aux_text = _static_text(aux)
+    children = [_describe(c) for c in treedef.children()]
+    if aux_text is None or None in children:
+        return None
+    return f"{kind.__module__}.{kind.__qualname__}[{aux_text}]({','.join(children)})"
+
+
+def warm_key(tree) -> str | None:
+    """A key from the structure of ``tree`` (static parts, leaf shapes and dtypes), the
+    package source and the versions, under which a process may reuse the program another
+    one emitted (no trace); None where a part of the structure is not reproducible across
+    processes (functions of the user's own, lambdas, closures)."""
+    dyn, static = eqx.partition(tree, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    s_leaves, s_def = jax.tree_util.tree_flatten(static)
+    parts = []
+    for leaf in s_leaves:
+        text = _stable(leaf)
+        if text is None:
+            return None
+        parts.append(text)
+    defs = [_describe(treedef), _describe(s_def)]
+    if None in defs:
+        return None
+    shapes = ";".join(f"{np.shape(x)}:{jnp.result_type(x)}" for x in leaves)
+    text = "\0".join([_package_hash(), jax.__version__, np.__version__,
+                      platform.python_version(), *defs, shapes, *parts])
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _entry_path(key: str, suffix: str) -> Path:
+    return cache_dir() / f"fc_{key}{suffix}"
+
+
+def load_entry(key: str | None, suffix: str = ".program.pkl"):
+    """The object saved under ``key`` (pickled), or None (no key, reuse turned off, no
+    entry, or a damaged one: then it is made again)."""
+    if key is None or not warm_enabled():
+        return None
+    path = _entry_path(key, suffix)
+    if not path.exists():
+        return None
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except Exception:  # noqa: BLE001  (a damaged entry is made again)
+        return None
+
+
+def save_entry(key: str | None, value, suffix: str = ".program.pkl") -> None:
+    """Save ``value`` under ``key``, atomically (never a half-written entry); a folder
+    that cannot be written is skipped (the next process traces again)."""
+    if key is None:
+        return
+    path = _entry_path(key, suffix)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=suffix)
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(value, f)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+class warm_jit:
+    """``equinox.filter_jit`` of ``fn`` whose lowered program is also kept on disk
+    (``jax.export``) under the structure of the arguments (``warm_key``), so that another
+    process calls it without tracing ``fn``. ``fn`` returns arrays (Python numbers among
+    its outputs come back as 0-d arrays).
+
+    Falls back to ``filter_jit`` inside a trace (traced arguments), where the structure
+    has no key, where reuse is off, and where the export or its serialization is not
+    available. The exported program is the
+    program ``jit`` would compile (the same jaxpr, lowered the same way): the results are
+    those of ``filter_jit``, bit for bit.
+    """
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._jit = eqx.filter_jit(fn)
+        self._name = f"{fn.__module__}.{fn.__qualname__}"
+        if "<" in self._name:
+            raise ValueError(f"warm_jit needs a named module-level function; got {self._name}")
+        self._programs: dict = {}
+
+    def __call__(self, *args):
+        if not warm_enabled():
+            return self._jit(*args)
+        dyn, static = eqx.partition(args, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(dyn)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return self._jit(*args)
+        weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
+        key = warm_key((self._name, jax.default_backend(), str(weak), args))
+        if key is None:
+            return self._jit(*args)
+        program = self._programs.get(key)
+        if program is None:
+            program = self._load(key) or self._export(key, treedef, static, leaves)
+            self._programs[key] = program
+        if program is False:
+            return self._jit(*args)
+        return program.call(*leaves)
+
+    @staticmethod
+    def _load(key):
+        blob = load_entry(key, ".export")
+        if blob is None:
+            return None
+        try:
+            return jax.export.deserialize(bytearray(blob))
+        except Exception:  # noqa: BLE001  (a damaged or foreign entry: exported again)
+            return None
+
+    def _export(self, key, treedef, static, leaves):
+        fn = self._fn
+
+        def flat(*xs):
+            return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
+
+        try:
+            program = jax.export.export(jax.jit(flat))(*leaves)
+            blob = bytes(program.serialize())
+        except Exception:  # noqa: BLE001  (not exportable here: plain filter_jit)
+            return False
+        save_entry(key, blob, ".export")
+        return program

@@ -1,0 +1,97 @@
+"""Warm starts of the small JAX programs (``flexcontact._warm.warm_jit``): a second
+process reuses the program the first one exported, without tracing the function, and
+gets the same values, bit for bit."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexcontact as fc
+from flexcontact._warm import warm_jit, warm_key
+
+_CHILD = r"""
+import json
+import jax.numpy as jnp
+import numpy as np
+import flexcontact as fc
+from flexcontact.integrate import _simulate
+
+warm = _simulate._initial_quantities_jit
+inner = warm._fn
+traced = []
+
+def counting(*args):
+    traced.append(1)
+    return inner(*args)
+
+warm._fn = counting  # counts the traces of the function (the key keeps its name)
+sc = fc.scenarios.load("flexible-joint-stop")
+args = (sc.system, jnp.asarray(sc.q0), jnp.asarray(sc.v0), sc.controller)
+got = warm(*args)
+ref = warm._jit(*args)  # plain filter_jit of the function, traced in this process
+same = sorted(got) == sorted(ref) and all(
+    np.array_equal(np.asarray(got[k]), np.asarray(ref[k]), equal_nan=True) for k in ref)
+print(json.dumps({"traced": len(traced), "same": bool(same), "kept": len(warm._programs)}))
+"""
+
+
+def _child(cache, **env):
+    full = dict(os.environ, FLEXCONTACT_C_CACHE=str(cache), **env)
+    out = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True,
+                         env=full, check=True, timeout=600)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_second_process_calls_the_exported_program_without_tracing(tmp_path):
+    first = _child(tmp_path)
+    assert first == {"traced": 1, "same": True, "kept": 1}
+    assert list(tmp_path.glob("fc_*.export")), "nothing was saved"
+    second = _child(tmp_path)
+    assert second == {"traced": 0, "same": True, "kept": 1}
+    # turned off: plain filter_jit (of the function itself), nothing kept
+    off = _child(tmp_path, FLEXCONTACT_WARM="0")
+    assert off == {"traced": 0, "same": True, "kept": 0}
+
+
+def _double(x):
+    return {"y": 2.0 * x["a"], "z": jnp.sum(x["a"])}
+
+
+def test_warm_jit_matches_filter_jit_and_keys_by_structure(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    fn = warm_jit(_double)
+    a = {"a": jnp.asarray(np.arange(3.0))}
+    np.testing.assert_array_equal(fn(a)["y"], [0.0, 2.0, 4.0])
+    assert float(fn(a)["z"]) == 3.0
+    # another shape is another program; other values are the same program
+    assert fn({"a": jnp.asarray(np.ones(5))})["y"].shape == (5,)
+    assert float(fn({"a": jnp.asarray(np.full(3, 2.0))})["z"]) == 6.0
+    assert len(list(tmp_path.glob("fc_*.export"))) == 2
+    assert warm_key(("name", a)) == warm_key(("name", {"a": jnp.zeros(3)}))
+    assert warm_key(("name", a)) != warm_key(("name", {"a": jnp.zeros(4)}))
+    with pytest.raises(ValueError, match="named module-level function"):
+        warm_jit(lambda x: x)
+
+
+def test_a_structure_of_user_functions_is_traced_in_every_process(tmp_path, monkeypatch):
+    """A model of the user's own functions has no key: plain filter_jit, nothing saved."""
+    from flexcontact.integrate import _simulate
+    from flexcontact.model import ContactSystem, HalfPlane, LagrangianModel
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    model = LagrangianModel(lambda q, p: jnp.eye(2) * p["m"],
+                            lambda q, p: 9.81 * p["m"] * q[1], n=2, params={"m": 1.0})
+    system = ContactSystem(model, [HalfPlane([0.0, 1.0], 0.0)])
+    q0, v0 = np.array([0.0, 1.0]), np.zeros(2)
+    q, v = fc.integrate.check_initial_state(system, q0, v0)
+    np.testing.assert_array_equal(q, q0)
+    init = _simulate._initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0))
+    assert float(init["gap"][0]) == 1.0 and float(init["ke"]) == 0.0
+    assert not list(tmp_path.glob("fc_*.export"))
