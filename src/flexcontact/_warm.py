@@ -166,8 +166,9 @@ def save_entry(key: str | None, value, suffix: str = ".program.pkl") -> None:
 class warm_jit:
     """``equinox.filter_jit`` of ``fn`` whose lowered program is also kept on disk
     (``jax.export``) under the structure of the arguments (``warm_key``), so that another
-    process calls it without tracing ``fn``. ``fn`` returns arrays (Python numbers among
-    its outputs come back as 0-d arrays).
+    process calls it without tracing ``fn``. Its output is a pytree of arrays whose
+    structure survives pickling (dicts, lists, tuples of arrays); for other outputs (an
+    Equinox module) the function is traced in every process, as by ``filter_jit``.
 
     Falls back to ``filter_jit`` inside a trace (traced arguments), where the structure
     has no key, where reuse is off, and where the export or its serialization is not
@@ -201,28 +202,44 @@ class warm_jit:
             self._programs[key] = program
         if program is False:
             return self._jit(*args)
-        return program.call(*leaves)
+        exported, out_def, out_static = program
+        return eqx.combine(jax.tree_util.tree_unflatten(out_def, exported.call(*leaves)),
+                           out_static)
 
     @staticmethod
     def _load(key):
-        blob = load_entry(key, ".export")
-        if blob is None:
+        entry = load_entry(key, ".export")
+        if entry is None:
             return None
         try:
-            return jax.export.deserialize(bytearray(blob))
+            blob, out_def, out_static = entry
+            return jax.export.deserialize(bytearray(blob)), out_def, out_static
         except Exception:  # noqa: BLE001  (a damaged or foreign entry: exported again)
             return None
 
     def _export(self, key, treedef, static, leaves):
+        """(exported program of the output's array leaves, their tree, the output's other
+        parts), saved under ``key``; False where that cannot be done."""
         fn = self._fn
+        out_parts = []
 
         def flat(*xs):
-            return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
+            out = fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
+            dyn_out, static_out = eqx.partition(out, eqx.is_array)
+            out_leaves, out_def = jax.tree_util.tree_flatten(dyn_out)
+            out_parts[:] = [out_def, static_out]
+            return out_leaves
 
         try:
             program = jax.export.export(jax.jit(flat))(*leaves)
-            blob = bytes(program.serialize())
+            entry = (bytes(program.serialize()), *out_parts)
+            out_def, out_static = out_parts
+            # the output's structure must come back from the file as it is (the nodes of
+            # an Equinox module do not: their sentinels are compared by identity)
+            if pickle.loads(pickle.dumps(out_def)) != out_def or \
+                    jax.tree_util.tree_leaves(out_static):
+                return False
         except Exception:  # noqa: BLE001  (not exportable here: plain filter_jit)
             return False
-        save_entry(key, blob, ".export")
-        return program
+        save_entry(key, entry, ".export")
+        return (program, *out_parts)
