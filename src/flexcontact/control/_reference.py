@@ -60,14 +60,18 @@ def time_derivatives(fn, t, order: int = 2):
     """(f(t), f'(t), ..., f^(order)(t)) by Taylor-mode AD (``jax.experimental.jet``).
 
     One Taylor pass propagates all orders at once; nested ``jvp`` would re-trace the
-    function for every order and double its size at every level.
+    function for every order and double its size at every level. ``f`` may return a
+    pytree of arrays (e.g. a tuple): each derivative then has that structure, and every
+    part shares the one pass.
     """
     t = jnp.asarray(t, dtype=jnp.float64)
     if order == 0:
         return (fn(t),)
     series = [jnp.ones_like(t)] + [jnp.zeros_like(t)] * (order - 1)
     y0, ys = jet.jet(fn, (t,), (series,))
-    return (y0, *ys)
+    tree = jax.tree_util.tree_structure(y0)
+    terms = tree.flatten_up_to(ys)
+    return (y0, *(tree.unflatten([s[k] for s in terms]) for k in range(order)))
 
 
 def curve_derivatives(fn, primals, first, second):

@@ -536,8 +536,10 @@ class SwitchingController(Controller):
         lam_now = contact_force(x, xdot, th)
         mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
         order = 4 if self.flexible else 2
-        ref = time_derivatives(lambda tt: self.desired(tt, cs)[0], t, order)
-        star = time_derivatives(lambda tt: self.desired(tt, cs)[1], t, order - 1)
+        # q_d and q_d* share one Taylor pass (their q_nc(t) and clipped times)
+        both = time_derivatives(lambda tt: self.desired(tt, cs), t, order)
+        ref = tuple(d[0] for d in both)
+        star = tuple(d[1] for d in both[:order])
         t_ = jnp.asarray(t, jnp.float64)
 
         if not self.flexible:
