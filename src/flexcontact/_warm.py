@@ -22,11 +22,13 @@ identified across processes, so they are traced in every process.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import pickle
 import platform
 import tempfile
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -39,6 +41,8 @@ from ._scalarize import cache_dir
 __all__ = ["load_entry", "save_entry", "warm_enabled", "warm_jit", "warm_key"]
 
 _SOURCE_HASH: list = []
+#: The thread of ``warm_jit.start`` (one: the compiles it overlaps are of one run).
+_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexcontact-compile")
 #: flexcontact's own folder (the package whose source ``_package_hash`` reads).
 _PACKAGE_ROOT = Path(__file__).parent
 
@@ -186,25 +190,41 @@ class warm_jit:
         self._programs: dict = {}
 
     def __call__(self, *args):
+        return self._prepare(args)()
+
+    def start(self, *args) -> Future:
+        """The call, with its compile and run in a background thread: a future of the
+        output. What needs this thread (the trace, where there is one) is done before it
+        returns, so that the compile overlaps the caller's next Python work (XLA compiles
+        without the interpreter lock)."""
+        return _POOL.submit(self._prepare(args))
+
+    def _prepare(self, args):
+        """A function of no argument giving the output: the program found or exported
+        here; the call (compile, run) left to the function."""
         if not warm_enabled():
-            return self._jit(*args)
+            return functools.partial(self._jit, *args)
         dyn, static = eqx.partition(args, eqx.is_array)
         leaves, treedef = jax.tree_util.tree_flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return self._jit(*args)
+            return functools.partial(self._jit, *args)
         weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
         key = warm_key((self._name, jax.default_backend(), str(weak), args))
         if key is None:
-            return self._jit(*args)
+            return functools.partial(self._jit, *args)
         program = self._programs.get(key)
         if program is None:
             program = self._load(key) or self._export(key, treedef, static, leaves)
             self._programs[key] = program
         if program is False:
-            return self._jit(*args)
+            return functools.partial(self._jit, *args)
         exported, out_def, out_static = program
-        return eqx.combine(jax.tree_util.tree_unflatten(out_def, exported.call(*leaves)),
-                           out_static)
+
+        def finish():
+            return eqx.combine(jax.tree_util.tree_unflatten(out_def, exported.call(*leaves)),
+                               out_static)
+
+        return finish
 
     @staticmethod
     def _load(key):

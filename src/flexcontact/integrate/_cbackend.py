@@ -127,7 +127,8 @@ class CChunk:
     """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict); also
     a ``jax.ffi`` target, so that a caller's ``jit`` can run it (``run_traced``)."""
 
-    def __init__(self, system, stepper, controller, t0, carry, k_end, quick: bool = False):
+    def __init__(self, system, stepper, controller, t0, carry, k_end, quick: bool = False,
+                 before_build=None):
         dyn, static = eqx.partition((system, stepper, controller, t0, k_end), eqx.is_array)
         c_dyn, c_static = eqx.partition(carry, eqx.is_array)
         self._par_leaves, self._par_tree = jax.tree_util.tree_flatten(dyn)
@@ -181,6 +182,8 @@ class CChunk:
                                 o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
         self.source = _PRELUDE + src + st_src + driver
         self.n_equations = len(src.splitlines())
+        if before_build is not None:
+            before_build()
         start = time.perf_counter()
         self._lib, self._ffi_name = self._build(quick)
         self.timings["compile_s"] = time.perf_counter() - start
@@ -358,9 +361,12 @@ def _structure_key(tree):
 QUICK_STEPS = 2_000_000
 
 
-def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = False) -> CChunk:
+def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = False,
+                 before_build=None) -> CChunk:
     """The compiled C chunk for this structure (built once per process and structure;
-    the shared object is also cached on disk). ``quick``: for a short run (``build``)."""
+    the shared object is also cached on disk). ``quick``: for a short run (``build``).
+    ``before_build()``: called after the emission, before the object is compiled or
+    loaded (the checks of a run that must not wait for a compile)."""
     key = _structure_key((system, stepper, controller, t0, k_end, carry))
     key = None if key is None else (key, bool(quick))
     if key is not None and key in _FAILED:
@@ -369,7 +375,8 @@ def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = Fa
     if hit is not None:
         return hit
     try:
-        runner = CChunk(system, stepper, controller, t0, carry, k_end, quick=quick)
+        runner = CChunk(system, stepper, controller, t0, carry, k_end, quick=quick,
+                        before_build=before_build)
     except CBackendUnsupported as exc:
         if key is not None:
             _FAILED[key] = str(exc)

@@ -159,6 +159,13 @@ def check_initial_state(system, q0, v0):
 
 def _check_initial_state(system, q0, v0, controller=None):
     """``check_initial_state`` that also returns the quantities at (q0, v0) it computed."""
+    q0, v0 = _check_state_arrays(system, q0, v0)
+    init = _initial_quantities_jit(system, q0, v0, controller)
+    return q0, v0, _check_initial_values(system, v0, init)
+
+
+def _check_state_arrays(system, q0, v0):
+    """(q0, v0) as JAX arrays, after the checks of their shapes and values."""
     n = system.ndof
     q0 = as_array("q0 (initial positions)", q0, (n,))
     v0 = as_array("v0 (initial velocities)", v0, (n,))
@@ -166,9 +173,13 @@ def _check_initial_state(system, q0, v0, controller=None):
         raise ConfigError(f"q0 (initial positions) must be finite; got {q0}")
     if not np.all(np.isfinite(v0)):
         raise ConfigError(f"v0 (initial velocities) must be finite; got {v0}")
-    init = jax.tree_util.tree_map(
-        np.asarray, _initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0),
-                                            controller))
+    return jnp.asarray(q0), jnp.asarray(v0)
+
+
+def _check_initial_values(system, v0, init):
+    """The checks of the quantities at the initial state (an SPD inertia, a finite
+    energy, admissible gaps); ``init`` as NumPy arrays."""
+    init = jax.tree_util.tree_map(np.asarray, init)
     check_spd("mass matrix M(q0) at the initial state", init["mass"])
     if not np.isfinite(init["ke"]):
         raise ConfigError(f"the kinetic energy at the initial state (q0, v0) must be finite; "
@@ -184,7 +195,7 @@ def _check_initial_state(system, q0, v0, controller=None):
                 raise ConfigError(
                     f"initial state violates constraint {i + 1} ({names[i]}): F = {g:.6g}; "
                     f"an initial state must satisfy F(X(0)) >= 0")
-    return jnp.asarray(q0), jnp.asarray(v0), init
+    return init
 
 
 def resolve_steps(stepper: MoreauJean, t_final=None, n_steps=None, save_every: int = 1) -> int:
@@ -272,10 +283,21 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     _check_t0(t0, n_steps, float(stepper.h))
     requested = backend
     backend = resolve_backend(backend)
-    q0, v0, init = _check_initial_state(system, q0, v0, controller)
-    _warn_coarse_step(init, float(stepper.h))
-    _warn_coarse_contact(system, init, float(stepper.h))
-    _warn_coarse_control(controller, init, float(stepper.h))
+    q0, v0 = _check_state_arrays(system, q0, v0)
+    # The quantities at the initial state compile in the background while the step is
+    # traced (and emitted, for the C backend); they are checked before the step compiles.
+    pending = _initial_quantities_jit.start(system, q0, v0, controller)
+    checked = []
+
+    def check_initial():
+        if not checked:
+            init = _check_initial_values(system, v0, pending.result())
+            _warn_coarse_step(init, float(stepper.h))
+            _warn_coarse_contact(system, init, float(stepper.h))
+            _warn_coarse_control(controller, init, float(stepper.h))
+            checked.append(init)
+        return checked[0]
+
     n_saved = n_steps // save_every
     if progress is None:
         progress = n_steps > 20_000
@@ -289,7 +311,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     k_end = jnp.asarray(n_steps, dtype=jnp.int64)
     carry = _init_jit(system, stepper, controller, t0a, q0, v0)
     run_chunk, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk,
-                                    save_every, backend, requested)
+                                    save_every, backend, requested, check_initial)
+    init = check_initial()
     saved, u_all, records = _run_windows(run_chunk, carry, windows, chunk, save_every,
                                          n_steps, progress)
     saved = {k: v[:n_saved] for k, v in saved.items()}
@@ -322,14 +345,15 @@ def _resolve_target(target, q0, v0, stepper, controller, t_final, n_steps, meta)
 
 
 def _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk: int,
-                  save_every: int, backend: str, requested):
+                  save_every: int, backend: str, requested, before_build=None):
     """``run_chunk(carry) -> (carry, saved)`` on the backend that applies, and what was
-    used (``backend``, ``backend_note``)."""
+    used (``backend``, ``backend_note``); ``before_build()`` is called before a C object
+    is compiled."""
     used = {"backend": "xla"}
     if backend == "c":
         try:
             runner = chunk_runner(system, stepper, controller, t0a, carry, k_end,
-                                  quick=int(k_end) < QUICK_STEPS)
+                                  quick=int(k_end) < QUICK_STEPS, before_build=before_build)
         except CBackendUnsupported as exc:
             if requested == "c":
                 raise ConfigError(f"backend = 'c': {exc}") from exc
