@@ -212,6 +212,9 @@ def test_batches_agree_with_the_xla_path(name, batched_controller):
     c = simulate_batch(systems, q0, v0, backend="c", **kw)
     x = simulate_batch(systems, q0, v0, backend="xla", **kw)
     assert c.meta["backend"] == "c" and x.meta["backend"] == "xla"
+    # the batch's optimised object steps inside a window without the records
+    from flexcontact.integrate import _cbackend
+    assert any("fc_step_inner(" in r.source for r in _cbackend._CHUNKS.values())
     assert c.q.shape == x.q.shape == (len(members), 1200 // 4 + 1, members[0].system.ndof)
     for key in ("q", "v", "gaps", "impulses", "kinetic_energy", "normal_velocity", "u"):
         np.testing.assert_allclose(np.asarray(getattr(c, key)), np.asarray(getattr(x, key)),

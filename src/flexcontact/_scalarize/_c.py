@@ -17,6 +17,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax._src.interpreters import partial_eval as pe
 
 from ._jax import _is_const, _Scalarizer
 from ._version import supported_jax, unsupported_message
@@ -404,12 +405,19 @@ _PRELUDE = """#include <math.h>
 """
 
 
-def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None):
+def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
+                  variants: dict | None = None):
     """C source of ``void name(const double *in, double *out)`` computing ``fn(*args)``.
 
     ``args``: a pytree of arrays (the inputs, flattened in order into ``in`` as doubles);
     the outputs are flattened into ``out``. Returns (source, n_in, n_out, out_tree,
     out_avals).
+
+    ``variants``: more functions of the same trace, ``{name: keep}`` with ``keep(i, n)``
+    whether output leaf i (of n) is written: each is
+    the program of the kept outputs only (the operations that only the others need are
+    removed, loops included), with the same ``in`` and ``out`` layout (the other entries
+    of ``out`` are left as they are).
     """
     if not supported_jax():
         raise CBackendUnsupported(unsupported_message())
@@ -422,9 +430,25 @@ def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None):
         raise CBackendUnsupported("the step has side effects")
     mid = time.perf_counter()
     timings["trace_s"] = timings.get("trace_s", 0.0) + mid - start
+    src, pos, k = _emit_jaxpr(closed, name)
+    n_out = len(closed.jaxpr.outvars)
+    for other, keep in (variants or {}).items():
+        src += _emit_jaxpr(closed, other, [bool(keep(i, n_out)) for i in range(n_out)])[0]
+    out_avals = [v.aval for v in closed.jaxpr.outvars]
+    timings["emit_s"] = timings.get("emit_s", 0.0) + time.perf_counter() - mid
+    return src, pos, k, jax.tree_util.tree_structure(out_shape), out_avals
+
+
+def _emit_jaxpr(closed, name: str, keep: list | None = None):
+    """(source, n_in, n_out) of the C function of ``closed``; with ``keep`` (a flag per
+    output), of the kept outputs only (JAX's dead-code elimination first)."""
+    jaxpr, out_index = closed.jaxpr, range(len(closed.jaxpr.outvars))
+    if keep is not None:
+        jaxpr, _ = pe.dce_jaxpr(jaxpr, keep, instantiate=True)
+        out_index = [i for i, kept in enumerate(keep) if kept]
     em = _CEmitter()
     ins, pos = [], 0
-    for v in closed.jaxpr.invars:
+    for v in jaxpr.invars:
         a = v.aval
         arr = np.empty(a.shape, dtype=object)
         for idx in np.ndindex(*a.shape):
@@ -435,18 +459,16 @@ def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None):
             pos += 1
         ins.append(arr)
     consts = [em.split(np.asarray(c)) for c in closed.consts]
-    outs = em.eval(closed.jaxpr, consts, ins)
-    k = 0
-    for o, v in zip(outs, closed.jaxpr.outvars, strict=True):
+    outs = em.eval(jaxpr, consts, ins)
+    offsets = np.concatenate([[0], np.cumsum([int(np.prod(v.aval.shape))
+                                              for v in closed.jaxpr.outvars])])
+    for i, o, v in zip(out_index, outs, jaxpr.outvars, strict=True):
         arr = np.asarray(o, dtype=object).reshape(v.aval.shape)
-        for idx in np.ndindex(*v.aval.shape):
-            em.emit(f"out[{k}] = (double) {em.ref(arr[idx], v.aval.dtype)};")
-            k += 1
+        for j, idx in enumerate(np.ndindex(*v.aval.shape)):
+            em.emit(f"out[{int(offsets[i]) + j}] = (double) {em.ref(arr[idx], v.aval.dtype)};")
     body = "\n".join(em.lines)
     src = f"void {name}(const double *restrict in, double *restrict out)\n{{\n{body}\n}}\n"
-    out_avals = [v.aval for v in closed.jaxpr.outvars]
-    timings["emit_s"] = timings.get("emit_s", 0.0) + time.perf_counter() - mid
-    return src, pos, k, jax.tree_util.tree_structure(out_shape), out_avals
+    return src, pos, int(offsets[-1])
 
 
 def compiler() -> str | None:

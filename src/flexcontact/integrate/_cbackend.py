@@ -53,7 +53,7 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
   for (int64_t w = 0; w < n_windows; ++w) {{
     double *row = saved + w * {n_row};
     for (int64_t s = 0; s < save_every; ++s) {{
-      fc_step(in, out);
+      if (s == 0) fc_step(in, out); else {inner_step}(in, out);
       if (s == 0) {{
         memcpy(row, out + {o_first}, sizeof(double) * {n_first});
         memcpy(acc, out + {o_acc}, sizeof(double) * {n_acc});
@@ -154,7 +154,7 @@ class CChunk:
         self.timings: dict = {}
         key = warm_key((system, stepper, controller, t0, k_end, carry))
         src, st_src, n_st, n_in, n_out, out_tree, out_avals = self._sources(
-            key, step, static, c_leaves)
+            key, step, static, c_leaves, windowed=not quick)
         self._n_par = sum(int(np.prod(np.shape(x))) for x in self._par_leaves)
         self._n_carry = sum(int(np.prod(np.shape(x))) for x in c_leaves)
         new_t, first_t, acc_t = jax.tree_util.tree_unflatten(
@@ -174,8 +174,9 @@ class CChunk:
         n_g = int(np.prod(self._carry_fields["gap"][1].shape))
         self._n_end = 2 * n_q + n_g
         self._row = n_first + n_acc + self._n_end + n_st
-        driver = _DRIVER.format(n_in=n_in, n_out=n_out, n_acc=n_acc, n_par=self._n_par,
-                                n_carry=self._n_carry, n_row=self._row,
+        inner = "fc_step_inner" if "fc_step_inner(" in src else "fc_step"
+        driver = _DRIVER.format(inner_step=inner, n_in=n_in, n_out=n_out, n_acc=n_acc,
+                                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row,
                                 o_first=int(offs[first_ids[0]]), n_first=n_first,
                                 o_acc=int(offs[acc_ids[0]]), n_imp=n_imp,
                                 o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
@@ -216,18 +217,29 @@ class CChunk:
             return lib, None
         return lib, name
 
-    def _sources(self, key, step, static, c_leaves):
+    def _sources(self, key, step, static, c_leaves, windowed: bool):
         """The C sources of the step and of the state quantities (gap velocities, kinetic
         energy) with the step's output layout: from the warm cache under ``key`` (no
-        trace), else emitted from the traced functions and cached."""
-        meta = load_entry(key)
+        trace), else emitted from the traced functions and cached.
+
+        ``windowed``: the source also has ``fc_step_inner``, the step without its input
+        and records (they are saved at a window's first step only), for the other steps
+        of a window: the optimised objects of sweeps and long runs, which save a point
+        every few steps. A quick object takes that source too where it is cached (so
+        that it finds the optimised object already built from it)."""
+        key_w = None if key is None else key + "-windowed"
+        meta = load_entry(key_w) or (None if windowed else load_entry(key))
         self.warm = meta is not None
         if meta is not None:
             return (meta["src"], meta["st_src"], meta["n_st"], meta["n_in"], meta["n_out"],
                     meta["out_tree"], [_Aval(shape, dtype) for shape, dtype in meta["out_avals"]])
+        n_carry = len(c_leaves)
+        # the outputs: the new carry's leaves, then u and the records, then 4 accumulated
+        variants = {"fc_step_inner": lambda i, n: i < n_carry or i >= n - 4} if windowed \
+            else None
         with direct_emission():
             src, n_in, n_out, out_tree, out_avals = emit_function(
-                step, (self._par_leaves, c_leaves), timings=self.timings)
+                step, (self._par_leaves, c_leaves), timings=self.timings, variants=variants)
         out_avals = [_Aval(a.shape, a.dtype) for a in out_avals]
 
         def state(par, q, v):
@@ -238,9 +250,10 @@ class CChunk:
         zeros = np.zeros(q_aval.shape, q_aval.dtype)
         st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
                                               name="fc_state", timings=self.timings)
-        save_entry(key, dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
-                             out_tree=out_tree,
-                             out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
+        save_entry(key_w if windowed else key,
+                   dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
+                        out_tree=out_tree,
+                        out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
         return src, st_src, n_st, n_in, n_out, out_tree, out_avals
 
     def parameters_of(self, system, stepper, controller, t0, k_end) -> np.ndarray:
