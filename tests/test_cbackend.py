@@ -337,3 +337,22 @@ def test_a_short_run_gets_a_quick_object_unless_a_fast_one_exists(monkeypatch, t
         assert fn(1.25) == 3.5
     if not os.environ.get("FLEXCONTACT_CFLAGS"):
         assert _c.QUICK_CFLAGS[0] == "-O1" and _c.CFLAGS[0] == "-O2"
+
+
+def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
+    """lax.cond / lax.switch whose index is known only at run time: C emits the branches
+    as an if / else chain, the XLA target a switch of scalarized branches; both agree
+    with jit for every branch, the index clamped as lax.switch clamps it."""
+    def two(x):
+        return jax.lax.cond(x[0] > 0.0, lambda v: (jnp.sin(v) * 2.0, v[0] + 1.0),
+                            lambda v: (v * v, jnp.asarray(-1.0)), x)
+
+    def three(k, x):
+        return jax.lax.switch(k, [lambda v: v + 1.0, lambda v: jnp.cos(v), lambda v: -v], x)
+
+    for x in (np.array([0.5, -1.0]), np.array([-0.5, 2.0])):
+        _agree(two, x)
+    for k in (-1, 0, 1, 2, 7):
+        _agree(three, np.int32(k), np.array([0.3, 1.2]))
+    src = c_function(two, np.array([0.5, -1.0])).source
+    assert "} else {" in src

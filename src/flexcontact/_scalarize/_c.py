@@ -355,10 +355,41 @@ class _CEmitter(_Scalarizer):
         return carry
 
     def rule_cond(self, eqn, ins, aval, branches, **_):
+        """A run-time index: the branches as an if / else-if chain (the index clamped to
+        the branches, as ``lax.switch`` does); only the branch taken is computed. Its
+        results are assigned to variables declared before the chain; nothing computed
+        inside a branch is shared with what follows."""
         index = ins[0][()]
         if _is_const(index):
             return super().rule_cond(eqn, ins, aval, branches)
-        raise CBackendUnsupported("lax.cond on a value known only at run time")
+        avals = [v.aval for v in eqn.outvars]
+        results = []
+        for a in avals:
+            arr = np.empty(a.shape, dtype=object)
+            for idx in np.ndindex(*a.shape):
+                var = self.fresh(a.dtype, "b")
+                self.emit(f"{_ctype(a.dtype)} {var.name} = {_literal(0, a.dtype)};")
+                arr[idx] = var
+            results.append(arr)
+        outer = self._memo
+        for b, branch in enumerate(branches):
+            if b == 0:
+                self.emit(f"if ({index.name} <= 0) {{")
+            elif b < len(branches) - 1:
+                self.emit(f"}} else if ({index.name} == {b}) {{")
+            else:
+                self.emit("} else {")
+            self._indent += 1
+            self._memo = dict(outer)
+            outs = self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
+            for arr, new, a in zip(results, outs, avals, strict=True):
+                for idx in np.ndindex(*a.shape):
+                    self.emit(f"{arr[idx].name} = "
+                              f"{self.ref(np.asarray(new, dtype=object)[idx], a.dtype)};")
+            self._indent -= 1
+        self.emit("}")
+        self._memo = outer
+        return results
 
     def rule_scatter(self, eqn, ins, aval, dimension_numbers, mode=None, **params):
         """x.at[idx].set(v) with one scalar per index (window-less scatter): each update
@@ -583,4 +614,5 @@ def c_function(fn, *args):
             pos += size
         return jax.tree_util.tree_unflatten(out_tree, res)
 
+    call.source = src
     return call

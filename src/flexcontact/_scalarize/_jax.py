@@ -488,7 +488,22 @@ class _Scalarizer:
 
     def rule_cond(self, eqn, ins, aval, branches, **_):
         index = ins[0][()]
-        if not _is_const(index):
-            return None
-        branch = branches[int(np.clip(index, 0, len(branches) - 1))]
-        return self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
+        if _is_const(index):
+            branch = branches[int(np.clip(index, 0, len(branches) - 1))]
+            return self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
+        # a run-time index: lax.switch over the branches, each scalarized
+        in_avals = [v.aval for v in eqn.invars[1:]]
+        out_avals = [v.aval for v in eqn.outvars]
+
+        def scalarized(branch):
+            def run(*operands):
+                ev = _Scalarizer()
+                outs = ev.eval(branch.jaxpr, [ev.split(c) for c in branch.consts],
+                               [ev.split(o) for o in operands])
+                return [ev.join(o, a) for o, a in zip(outs, out_avals, strict=True)]
+            return run
+
+        operands = [self.join(x, a) for x, a in zip(ins[1:], in_avals, strict=True)]
+        outs = lax.switch(jnp.asarray(index, jnp.int32), [scalarized(b) for b in branches],
+                          *operands)
+        return [self.split(o) for o in outs]

@@ -688,13 +688,24 @@ class SwitchingController(Controller):
         return pre, c_end
 
     def _switch(self, t, cs: SupervisorState, contact) -> SupervisorState:
-        """Apply the phase change that is due at time t (at most one per step)."""
+        """Apply the phase change that is due at time t (at most one per step).
+
+        Whether the phase ends needs q_nc and its rate only; the state of the next phase
+        (its segments, their derivatives, the cubic (22)) is computed in the branch of a
+        ``lax.cond`` taken when it does (the C backend and a single XLA run skip it at
+        the other steps; under ``vmap`` both branches are computed and selected)."""
+        t_ = jnp.asarray(t, jnp.float64)
+        qnc, qnc1 = time_derivatives(self.q_nc, t_, 1)
+        fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
+        stay = eqx.tree_at(lambda s: s.persist, cs, persist)
+        return jax.lax.cond(fire, lambda: self._enter_next(t_, cs), lambda: stay)
+
+    def _enter_next(self, t_, cs: SupervisorState) -> SupervisorState:
+        """The supervisor's state on entering the next phase of the program at t_."""
         g = self.gains
         n = self.n
-        t_ = jnp.asarray(t, jnp.float64)
         qnc, qnc1, qnc2, qnc3 = time_derivatives(self.q_nc, t_, 3)
         qd0, qd1, qd2, qd3 = time_derivatives(lambda tt: self.desired(tt, cs)[0], t_, 3)
-        fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
         ph = cs.phase
         mode = self._tab("mode", ph)
         nxt = self._tab("next", ph)
@@ -757,8 +768,7 @@ class SwitchingController(Controller):
         for kind, state in ((MODE.PRE, pre), (MODE.POST, post), (MODE.CONSTRAINED, constrained),
                             (MODE.RELEASE, release)):
             entered = pick(nmode == kind, state, entered)
-        stay = eqx.tree_at(lambda s: s.persist, cs, persist)
-        return pick(fire, entered, stay)
+        return entered
 
     def __call__(self, t, q, v, cs, contact):
         """One step of the supervisor and of the law at time t (s).
