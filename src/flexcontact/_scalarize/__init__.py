@@ -21,6 +21,9 @@ Contract.
   transpose, rev, slice, concatenate, stack, split, pad with interior and negative
   padding, iota), dynamic_slice and window-less scatter with indices known at
   emission (C: also at run time, by selects), lax.cond whose index is known.
+- Kept as control flow: lax.cond / lax.switch on a run-time index (C: an if / else
+  chain, only the branch taken is computed; the XLA target: lax.switch of the
+  scalarized branches), the index clamped to the branches as lax.switch does.
 - Folded: operations whose operands are all constants (by NumPy's IEEE arithmetic, or by
   JAX), x + 0, x * 1, x / 1, select_n with a constant or repeated case, and **x * 0 = 0
   for any x**: a NaN or inf that reaches a product only through an exact zero
