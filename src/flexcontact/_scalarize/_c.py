@@ -94,6 +94,8 @@ def _literal(value, dtype) -> str:
     if dt == np.bool_:
         return "1" if bool(v) else "0"
     i = int(v)
+    if dt == np.int64 and i == -2**63:
+        return "INT64_MIN"  # -9223372036854775808 is no C constant (its magnitude is)
     if dt.itemsize == 8:
         return f"INT64_C({i})" if dt.kind == "i" else f"UINT64_C({i})"
     return str(i)
@@ -472,11 +474,11 @@ def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
 
 def _emit_jaxpr(closed, name: str, keep: list | None = None):
     """(source, n_in, n_out) of the C function of ``closed``; with ``keep`` (a flag per
-    output), of the kept outputs only (JAX's dead-code elimination first)."""
-    jaxpr, out_index = closed.jaxpr, range(len(closed.jaxpr.outvars))
-    if keep is not None:
-        jaxpr, _ = pe.dce_jaxpr(jaxpr, keep, instantiate=True)
-        out_index = [i for i, kept in enumerate(keep) if kept]
+    output), of the kept outputs only. JAX's dead-code elimination goes first."""
+    keep = [True] * len(closed.jaxpr.outvars) if keep is None else keep
+    # the operations no output needs are not emitted (nor scalarized)
+    jaxpr, _ = pe.dce_jaxpr(closed.jaxpr, keep, instantiate=True)
+    out_index = [i for i, kept in enumerate(keep) if kept]
     em = _CEmitter()
     ins, pos = [], 0
     for v in jaxpr.invars:
