@@ -19,8 +19,10 @@ def test_time_to_contact_is_the_free_fall_time():
 
 def test_ball_with_a_step_coarser_than_its_fall_is_warned_about():
     with pytest.warns(RuntimeWarning, match=r"reaches constraint 1 \(floor y >= 0\) after "
-                      r"about 0\.452 s"):
+                      r"about 0\.452 s") as caught:
         fc.simulate(fc.scenarios.load("bouncing-ball", h=0.5), n_steps=20)
+    # the warning names the caller's line, not a line of flexcontact
+    assert [w.filename for w in caught.list] == [__file__]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fc.simulate(fc.scenarios.load("bouncing-ball", h=1e-3), n_steps=20)

@@ -291,11 +291,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
 
     def check_initial():
         if not checked:
-            init = _check_initial_values(system, v0, pending.result())
-            _warn_coarse_step(init, float(stepper.h))
-            _warn_coarse_contact(system, init, float(stepper.h))
-            _warn_coarse_control(controller, init, float(stepper.h))
-            checked.append(init)
+            checked.append(_check_initial_values(system, v0, pending.result()))
         return checked[0]
 
     n_saved = n_steps // save_every
@@ -313,6 +309,10 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     run_chunk, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk,
                                     save_every, backend, requested, check_initial)
     init = check_initial()
+    # (here, so that they name the caller's line)
+    _warn_coarse_step(init, float(stepper.h))
+    _warn_coarse_contact(system, init, float(stepper.h))
+    _warn_coarse_control(controller, init, float(stepper.h))
     saved, u_all, records = _run_windows(run_chunk, carry, windows, chunk, save_every,
                                          n_steps, progress)
     saved = {k: v[:n_saved] for k, v in saved.items()}
