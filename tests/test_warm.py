@@ -95,3 +95,39 @@ def test_a_structure_of_user_functions_is_traced_in_every_process(tmp_path, monk
     init = _simulate._initial_quantities_jit(system, jnp.asarray(q0), jnp.asarray(v0))
     assert float(init["gap"][0]) == 1.0 and float(init["ke"]) == 0.0
     assert not list(tmp_path.glob("fc_*.export"))
+
+
+_CHILD_CARRY = r"""
+import json
+import jax.numpy as jnp
+import flexcontact as fc
+from flexcontact.integrate import _loop
+
+warm = _loop._init_jit
+inner = warm._fn
+traced = []
+
+def counting(*args):
+    traced.append(1)
+    return inner(*args)
+
+warm._fn = counting
+sc = fc.scenarios.load("flexible-joint-stop")
+carry = warm(sc.system, sc.stepper, sc.controller, jnp.asarray(0.0), jnp.asarray(sc.q0),
+             jnp.asarray(sc.v0))
+print(json.dumps({"traced": len(traced), "k": int(carry.k), "kept": warm._programs.popitem()[1]}))
+"""
+
+
+def test_an_equinox_output_is_refused_once_and_the_refusal_kept(tmp_path):
+    """The initial carry (an Equinox module: its tree does not survive pickling) is not
+    exported; the first process finds that out (one export attempt), the next ones read
+    the refusal and go straight to filter_jit."""
+    def child():
+        full = dict(os.environ, FLEXCONTACT_C_CACHE=str(tmp_path))
+        out = subprocess.run([sys.executable, "-c", _CHILD_CARRY], capture_output=True,
+                             text=True, env=full, check=True, timeout=600)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    assert child() == {"traced": 1, "k": 0, "kept": False}
+    assert child() == {"traced": 0, "k": 0, "kept": False}

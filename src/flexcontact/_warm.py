@@ -176,9 +176,8 @@ class warm_jit:
 
     Falls back to ``filter_jit`` inside a trace (traced arguments), where the structure
     has no key, where reuse is off, and where the export or its serialization is not
-    available. The exported program is the
-    program ``jit`` would compile (the same jaxpr, lowered the same way): the results are
-    those of ``filter_jit``, bit for bit.
+    available. The exported program is the program ``jit`` would compile (the same jaxpr,
+    lowered the same way): the results are those of ``filter_jit``, bit for bit.
     """
 
     def __init__(self, fn):
@@ -214,7 +213,9 @@ class warm_jit:
             return functools.partial(self._jit, *args)
         program = self._programs.get(key)
         if program is None:
-            program = self._load(key) or self._export(key, treedef, static, leaves)
+            program = self._load(key)
+            if program is None:
+                program = self._export(key, treedef, static, leaves)
             self._programs[key] = program
         if program is False:
             return functools.partial(self._jit, *args)
@@ -228,9 +229,11 @@ class warm_jit:
 
     @staticmethod
     def _load(key):
+        """The program saved under ``key``; False where an earlier process found that
+        the output cannot be restored from a file; None where nothing is saved."""
         entry = load_entry(key, ".export")
-        if entry is None:
-            return None
+        if entry is None or entry is False:
+            return entry
         try:
             blob, out_def, out_static = entry
             return jax.export.deserialize(bytearray(blob)), out_def, out_static
@@ -258,6 +261,7 @@ class warm_jit:
             # an Equinox module do not: their sentinels are compared by identity)
             if pickle.loads(pickle.dumps(out_def)) != out_def or \
                     jax.tree_util.tree_leaves(out_static):
+                save_entry(key, False, ".export")  # the next processes skip the attempt
                 return False
         except Exception:  # noqa: BLE001  (not exportable here: plain filter_jit)
             return False
