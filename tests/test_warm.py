@@ -16,14 +16,16 @@ import pytest
 import flexcontact as fc
 from flexcontact._warm import warm_jit, warm_key
 
-_CHILD = r"""
+# The start of a child process: ``warm`` is the warm_jit under test, its function
+# replaced by one that counts its traces (the key keeps the function's name).
+_COUNTING = r"""
 import json
 import jax.numpy as jnp
 import numpy as np
 import flexcontact as fc
-from flexcontact.integrate import _simulate
+from flexcontact.integrate import _loop, _simulate
 
-warm = _simulate._initial_quantities_jit
+warm = {warm}
 inner = warm._fn
 traced = []
 
@@ -31,8 +33,11 @@ def counting(*args):
     traced.append(1)
     return inner(*args)
 
-warm._fn = counting  # counts the traces of the function (the key keeps its name)
+warm._fn = counting
 sc = fc.scenarios.load("flexible-joint-stop")
+"""
+
+_CHILD = _COUNTING.format(warm="_simulate._initial_quantities_jit") + r"""
 args = (sc.system, jnp.asarray(sc.q0), jnp.asarray(sc.v0), sc.controller)
 got = warm(*args)
 ref = warm._jit(*args)  # plain filter_jit of the function, traced in this process
@@ -42,9 +47,9 @@ print(json.dumps({"traced": len(traced), "same": bool(same), "kept": len(warm._p
 """
 
 
-def _child(cache, **env):
+def _child(cache, script=_CHILD, **env):
     full = dict(os.environ, FLEXCONTACT_C_CACHE=str(cache), **env)
-    out = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          env=full, check=True, timeout=600)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -97,22 +102,7 @@ def test_a_structure_of_user_functions_is_traced_in_every_process(tmp_path, monk
     assert not list(tmp_path.glob("fc_*.export"))
 
 
-_CHILD_CARRY = r"""
-import json
-import jax.numpy as jnp
-import flexcontact as fc
-from flexcontact.integrate import _loop
-
-warm = _loop._init_jit
-inner = warm._fn
-traced = []
-
-def counting(*args):
-    traced.append(1)
-    return inner(*args)
-
-warm._fn = counting
-sc = fc.scenarios.load("flexible-joint-stop")
+_CHILD_CARRY = _COUNTING.format(warm="_loop._init_jit") + r"""
 carry = warm(sc.system, sc.stepper, sc.controller, jnp.asarray(0.0), jnp.asarray(sc.q0),
              jnp.asarray(sc.v0))
 print(json.dumps({"traced": len(traced), "k": int(carry.k), "kept": warm._programs.popitem()[1]}))
@@ -123,11 +113,5 @@ def test_an_equinox_output_is_refused_once_and_the_refusal_kept(tmp_path):
     """The initial carry (an Equinox module: its tree does not survive pickling) is not
     exported; the first process finds that out (one export attempt), the next ones read
     the refusal and go straight to filter_jit."""
-    def child():
-        full = dict(os.environ, FLEXCONTACT_C_CACHE=str(tmp_path))
-        out = subprocess.run([sys.executable, "-c", _CHILD_CARRY], capture_output=True,
-                             text=True, env=full, check=True, timeout=600)
-        return json.loads(out.stdout.strip().splitlines()[-1])
-
-    assert child() == {"traced": 1, "k": 0, "kept": False}
-    assert child() == {"traced": 0, "k": 0, "kept": False}
+    assert _child(tmp_path, _CHILD_CARRY) == {"traced": 1, "k": 0, "kept": False}
+    assert _child(tmp_path, _CHILD_CARRY) == {"traced": 0, "k": 0, "kept": False}

@@ -201,16 +201,17 @@ class warm_jit:
     def _prepare(self, args):
         """A function of no argument giving the output: the program found or exported
         here; the call (compile, run) left to the function."""
+        plain = functools.partial(self._jit, *args)
         if not warm_enabled():
-            return functools.partial(self._jit, *args)
+            return plain
         dyn, static = eqx.partition(args, eqx.is_array)
         leaves, treedef = jax.tree_util.tree_flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return functools.partial(self._jit, *args)
+            return plain
         weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
         key = warm_key((self._name, jax.default_backend(), str(weak), args))
         if key is None:
-            return functools.partial(self._jit, *args)
+            return plain
         program = self._programs.get(key)
         if program is None:
             program = self._load(key)
@@ -218,7 +219,7 @@ class warm_jit:
                 program = self._export(key, treedef, static, leaves)
             self._programs[key] = program
         if program is False:
-            return functools.partial(self._jit, *args)
+            return plain
         exported, out_def, out_static = program
 
         def finish():

@@ -313,19 +313,26 @@ class _CEmitter(_Scalarizer):
             out[idx] = best_i
         return [out]
 
+    def _declare(self, avals, prefix: str, initial) -> list:
+        """Mutable C variables (a loop's carry, a branch's results), one per entry of
+        each aval, declared with ``initial[k](index)`` as their first value."""
+        out = []
+        for a, first in zip(avals, initial, strict=True):
+            arr = np.empty(a.shape, dtype=object)
+            for idx in np.ndindex(*a.shape):
+                var = self.fresh(a.dtype, prefix)
+                self.emit(f"{_ctype(a.dtype)} {var.name} = {first(idx)};")
+                arr[idx] = var
+            out.append(arr)
+        return out
+
     def rule_while(self, eqn, ins, aval, cond_jaxpr, body_jaxpr, cond_nconsts, body_nconsts,
                    **_):
         cc, bc = ins[:cond_nconsts], ins[cond_nconsts:cond_nconsts + body_nconsts]
         init = ins[cond_nconsts + body_nconsts:]
         avals = [v.aval for v in eqn.outvars]
-        carry = []
-        for x, a in zip(init, avals, strict=True):
-            arr = np.empty(a.shape, dtype=object)
-            for idx in np.ndindex(*a.shape):
-                var = self.fresh(a.dtype, "c")
-                self.emit(f"{_ctype(a.dtype)} {var.name} = {self.ref(x[idx], a.dtype)};")
-                arr[idx] = var
-            carry.append(arr)
+        carry = self._declare(avals, "c", [lambda idx, x=x, a=a: self.ref(x[idx], a.dtype)
+                                           for x, a in zip(init, avals, strict=True)])
         outer = self._memo
         self._memo = dict(outer)
         self.emit("for (;;) {")
@@ -365,14 +372,8 @@ class _CEmitter(_Scalarizer):
         if _is_const(index):
             return super().rule_cond(eqn, ins, aval, branches)
         avals = [v.aval for v in eqn.outvars]
-        results = []
-        for a in avals:
-            arr = np.empty(a.shape, dtype=object)
-            for idx in np.ndindex(*a.shape):
-                var = self.fresh(a.dtype, "b")
-                self.emit(f"{_ctype(a.dtype)} {var.name} = {_literal(0, a.dtype)};")
-                arr[idx] = var
-            results.append(arr)
+        results = self._declare(avals, "b", [lambda idx, a=a: _literal(0, a.dtype)
+                                             for a in avals])
         outer = self._memo
         for b, branch in enumerate(branches):
             if b == 0:

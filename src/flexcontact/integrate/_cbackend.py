@@ -53,11 +53,12 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
   for (int64_t w = 0; w < n_windows; ++w) {{
     double *row = saved + w * {n_row};
     for (int64_t s = 0; s < save_every; ++s) {{
-      if (s == 0) fc_step(in, out); else {inner_step}(in, out);
       if (s == 0) {{
+        fc_step(in, out);
         memcpy(row, out + {o_first}, sizeof(double) * {n_first});
         memcpy(acc, out + {o_acc}, sizeof(double) * {n_acc});
       }} else {{
+        {inner_step}(in, out);
         for (int j = 0; j < {n_imp}; ++j) acc[j] += out[{o_acc} + j];
         for (int j = {n_imp}; j < 2 * {n_imp}; ++j) acc[j] = (acc[j] != 0 || out[{o_acc} + j] != 0);
         for (int j = 2 * {n_imp}; j < {n_acc}; ++j) acc[j] = fmax(acc[j], out[{o_acc} + j]);

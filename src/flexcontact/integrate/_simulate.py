@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -287,12 +288,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     # The quantities at the initial state compile in the background while the step is
     # traced (and emitted, for the C backend); they are checked before the step compiles.
     pending = _initial_quantities_jit.start(system, q0, v0, controller)
-    checked = []
-
-    def check_initial():
-        if not checked:
-            checked.append(_check_initial_values(system, v0, pending.result()))
-        return checked[0]
+    check_initial = functools.cache(lambda: _check_initial_values(system, v0,
+                                                                  pending.result()))
 
     n_saved = n_steps // save_every
     if progress is None:
