@@ -15,9 +15,7 @@ from typing import Any
 import jax
 import numpy as np
 
-
-class ConfigError(ValueError):
-    """A parameter of a model, scenario, solver or controller is not allowed."""
+from ._errors import ConfigError
 
 
 def is_concrete(x: Any) -> bool:

@@ -1,6 +1,8 @@
 """Command line: ``flexcontact run | reproduce | sweep | plot-sweep``.
 
-Benchmarks are the scripts in ``benchmarks/``, not a command."""
+Benchmarks are the scripts in ``benchmarks/``, not a command. ``reproduce`` and ``sweep``
+are imported by their commands (they bring Matplotlib and Dask, which ``run`` does not
+need in its own process: its figures are drawn by a worker, ``flexcontact._drawing``)."""
 
 from __future__ import annotations
 
@@ -13,9 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from . import reproduce as rp
-from . import scenarios
-from . import sweep as sw
+from . import _drawing, scenarios
 from ._checks import ConfigError, check_output_dir, check_output_file
 from .analysis import summary_lines
 from .compilation_cache import enable
@@ -71,6 +71,7 @@ def run(
         _fail("give a scenario name (flexcontact run --list shows them)")
     if out is None:
         _fail("give an output folder with --out DIR")
+    _drawing.prestart()  # the figure worker imports Matplotlib while the scenario loads
     try:
         overrides = scenarios.parse_set_options(set_)
         sc = scenarios.load(scenario, **overrides)
@@ -100,6 +101,7 @@ def reproduce(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show progress bars"),
 ):
     """Run the studies of Section 8; write figures, tables, claims.json, data and report.html."""
+    from . import reproduce as rp
     if redraw is None and out is None:
         _fail("give an output folder with --out DIR (or --redraw DIR)")
     try:
@@ -153,6 +155,7 @@ def sweep(
     list_examples: bool = typer.Option(False, "--list-examples", help="list the shipped specs"),
 ):
     """Run the parameter sweep SPEC: every run batched with vmap, chunks spread over Dask."""
+    from . import sweep as sw
     if list_examples:
         for name in sw.examples():
             console.print(f"{name}: {sw.load_spec(f'example:{name}').description}")
@@ -198,6 +201,7 @@ def plot_sweep(
     logy: bool = typer.Option(False, "--logy"),
 ):
     """Plot a metric of a sweep against a parameter (PNG, written atomically)."""
+    from . import sweep as sw
     try:
         if png is not None:
             png = check_output_file("--png", png)

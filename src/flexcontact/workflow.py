@@ -14,44 +14,24 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from . import io, plots
+from . import _drawing, io
 from ._checks import ConfigError
+from ._drawing import FIGURE_FILES
 from .analysis import basic_summary, closed_loop_summary, end_effector_path
 from .integrate import simulate
 
 __all__ = ["FIGURES", "ScenarioRun", "run_scenario", "summarize"]
 
 
-class _Finished:
-    """A finished run as the ``plots.figure_*_of`` functions read it."""
-
-    def __init__(self, traj, summary, sc):
-        self.traj, self.summary = traj, summary
-        self.t = traj.t
-        self.period = traj.meta["period"]
-        self.transitions = summary["transitions"]
-        self.tip = end_effector_path(traj, sc.system.model.rigid)
-        self.note = None
-
-
-def _draw(fn):
-    return lambda traj, summary, sc: fn(_Finished(traj, summary, sc))
-
-
-FIGURES: dict[str, tuple[str, Callable]] = {
-    "task": ("task.png", lambda traj, summary, sc: plots.figure_task_of(traj)),
-    "figure_2": ("figure2.png", _draw(plots.figure_2_of)),
-    "figure_3": ("figure3.png", _draw(plots.figure_3_of)),
-    "figure_4": ("figure4.png", _draw(plots.figure_4_of)),
-}
-"""The figures a run can draw, name -> (file name, ``fn(traj, summary, scenario)``):
-``task`` (task coordinates, V and contact forces against time, any closed loop) and the
-report's Figures 2-4 (the two-constraint circle of Section 8.1). A scenario names its
-own in ``extras["figures"]``."""
+FIGURES: dict[str, str] = FIGURE_FILES
+"""The figures a run can draw, name -> file name: ``task`` (task coordinates, V and
+contact forces against time, any closed loop) and the report's Figures 2-4 (the
+two-constraint circle of Section 8.1). A scenario names its own in
+``extras["figures"]``. They are drawn by ``flexcontact.plots.RUN_FIGURES``, in a worker
+process (``flexcontact._drawing``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,21 +98,35 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
         a ``ScenarioRun``: the trajectory, the summary and the paths written.
     """
     _check_figures(sc.extras.get("figures", ()), "extras['figures']")
-    if figures is not None:
+    if figures is None:
+        figures = _check_figures({**sc.meta(), **(meta or {})}.get("figures", ()),
+                                 "meta['figures']")
+    else:
         figures = _check_figures(figures, "figures")
     out = Path(out)
-    t_start = time.perf_counter()
-    traj = simulate(sc, controller=controller, chunk=chunk, meta=meta, progress=progress)
-    wall = time.perf_counter() - t_start
-    summary = summarize(traj, sc)
-    summary["wall_time_s"] = wall
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"trajectory": out / ("trajectory.h5" if name is None else f"{name}.h5"),
-             "summary": out / ("summary.json" if name is None else f"{name}.json")}
-    traj.save(files["trajectory"], attrs=attrs)
-    io.write_json(files["summary"], summary)
-    for fig in traj.meta.get("figures", []) if figures is None else figures:
-        filename, draw = FIGURES[fig]
-        files[fig] = out / filename
-        plots.save_figure(draw(traj, summary, sc), files[fig])
+    # The workers import Matplotlib while the run is simulated.
+    worker = _drawing.take(len(figures)) if figures else None
+    try:
+        t_start = time.perf_counter()
+        traj = simulate(sc, controller=controller, chunk=chunk, meta=meta, progress=progress)
+        wall = time.perf_counter() - t_start
+        summary = summarize(traj, sc)
+        summary["wall_time_s"] = wall
+        out.mkdir(parents=True, exist_ok=True)
+        files = {"trajectory": out / ("trajectory.h5" if name is None else f"{name}.h5"),
+                 "summary": out / ("summary.json" if name is None else f"{name}.json")}
+        jobs = _drawing.jobs_of(figures, out)
+        if worker is not None:
+            # Figures 2-4 draw the end effector's path; the task figure does not.
+            tip = (end_effector_path(traj, sc.system.model.rigid)
+                   if set(figures) - {"task"} else None)
+            worker.draw(_drawing.FinishedRun.of(traj, summary, tip), jobs)
+        traj.save(files["trajectory"], attrs=attrs)
+        io.write_json(files["summary"], summary)
+        if worker is not None:
+            worker.wait()
+            files.update(jobs)
+    finally:
+        if worker is not None:
+            worker.close()
     return ScenarioRun(traj, summary, files)

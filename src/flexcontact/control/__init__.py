@@ -1,5 +1,6 @@
 """Passivity-based switching control: task coordinates, tasks, the law, the supervisor."""
 
+from .._modes import MODE, MODE_LABELS, MODE_SHORT_LABELS
 from ._coordinates import PlanarArmComplement, TaskCoordinates
 from ._forces import (
     closed_loop_force_term,
@@ -31,7 +32,7 @@ from ._reference import (
     time_derivatives,
 )
 from ._switching import Gains, Segment, SupervisorState, SwitchingController
-from ._task import EXIT, MODE, MODE_LABELS, MODE_SHORT_LABELS, Leave, Phase, Reach, Task
+from ._task import EXIT, Leave, Phase, Reach, Task
 
 __all__ = [
     "EXIT",

@@ -10,8 +10,8 @@ from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatter, NullFormatter
 
-from ..control import MODE_SHORT_LABELS
-from ..io import atomic_path
+from .._files import atomic_path
+from .._modes import MODE_SHORT_LABELS
 
 __all__ = ["MODE_NAMES", "circle_points", "colormap", "save_figure", "subplots"]
 

@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 
-from .._checks import ConfigError
+from .._errors import ConfigError
 from ._common import log_y, subplots
 
 _INDEXED = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>-?\d+)\]$")

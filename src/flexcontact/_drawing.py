@@ -1,0 +1,228 @@
+"""A run's figures, drawn in a worker process while the run's files are written.
+
+Matplotlib costs about a second per run: its import and the drawing of four figures of
+60,000 points. ``run_scenario`` hands the finished run to worker processes
+(``python -m flexcontact.plots._worker``, which imports Matplotlib but not JAX; two on
+two cores or more, the figures split between them) and writes the trajectory and the
+summary meanwhile; the workers are started before the simulation, so that their import
+overlaps it (``flexcontact run`` starts them before it loads the scenario: ``prestart``).
+A worker gets the run as plain NumPy arrays and dicts (``RunData``, ``FinishedRun``),
+draws each of its figures (``flexcontact.plots.RUN_FIGURES``), writes it atomically,
+and answers with what it wrote and the traceback of any figure that failed.
+
+This module imports neither JAX nor Matplotlib: both processes use it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import os
+import pickle
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FIGURE_FILES", "WORKERS", "FigurePool", "FigureWorker", "FinishedRun", "RunData",
+           "jobs_of", "prestart", "split", "take"]
+
+FIGURE_FILES: dict[str, str] = {"task": "task.png", "figure_2": "figure2.png",
+                                "figure_3": "figure3.png", "figure_4": "figure4.png"}
+"""The figures a run can draw, name -> file name: ``task`` (task coordinates, V and
+contact forces against time, any closed loop) and the report's Figures 2-4 (the
+two-constraint circle of Section 8.1). Their drawing functions are
+``flexcontact.plots.RUN_FIGURES``."""
+
+_TRAJ_FIELDS = ("t", "u", "impulses")
+
+
+@dataclasses.dataclass
+class RunData:
+    """What the run figures read of a ``Trajectory``: its times, motor inputs, impulses,
+    controller records (NumPy arrays), step, saving stride and run context."""
+
+    t: np.ndarray
+    u: np.ndarray
+    impulses: np.ndarray
+    records: dict
+    h: float
+    save_every: int
+    meta: dict
+
+    @classmethod
+    def of(cls, traj) -> RunData:
+        """The figure data of a (single, not batched) ``Trajectory``."""
+        fields = {name: np.asarray(getattr(traj, name)) for name in _TRAJ_FIELDS}
+        records = {k: np.asarray(v) for k, v in traj.records.items()}
+        return cls(**fields, records=records, h=float(traj.h),
+                   save_every=int(traj.save_every), meta=dict(traj.meta))
+
+
+@dataclasses.dataclass
+class FinishedRun:
+    """A finished run as the ``plots.figure_*_of`` functions read it: the trajectory's
+    data, the summary, the times, the task's period, the transitions of the summary and
+    the end effector's path (``analysis.end_effector_path``, an (N, 2) array)."""
+
+    traj: RunData
+    summary: dict
+    t: np.ndarray
+    period: float | None
+    transitions: list
+    tip: np.ndarray | None
+    note: str | None = None
+
+    @classmethod
+    def of(cls, traj, summary: dict, tip) -> FinishedRun:
+        """From a ``Trajectory``, its summary and its tip path (or None)."""
+        data = RunData.of(traj)
+        return cls(data, summary, data.t, data.meta.get("period"),
+                   summary.get("transitions", []), None if tip is None else np.asarray(tip))
+
+
+class FigureWorker:
+    """A process that draws a run's figures: ``draw`` sends it the run and returns at
+    once, ``wait`` returns when the figures are written (or raises with the traceback of
+    those that failed). A worker draws one run; ``close`` ends one that was not used."""
+
+    def __init__(self):
+        package_root = str(Path(__file__).resolve().parent.parent)
+        path = os.environ.get("PYTHONPATH")
+        env = {**os.environ,
+               "PYTHONPATH": package_root if not path else package_root + os.pathsep + path}
+        self._proc = subprocess.Popen([sys.executable, "-m", "flexcontact.plots._worker"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self._sender: threading.Thread | None = None
+        self._jobs: list[tuple[str, str]] = []
+        atexit.register(self.close)
+
+    def draw(self, run: FinishedRun, jobs: list[tuple[str, Path]]) -> None:
+        """Send the run and the figures to draw, ``[(name, path)]``; return at once (a
+        thread feeds the pipe while the worker may still be importing Matplotlib)."""
+        if self._sender is not None:
+            raise RuntimeError("a FigureWorker draws one run; start another")
+        self._jobs = [(name, str(path)) for name, path in jobs]
+        payload = pickle.dumps({"run": run, "jobs": self._jobs}, protocol=5)
+        self._sender = threading.Thread(target=self._send, args=(payload,), daemon=True)
+        self._sender.start()
+
+    def _send(self, payload: bytes) -> None:
+        try:
+            self._proc.stdin.write(payload)
+            self._proc.stdin.close()
+        except (BrokenPipeError, OSError):
+            pass  # the worker died; wait() says how
+
+    def wait(self) -> list[str]:
+        """Wait for the figures; the names drawn. Raises RuntimeError naming every figure
+        that failed, with its traceback, or the worker's exit status if it died."""
+        if self._sender is None:
+            raise RuntimeError("nothing was sent to draw")
+        self._sender.join()
+        answer = self._proc.stdout.read()
+        code = self._proc.wait()
+        atexit.unregister(self.close)
+        try:
+            result = pickle.loads(answer)
+        except Exception:  # noqa: BLE001 - no answer at all: the process died
+            raise RuntimeError(f"the figure worker exited with status {code} before "
+                               f"drawing {[name for name, _ in self._jobs]} (its error "
+                               f"output is above)") from None
+        if result["errors"]:
+            failed = "\n".join(f"figure {name!r}:\n{tb}" for name, tb in
+                               result["errors"].items())
+            raise RuntimeError(f"drawing failed for {sorted(result['errors'])}:\n{failed}")
+        return result["done"]
+
+    def close(self) -> None:
+        """End the worker if it still runs (a figure it had not renamed into place is not
+        written: the files are atomic)."""
+        atexit.unregister(self.close)
+        if self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        for pipe in (self._proc.stdin, self._proc.stdout):
+            if pipe is not None and not pipe.closed:
+                try:
+                    pipe.close()
+                except OSError:
+                    pass
+
+
+WORKERS = 2 if (os.cpu_count() or 1) >= 2 else 1
+"""Worker processes per run: two where there are two cores (a run's figures are split
+between them, see ``split``), else one."""
+
+_COST = {"task": 2.0}  # the task figure's three panels of every saved point cost about 2x
+
+
+def split(jobs: list, n: int) -> list[list]:
+    """``jobs`` in ``n`` groups of about equal drawing time (largest first, each to the
+    least loaded group); empty groups dropped."""
+    groups: list[list] = [[] for _ in range(n)]
+    load = [0.0] * n
+    for job in sorted(jobs, key=lambda job: -_COST.get(job[0], 1.0)):
+        k = load.index(min(load))
+        groups[k].append(job)
+        load[k] += _COST.get(job[0], 1.0)
+    return [g for g in groups if g]
+
+
+class FigurePool:
+    """The workers that draw one run's figures (``take``), with a ``FigureWorker``'s
+    ``draw`` / ``wait`` / ``close``: the figures are split between them."""
+
+    def __init__(self, workers: list[FigureWorker]):
+        self.workers = workers
+        self._used: list[FigureWorker] = []
+
+    def draw(self, run: FinishedRun, jobs: list[tuple[str, Path]]) -> None:
+        """Send the run to the workers, each its share of ``jobs``; return at once."""
+        groups = split(list(jobs), len(self.workers))
+        self._used = self.workers[:len(groups)]
+        for worker, group in zip(self._used, groups, strict=True):
+            worker.draw(run, group)
+
+    def wait(self) -> list[str]:
+        """Wait for every worker; the names drawn (RuntimeError as ``FigureWorker.wait``,
+        after all have finished)."""
+        done, errors = [], []
+        for worker in self._used:
+            try:
+                done += worker.wait()
+            except RuntimeError as exc:
+                errors.append(str(exc))
+        if errors:
+            raise RuntimeError("\n".join(errors))
+        return done
+
+    def close(self) -> None:
+        """End every worker (``FigureWorker.close``)."""
+        for worker in self.workers:
+            worker.close()
+
+
+_PRESTARTED: list[FigureWorker] = []
+
+
+def prestart() -> None:
+    """Start the workers of the next ``take`` now (``flexcontact run`` does this first)."""
+    while len(_PRESTARTED) < WORKERS:
+        _PRESTARTED.append(FigureWorker())
+
+
+def take(n_figures: int) -> FigurePool:
+    """Workers for ``n_figures`` figures (at most ``WORKERS``): those ``prestart`` started,
+    else new ones."""
+    n = max(1, min(n_figures, WORKERS))
+    workers = [_PRESTARTED.pop() for _ in range(min(n, len(_PRESTARTED)))]
+    return FigurePool(workers + [FigureWorker() for _ in range(n - len(workers))])
+
+
+def jobs_of(names, out: Path) -> list[tuple[str, Any]]:
+    """``[(name, OUT/file name)]`` of figure names (``FIGURE_FILES``)."""
+    return [(name, out / FIGURE_FILES[name]) for name in names]

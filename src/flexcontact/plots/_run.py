@@ -1,0 +1,15 @@
+"""The figures ``run_scenario`` draws of a run (``flexcontact._drawing.FIGURE_FILES``)."""
+
+from __future__ import annotations
+
+from ._section_8_1 import figure_2_of, figure_3_of, figure_4_of
+from ._task import figure_task_of
+
+RUN_FIGURES = {
+    "task": lambda run: figure_task_of(run.traj),
+    "figure_2": figure_2_of,
+    "figure_3": figure_3_of,
+    "figure_4": figure_4_of,
+}
+"""name -> ``draw(run)`` (a ``flexcontact._drawing.FinishedRun``) of the figures a run
+can draw; their file names are ``flexcontact.workflow.FIGURES``."""

@@ -1,0 +1,37 @@
+"""The figure worker: ``python -m flexcontact.plots._worker`` (see ``flexcontact._drawing``).
+
+Reads one pickled request from stdin (``{"run": FinishedRun, "jobs": [(name, path)]}``),
+draws each figure with ``RUN_FIGURES`` and writes it atomically, and writes a pickled
+answer to stdout: ``{"done": [names], "errors": {name: traceback}}``. Exits quietly on
+an empty input (the run ended without figures). Imports Matplotlib, not JAX.
+"""
+
+from __future__ import annotations
+
+import pickle
+import sys
+import traceback
+
+from ._common import save_figure
+from ._run import RUN_FIGURES
+
+
+def main() -> None:
+    """Serve one request from stdin."""
+    data = sys.stdin.buffer.read()
+    if not data:
+        return
+    request = pickle.loads(data)
+    done, errors = [], {}
+    for name, path in request["jobs"]:
+        try:
+            save_figure(RUN_FIGURES[name](request["run"]), path)
+            done.append(name)
+        except Exception:  # noqa: BLE001 - reported to the parent with its traceback
+            errors[name] = traceback.format_exc()
+    sys.stdout.buffer.write(pickle.dumps({"done": done, "errors": errors}))
+    sys.stdout.buffer.flush()
+
+
+if __name__ == "__main__":
+    main()

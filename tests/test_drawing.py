@@ -1,0 +1,114 @@
+"""The figure worker (``flexcontact._drawing``): a run's figures drawn in a process
+without JAX, the same pixels as drawn in the run's own process, and its failures
+reported with the figure's name and traceback."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import flexcontact as fc
+from flexcontact import _drawing, plots
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _modules_after(code: str) -> set:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\n"
+                          "print(' '.join(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_the_package_and_its_figures_import_without_jax():
+    """``import flexcontact`` and ``flexcontact.plots`` (what the worker imports) load
+    neither JAX nor Equinox; the command line's own import brings no Matplotlib."""
+    for code in ("import flexcontact", "import flexcontact.plots",
+                 "import flexcontact.plots._worker"):
+        loaded = _modules_after(code)
+        assert "jax" not in loaded and "equinox" not in loaded, code
+    assert "matplotlib" not in _modules_after("import flexcontact.cli")
+
+
+def test_float64_is_on_whichever_is_imported_first():
+    """JAX imported after ``flexcontact`` (the variable) or before it (the flag)."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    for code in ("import flexcontact, jax.numpy as jnp",
+                 "import jax.numpy as jnp, flexcontact"):
+        out = subprocess.run([sys.executable, "-c", code + "; print(jnp.ones(1).dtype, "
+                              "jnp.arange(3).dtype)"], capture_output=True, text=True,
+                             check=True, env=env)
+        assert out.stdout.split() == ["float64", "int64"], code
+
+
+def test_every_run_figure_has_a_file_name_and_a_drawing():
+    assert set(plots.RUN_FIGURES) == set(_drawing.FIGURE_FILES) == set(fc.workflow.FIGURES)
+
+
+@pytest.fixture(scope="module")
+def one_round():
+    sc = fc.scenarios.load("paper-8.1", rounds=1)
+    traj = fc.simulate(sc, progress=False)
+    summary = fc.workflow.summarize(traj, sc)
+    tip = fc.analysis.end_effector_path(traj, sc.system.model.rigid)
+    return _drawing.FinishedRun.of(traj, summary, tip)
+
+
+def test_the_worker_draws_the_pixels_of_an_in_process_drawing(one_round, tmp_path):
+    """Each figure of the worker is the PNG that ``save_figure`` writes in this process
+    from the same run (byte for byte: the same Matplotlib, the same data)."""
+    worker = _drawing.FigureWorker()
+    jobs = _drawing.jobs_of(list(_drawing.FIGURE_FILES), tmp_path / "worker")
+    (tmp_path / "worker").mkdir()
+    worker.draw(one_round, jobs)
+    assert worker.wait() == list(_drawing.FIGURE_FILES)
+    worker.close()
+    for name, path in jobs:
+        here = tmp_path / f"here-{name}.png"
+        plots.save_figure(plots.RUN_FIGURES[name](one_round), here)
+        assert path.read_bytes()[:8] == PNG
+        assert path.read_bytes() == here.read_bytes(), name
+    assert sorted(p.name for p in (tmp_path / "worker").iterdir()) == sorted(
+        _drawing.FIGURE_FILES.values())  # no temporary file left
+
+
+def test_a_failing_figure_is_reported_by_name_and_the_others_are_drawn(one_round, tmp_path):
+    broken = _drawing.FinishedRun(**{**one_round.__dict__, "tip": np.zeros((0,))})
+    worker = _drawing.FigureWorker()
+    worker.draw(broken, _drawing.jobs_of(["task", "figure_2"], tmp_path))
+    with pytest.raises(RuntimeError, match=r"drawing failed for \['figure_2'\]") as info:
+        worker.wait()
+    assert "Traceback" in str(info.value)
+    worker.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["task.png"]
+
+
+def test_a_worker_that_dies_is_reported_and_an_unused_one_is_ended(one_round, tmp_path):
+    worker = _drawing.FigureWorker()
+    worker._proc.kill()
+    worker.draw(one_round, _drawing.jobs_of(["task"], tmp_path))
+    with pytest.raises(RuntimeError, match="figure worker exited with status -9"):
+        worker.wait()
+    worker.close()
+    assert list(tmp_path.iterdir()) == []
+    idle = _drawing.FigureWorker()
+    idle.close()
+    assert idle._proc.returncode is not None
+
+
+def test_figures_are_split_by_their_drawing_time():
+    jobs = [(name, name) for name in ("task", "figure_2", "figure_3", "figure_4")]
+    assert _drawing.split(jobs, 2) == [[jobs[0], jobs[3]], [jobs[1], jobs[2]]]
+    assert _drawing.split(jobs, 1) == [jobs]
+    assert _drawing.split(jobs[:1], 2) == [jobs[:1]]
+
+
+def test_a_pool_of_two_workers_draws_every_figure(one_round, tmp_path):
+    pool = _drawing.FigurePool([_drawing.FigureWorker(), _drawing.FigureWorker()])
+    jobs = _drawing.jobs_of(list(_drawing.FIGURE_FILES), tmp_path)
+    pool.draw(one_round, jobs)
+    assert sorted(pool.wait()) == sorted(_drawing.FIGURE_FILES)
+    pool.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(_drawing.FIGURE_FILES.values())
