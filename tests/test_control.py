@@ -271,6 +271,29 @@ def test_psi_inverts_q_and_its_derivatives_match_finite_differences(make):
     np.testing.assert_allclose(d3, fd3, rtol=2e-3, atol=2e-3)
 
 
+@pytest.mark.parametrize("make", [_three_link, _obstacle])
+def test_value_and_jacobian_is_q_and_its_jacobian_and_newton_converges_quadratically(make):
+    """One forward pass gives Q(X) and dQ/dX (against central differences of Q), and
+    the Newton of ``to_links`` that carries them shows its quadratic convergence: each
+    residual at most a constant times the square of the one before."""
+    arm, coords = make()
+    n = arm.ndof
+    x = jnp.asarray([0.9, -1.1, 0.6][:n])
+    value, jac = coords.value_and_jacobian(x)
+    np.testing.assert_array_equal(value, coords(x))
+    h = 1e-6
+    fd = np.stack([(np.asarray(coords(x + h * e)) - np.asarray(coords(x - h * e))) / (2 * h)
+                   for e in np.eye(n)], axis=1)
+    np.testing.assert_allclose(jac, fd, rtol=1e-7, atol=1e-8)
+    q = coords(x)
+    start = x + 0.05
+    residuals = [float(coords.inverse_residual(q, coords.to_links(q, start, max_iter=k)))
+                 for k in range(4)]
+    assert residuals[0] > 1e-3
+    for before, after in zip(residuals, residuals[1:], strict=False):
+        assert after <= 10.0 * before**2 + 1e-15
+
+
 def test_bad_task_coordinates_refused():
     arm = fc.model.paper_arm()
     fl = fc.model.floor(arm)

@@ -257,22 +257,36 @@ class TaskCoordinates(eqx.Module):
         """X = psi(q): Newton's method on Q(X) = q from the warm start ``x0``.
 
         Returns X after convergence (|Q(X) - q|_inf <= tol) or ``max_iter`` iterations;
-        use ``inverse_residual`` to check.
+        use ``inverse_residual`` to check. Q and dQ/dX at an iterate are one evaluation
+        (``value_and_jacobian``), carried to the next iteration: the iterates are those of
+        ``X - (dQ/dX)^-1 (Q(X) - q)`` with Q evaluated once per iterate.
         """
         q = jnp.asarray(q, jnp.float64)
 
         def cond(c):
-            _, r, k = c
+            _, r, _, k = c
             return (jnp.max(jnp.abs(r)) > tol) & (k < max_iter)
 
         def body(c):
-            x, r, k = c
-            x = x - small_solve(self.jacobian(x), r)
-            return x, self(x) - q, k + 1
+            x, r, jac, k = c
+            x = x - small_solve(jac, r)
+            value, jac = self.value_and_jacobian(x)
+            return x, value - q, jac, k + 1
 
         x0 = jnp.asarray(x0, jnp.float64)
-        x, _, _ = jax.lax.while_loop(cond, body, (x0, self(x0) - q, jnp.asarray(0)))
+        value, jac = self.value_and_jacobian(x0)
+        x, _, _, _ = jax.lax.while_loop(cond, body, (x0, value - q, jac, jnp.asarray(0)))
         return x
+
+    def value_and_jacobian(self, x):
+        """(Q(X), dQ/dX) from one forward-mode pass (Q's primal values, its trigonometric
+        functions for instance, are computed once for both)."""
+        def twice(x):
+            value = self(x)
+            return value, value
+
+        jac, value = jax.jacfwd(twice, has_aux=True)(x)
+        return value, jac
 
     def inverse_residual(self, q, x):
         """|Q(X) - q|_inf: how far ``x`` (shape ``(n,)``) is from solving Q(X) = q (shape
