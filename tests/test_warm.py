@@ -115,3 +115,18 @@ def test_an_equinox_output_is_refused_once_and_the_refusal_kept(tmp_path):
     the refusal and go straight to filter_jit."""
     assert _child(tmp_path, _CHILD_CARRY) == {"traced": 1, "k": 0, "kept": False}
     assert _child(tmp_path, _CHILD_CARRY) == {"traced": 0, "k": 0, "kept": False}
+
+
+def test_a_check_program_agrees_with_filter_jit_to_round_off(tmp_path, monkeypatch):
+    """The controller's path check (``check=True``: XLA at ``CHECK_OPTIONS``) gives the
+    Newton path of ``filter_jit`` at XLA's default level to round-off."""
+    from flexcontact.control import _switching
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    sc = fc.scenarios.load("paper-8.1", rounds=1)
+    warm = _switching._path_check_jit
+    assert warm._check
+    args = (sc.controller, jnp.asarray(sc.q0[:2]), jnp.asarray(np.linspace(0.0, 10.0, 50)))
+    got, ref = warm(*args), warm._jit(*args)
+    for a, b in zip(got, ref, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-13)

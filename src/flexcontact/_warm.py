@@ -41,6 +41,14 @@ from ._scalarize import cache_dir
 __all__ = ["load_entry", "save_entry", "warm_enabled", "warm_jit", "warm_key"]
 
 _SOURCE_HASH: list = []
+CHECK_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA's options for a ``warm_jit(fn, check=True)`` program, one whose outputs only decide
+a check (the controller's path check): it runs once per run (milliseconds), so LLVM's
+optimisation is not worth its compile time. paper-8.1's path check compiles in 0.53 s
+instead of 0.79 s (a loaded 2-core machine). Level 0 can round differently (the initial
+quantities of flexible-joint-stop: 1.8e-15 in one value), so programs whose outputs are
+recorded keep the default."""
+
 #: The thread of ``warm_jit.start`` (one: the compiles it overlaps are of one run).
 _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexcontact-compile")
 #: flexcontact's own folder (the package whose source ``_package_hash`` reads).
@@ -177,16 +185,20 @@ class warm_jit:
     Falls back to ``filter_jit`` inside a trace (traced arguments), where the structure
     has no key, where reuse is off, and where the export or its serialization is not
     available. The exported program is the program ``jit`` would compile (the same jaxpr,
-    lowered the same way): the results are those of ``filter_jit``, bit for bit.
+    lowered the same way): the results are those of ``filter_jit``, bit for bit, except
+    for a program made with ``check=True``, compiled with ``CHECK_OPTIONS`` (its outputs
+    decide a check, and may round differently).
     """
 
-    def __init__(self, fn):
+    def __init__(self, fn, check: bool = False):
         self._fn = fn
+        self._check = check
         self._jit = eqx.filter_jit(fn)
         self._name = f"{fn.__module__}.{fn.__qualname__}"
         if "<" in self._name:
             raise ValueError(f"warm_jit needs a named module-level function; got {self._name}")
         self._programs: dict = {}
+        self._calls: dict = {}
 
     def __call__(self, *args):
         return self._prepare(args)()
@@ -221,9 +233,13 @@ class warm_jit:
         if program is False:
             return plain
         exported, out_def, out_static = program
+        call = self._calls.get(key)
+        if call is None:
+            call = self._calls[key] = jax.jit(
+                exported.call, compiler_options=CHECK_OPTIONS if self._check else None)
 
         def finish():
-            return eqx.combine(jax.tree_util.tree_unflatten(out_def, exported.call(*leaves)),
+            return eqx.combine(jax.tree_util.tree_unflatten(out_def, call(*leaves)),
                                out_static)
 
         return finish

@@ -885,4 +885,4 @@ def _path_check(ctrl, x_start, ts):
 
 
 _loop_rate_jit = warm_jit(_loop_rate)
-_path_check_jit = warm_jit(_path_check)
+_path_check_jit = warm_jit(_path_check, check=True)  # outputs decide a check only
