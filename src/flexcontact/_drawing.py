@@ -3,7 +3,7 @@
 Matplotlib costs about a second per run: its import and the drawing of four figures of
 60,000 points. ``run_scenario`` hands the finished run to worker processes
 (``python -m flexcontact.plots._worker``, which imports Matplotlib but not JAX; two on
-two cores or more, the figures split between them) and writes the trajectory and the
+four cores or more, the figures split between them) and writes the trajectory and the
 summary meanwhile; the workers are started before the simulation, so that their import
 overlaps it (``flexcontact run`` starts them before it loads the scenario: ``prestart``).
 A worker gets the run as plain NumPy arrays and dicts (``RunData``, ``FinishedRun``),
@@ -153,9 +153,12 @@ class FigureWorker:
                     pass
 
 
-WORKERS = 2 if (os.cpu_count() or 1) >= 2 else 1
-"""Worker processes per run: two where there are two cores (a run's figures are split
-between them, see ``split``), else one."""
+WORKERS = 2 if (os.cpu_count() or 1) >= 4 else 1
+"""Worker processes per run: two where there are four cores or more (a run's figures are
+split between them, see ``split``), else one, so that the run's own process and each
+worker have a core. On a 2-core machine, alternating runs of ``flexcontact run
+paper-8.1``: 5.9 s with one worker against 6.1 s with two (medians of 6; the second
+worker's import of Matplotlib takes the core that the run and the first worker use)."""
 
 _COST = {"task": 2.0}  # the task figure's three panels of every saved point cost about 2x
 
