@@ -17,7 +17,10 @@ from ._run import RUN_FIGURES
 
 
 def main() -> None:
-    """Serve one request from stdin."""
+    """Serve one request from stdin. Anything printed while drawing goes to stderr, so
+    that stdout holds the answer only."""
+    answer = sys.stdout.buffer
+    sys.stdout = sys.stderr
     data = sys.stdin.buffer.read()
     if not data:
         return
@@ -29,8 +32,8 @@ def main() -> None:
             done.append(name)
         except Exception:  # noqa: BLE001 - reported to the parent with its traceback
             errors[name] = traceback.format_exc()
-    sys.stdout.buffer.write(pickle.dumps({"done": done, "errors": errors}))
-    sys.stdout.buffer.flush()
+    answer.write(pickle.dumps({"done": done, "errors": errors}))
+    answer.flush()
 
 
 if __name__ == "__main__":
