@@ -16,11 +16,25 @@ What is timed (medians of ``--repeats`` after one untimed first call):
   calls in this process one after the other.
 
 Writes ``--out`` (JSON) and prints a table.
+
+``--device``: the accelerator study instead (the XLA backend on JAX's default device,
+a GPU where there is one). ``--device-runs`` closed-loop runs of paper-8.1 (default
+10^4 and 10^5) of ``--seconds`` each (default 30 s: 30,000 steps), in batched calls of
+``--device-chunk`` members (default 10^4; every N a multiple of it, so that one
+program serves every call). save_every is 1,000 where that divides the steps (31 saved
+points per run of 30 s, so that 10^5 runs fit in the device's memory). The members are
+built from ``--distinct`` scenarios. The first chunk is timed apart (it compiles);
+printed and written: runs/s and us per run-step of each study. It refuses a machine
+without an accelerator before anything is compiled, unless ``--allow-cpu`` (a small
+dry run of the script: ``--device --allow-cpu --device-runs 8 --device-chunk 4
+--seconds 0.5``). From a source tree, on a machine with JAX installed:
+``PYTHONPATH=src python benchmarks/sweep_throughput.py --device``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -174,6 +188,86 @@ def bench_compile_cache() -> dict:
     return out
 
 
+DEVICE_SAVE_EVERY = 1000
+
+
+def bench_device(runs_list, chunk: int, seconds: float, distinct: int) -> dict:
+    """The accelerator study (``--device``): for each N of ``runs_list``, N closed-loop
+    runs of ``seconds`` in calls of ``chunk`` members on JAX's default device."""
+    import jax
+    import numpy as np
+
+    import flexcontact as fc
+
+    dev = jax.devices()[0]
+    period = 10.0  # paper-8.1's round
+    rounds = max(1, int(np.ceil(seconds / period)))
+    scs = [fc.scenarios.load("paper-8.1", rounds=rounds, K=float(k))
+           for k in np.linspace(500.0, 3000.0, distinct)]
+    h = float(scs[0].stepper.h)
+    n_steps = int(round(seconds / h))
+    save_every = math.gcd(n_steps, DEVICE_SAVE_EVERY)  # a divisor of n_steps
+
+    def call(batch: int):
+        members = [scs[i % len(scs)] for i in range(batch)]
+        systems = fc.integrate.stack_trees([s.system for s in members])
+        ctrls = fc.integrate.stack_trees([s.controller for s in members])
+        q0 = np.stack([np.asarray(s.q0) for s in members])
+        v0 = np.stack([np.asarray(s.v0) for s in members])
+        traj = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
+                                           n_steps=n_steps, controllers=ctrls,
+                                           batched_controller=True,
+                                           save_every=save_every, backend="xla")
+        jax.block_until_ready(traj)
+        return int(np.max(np.asarray(traj.status)))
+
+    out = {"device": str(dev), "platform": dev.platform,
+           "device_kind": getattr(dev, "device_kind", ""), "seconds": seconds,
+           "steps": n_steps, "chunk": chunk, "save_every": save_every,
+           "distinct_members": distinct, "studies": []}
+    first_s, _ = _timed(lambda: call(chunk))  # compiles
+    out["first_chunk_s"] = first_s
+    for n_runs in runs_list:
+        sizes = [chunk] * (n_runs // chunk)  # n_runs is a multiple of chunk (checked)
+        t0 = time.perf_counter()
+        worst = max(call(b) for b in sizes)
+        wall = time.perf_counter() - t0
+        study = {"runs": n_runs, "calls": len(sizes), "wall_s": wall,
+                 "runs_per_s": n_runs / wall, "us_per_run_step": 1e6 * wall / (n_runs * n_steps),
+                 "worst_step_status": worst}
+        out["studies"].append(study)
+        print(f"{n_runs:>7} runs of {seconds:g} s on {dev.platform} ({len(sizes)} calls of "
+              f"{chunk}): {wall:8.1f} s  {study['runs_per_s']:9.1f} runs/s  "
+              f"{study['us_per_run_step']:.4f} us per run-step", flush=True)
+    return out
+
+
+def _device_main(args) -> None:
+    import jax
+
+    platform = jax.default_backend()
+    if platform == "cpu" and not args.allow_cpu:
+        raise SystemExit("--device: JAX's default device is the CPU (no accelerator found: "
+                         f"jax.devices() = {jax.devices()}); run it where a GPU is, or add "
+                         "--allow-cpu for a small dry run of the script")
+    bad = [n for n in args.device_runs if n <= 0 or n % max(args.device_chunk, 1)]
+    if bad or args.device_chunk <= 0 or args.seconds <= 0:
+        raise SystemExit(f"--device-runs must be multiples of --device-chunk (one compiled "
+                         f"program for every call) and --seconds > 0; got --device-runs "
+                         f"{args.device_runs}, --device-chunk {args.device_chunk}, --seconds "
+                         f"{args.seconds}")
+    import flexcontact  # noqa: F401  (float64)
+
+    res = {"machine": environment(), "scenario": "paper-8.1",
+           **bench_device(args.device_runs, args.device_chunk, args.seconds, args.distinct)}
+    out = args.out if args.out != _DEFAULT_OUT else "benchmarks/results/sweep_device.json"
+    write_json_atomic(out, res)
+    print(f"first chunk (compile and run): {res['first_chunk_s']:.1f} s; wrote {out}")
+
+
+_DEFAULT_OUT = "benchmarks/results/sweep_throughput.json"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -189,8 +283,20 @@ def main() -> None:
                     help="persistent compilation cache for the Dask workers (default: none)")
     ap.add_argument("--no-cache-probe", action="store_true",
                     help="skip the cold / persistent-cache compile measurement")
-    ap.add_argument("--out", default="benchmarks/results/sweep_throughput.json")
+    ap.add_argument("--out", default=_DEFAULT_OUT,
+                    help="JSON results (--device: default benchmarks/results/sweep_device.json)")
+    ap.add_argument("--device", action="store_true",
+                    help="the accelerator study instead (see above)")
+    ap.add_argument("--device-runs", type=int, nargs="+", default=[10_000, 100_000])
+    ap.add_argument("--device-chunk", type=int, default=10_000,
+                    help="members per batched call on the device")
+    ap.add_argument("--seconds", type=float, default=30.0, help="simulated time per run")
+    ap.add_argument("--allow-cpu", action="store_true",
+                    help="--device without an accelerator (a dry run of the script)")
     args = ap.parse_args()
+    if args.device:
+        _device_main(args)
+        return
 
     import flexcontact  # noqa: F401  (float64)
 
