@@ -76,7 +76,10 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
 
     Writes the trajectory with its run context (``trajectory.h5``), the summary
     (``summary.json``, see ``summarize``) and the scenario's figures (``FIGURES``), each
-    file atomically. ``flexcontact run``, the reproduction of Section 8 (with a
+    file atomically; the figures are drawn by a worker process started before the
+    simulation (``flexcontact._drawing``) while the trajectory and the summary are
+    written, and a figure that fails raises RuntimeError with its traceback after the
+    other files are written. ``flexcontact run``, the reproduction of Section 8 (with a
     perturbing controller wrapper, no figures per run and files named by run) and the
     user's own scripts take this one path.
 
@@ -105,7 +108,7 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
         figures = _check_figures(figures, "figures")
     out = Path(out)
     # The workers import Matplotlib while the run is simulated.
-    worker = _drawing.take(len(figures)) if figures else None
+    drawing = _drawing.take(len(figures)) if figures else None
     try:
         t_start = time.perf_counter()
         traj = simulate(sc, controller=controller, chunk=chunk, meta=meta, progress=progress)
@@ -116,17 +119,17 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
         files = {"trajectory": out / ("trajectory.h5" if name is None else f"{name}.h5"),
                  "summary": out / ("summary.json" if name is None else f"{name}.json")}
         jobs = _drawing.jobs_of(figures, out)
-        if worker is not None:
+        if drawing is not None:
             # Figures 2-4 draw the end effector's path; the task figure does not.
             tip = (end_effector_path(traj, sc.system.model.rigid)
                    if set(figures) - {"task"} else None)
-            worker.draw(_drawing.FinishedRun.of(traj, summary, tip), jobs)
+            drawing.draw(_drawing.FinishedRun.of(traj, summary, tip), jobs)
         traj.save(files["trajectory"], attrs=attrs)
         io.write_json(files["summary"], summary)
-        if worker is not None:
-            worker.wait()
+        if drawing is not None:
+            drawing.wait()
             files.update(jobs)
     finally:
-        if worker is not None:
-            worker.close()
+        if drawing is not None:
+            drawing.close()
     return ScenarioRun(traj, summary, files)
