@@ -112,3 +112,32 @@ def test_a_pool_of_two_workers_draws_every_figure(one_round, tmp_path):
     assert sorted(pool.wait()) == sorted(_drawing.FIGURE_FILES)
     pool.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(_drawing.FIGURE_FILES.values())
+
+
+def test_figures_drawn_in_process_where_asked_or_where_no_process_starts(one_round, tmp_path,
+                                                                         monkeypatch):
+    """``FLEXCONTACT_FIGURE_WORKER=0`` and a failed process start both give a drawer of this
+    process (the latter with a warning); it writes the worker's files, byte for byte."""
+    monkeypatch.setenv("FLEXCONTACT_FIGURE_WORKER", "0")
+    here = _drawing.new_drawer()
+    assert isinstance(here, _drawing.InProcessDrawer)
+    jobs = _drawing.jobs_of(["task", "figure_4"], tmp_path / "here")
+    (tmp_path / "here").mkdir()
+    here.draw(one_round, jobs)
+    assert here.wait() == ["task", "figure_4"]
+    monkeypatch.delenv("FLEXCONTACT_FIGURE_WORKER")
+    worker = _drawing.new_drawer()
+    assert isinstance(worker, _drawing.FigureWorker)
+    (tmp_path / "worker").mkdir()
+    worker.draw(one_round, _drawing.jobs_of(["task", "figure_4"], tmp_path / "worker"))
+    worker.wait()
+    worker.close()
+    for name in ("task.png", "figure4.png"):
+        assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "worker" / name).read_bytes()
+
+    def no_process(*args, **kwargs):
+        raise OSError("no such interpreter")
+
+    monkeypatch.setattr(_drawing.subprocess, "Popen", no_process)
+    with pytest.warns(RuntimeWarning, match="could not be started .no such interpreter."):
+        assert isinstance(_drawing.new_drawer(), _drawing.InProcessDrawer)

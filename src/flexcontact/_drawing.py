@@ -22,13 +22,14 @@ import pickle
 import subprocess
 import sys
 import threading
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FIGURE_FILES", "WORKERS", "FigurePool", "FigureWorker", "FinishedRun", "RunData",
-           "jobs_of", "prestart", "split", "take"]
+__all__ = ["FIGURE_FILES", "WORKERS", "FigurePool", "FigureWorker", "FinishedRun",
+           "InProcessDrawer", "RunData", "jobs_of", "new_drawer", "prestart", "split", "take"]
 
 FIGURE_FILES: dict[str, str] = {"task": "task.png", "figure_2": "figure2.png",
                                 "figure_3": "figure3.png", "figure_4": "figure4.png"}
@@ -84,6 +85,50 @@ class FinishedRun:
                    summary.get("transitions", []), None if tip is None else np.asarray(tip))
 
 
+def _result(result: dict) -> list[str]:
+    """The names drawn, from a worker's answer; RuntimeError naming those that failed."""
+    if result["errors"]:
+        failed = "\n".join(f"figure {name!r}:\n{tb}" for name, tb in result["errors"].items())
+        raise RuntimeError(f"drawing failed for {sorted(result['errors'])}:\n{failed}")
+    return result["done"]
+
+
+class InProcessDrawer:
+    """A ``FigureWorker`` that draws in this process, in ``wait`` (where no process can be
+    started, or with ``FLEXCONTACT_FIGURE_WORKER=0``: figures under a debugger)."""
+
+    def __init__(self):
+        self._request = None
+
+    def draw(self, run: FinishedRun, jobs: list[tuple[str, Path]]) -> None:
+        """Keep the run and the figures for ``wait``."""
+        self._request = (run, list(jobs))
+
+    def wait(self) -> list[str]:
+        """Draw them now; as ``FigureWorker.wait``."""
+        from .plots._worker import draw_jobs  # Matplotlib, only where it is used here
+
+        if self._request is None:
+            raise RuntimeError("nothing was sent to draw")
+        return _result(draw_jobs(*self._request))
+
+    def close(self) -> None:
+        """Nothing to end."""
+
+
+def new_drawer():
+    """A ``FigureWorker``; an ``InProcessDrawer`` where ``FLEXCONTACT_FIGURE_WORKER=0`` or
+    where no process can be started (a ``RuntimeWarning`` says so)."""
+    if os.environ.get("FLEXCONTACT_FIGURE_WORKER", "1") == "0":
+        return InProcessDrawer()
+    try:
+        return FigureWorker()
+    except OSError as exc:
+        warnings.warn(f"the figure worker process could not be started ({exc}); the "
+                      f"figures are drawn in this process", RuntimeWarning, stacklevel=2)
+        return InProcessDrawer()
+
+
 class FigureWorker:
     """A process that draws a run's figures: ``draw`` sends it the run and returns at
     once, ``wait`` returns when the figures are written (or raises with the traceback of
@@ -132,11 +177,7 @@ class FigureWorker:
             raise RuntimeError(f"the figure worker exited with status {code} before "
                                f"drawing {[name for name, _ in self._jobs]} (its error "
                                f"output is above)") from None
-        if result["errors"]:
-            failed = "\n".join(f"figure {name!r}:\n{tb}" for name, tb in
-                               result["errors"].items())
-            raise RuntimeError(f"drawing failed for {sorted(result['errors'])}:\n{failed}")
-        return result["done"]
+        return _result(result)
 
     def close(self) -> None:
         """End the worker if it still runs (a figure it had not renamed into place is not
@@ -179,7 +220,7 @@ class FigurePool:
     """The workers that draw one run's figures (``take``), with a ``FigureWorker``'s
     ``draw`` / ``wait`` / ``close``: the figures are split between them."""
 
-    def __init__(self, workers: list[FigureWorker]):
+    def __init__(self, workers: list):
         self.workers = workers
         self._used: list[FigureWorker] = []
 
@@ -215,7 +256,7 @@ _PRESTARTED: list[FigureWorker] = []
 def prestart() -> None:
     """Start the workers of the next ``take`` now (``flexcontact run`` does this first)."""
     while len(_PRESTARTED) < WORKERS:
-        _PRESTARTED.append(FigureWorker())
+        _PRESTARTED.append(new_drawer())
 
 
 def take(n_figures: int) -> FigurePool:
@@ -223,7 +264,7 @@ def take(n_figures: int) -> FigurePool:
     else new ones."""
     n = max(1, min(n_figures, WORKERS))
     workers = [_PRESTARTED.pop() for _ in range(min(n, len(_PRESTARTED)))]
-    return FigurePool(workers + [FigureWorker() for _ in range(n - len(workers))])
+    return FigurePool(workers + [new_drawer() for _ in range(n - len(workers))])
 
 
 def jobs_of(names, out: Path) -> list[tuple[str, Any]]:

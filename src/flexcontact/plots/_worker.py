@@ -16,6 +16,20 @@ from ._common import save_figure
 from ._run import RUN_FIGURES
 
 
+def draw_jobs(run, jobs) -> dict:
+    """Draw and write each ``(name, path)`` of ``jobs`` from ``run`` (a
+    ``flexcontact._drawing.FinishedRun``): ``{"done": [names], "errors": {name:
+    traceback}}``, every figure tried."""
+    done, errors = [], {}
+    for name, path in jobs:
+        try:
+            save_figure(RUN_FIGURES[name](run), path)
+            done.append(name)
+        except Exception:  # noqa: BLE001 - reported to the caller with its traceback
+            errors[name] = traceback.format_exc()
+    return {"done": done, "errors": errors}
+
+
 def main() -> None:
     """Serve one request from stdin. Anything printed while drawing goes to stderr, so
     that stdout holds the answer only."""
@@ -25,14 +39,7 @@ def main() -> None:
     if not data:
         return
     request = pickle.loads(data)
-    done, errors = [], {}
-    for name, path in request["jobs"]:
-        try:
-            save_figure(RUN_FIGURES[name](request["run"]), path)
-            done.append(name)
-        except Exception:  # noqa: BLE001 - reported to the parent with its traceback
-            errors[name] = traceback.format_exc()
-    answer.write(pickle.dumps({"done": done, "errors": errors}))
+    answer.write(pickle.dumps(draw_jobs(request["run"], request["jobs"])))
     answer.flush()
 
 
