@@ -141,3 +141,11 @@ def test_figures_drawn_in_process_where_asked_or_where_no_process_starts(one_rou
     monkeypatch.setattr(_drawing.subprocess, "Popen", no_process)
     with pytest.warns(RuntimeWarning, match="could not be started .no such interpreter."):
         assert isinstance(_drawing.new_drawer(), _drawing.InProcessDrawer)
+
+
+def test_the_worker_module_runs_cleanly_and_exits_on_an_empty_input():
+    """``python -m flexcontact.plots._worker`` with nothing to draw: exit 0, nothing on
+    stdout or stderr (no warning of the module imported twice by its package)."""
+    out = subprocess.run([sys.executable, "-m", "flexcontact.plots._worker"], input=b"",
+                         capture_output=True, timeout=120)
+    assert (out.returncode, out.stdout, out.stderr) == (0, b"", b"")

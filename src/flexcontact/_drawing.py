@@ -106,7 +106,7 @@ class InProcessDrawer:
 
     def wait(self) -> list[str]:
         """Draw them now; as ``FigureWorker.wait``."""
-        from .plots._worker import draw_jobs  # Matplotlib, only where it is used here
+        from .plots import draw_jobs  # Matplotlib, only where it is used here
 
         if self._request is None:
             raise RuntimeError("nothing was sent to draw")

@@ -14,13 +14,13 @@ the same figure from a finished run of the reproduction (an object with ``t``, `
 - Section 8.5: ``figure_14``, ``figure_path_and`` (15, 16), ``figure_17``, ``figure_18``,
   ``figure_19``;
 - any closed loop: ``figure_task`` (task coordinates, V, contact forces);
-- the figures of ``run_scenario``: ``RUN_FIGURES`` (drawn in a worker process, see
-  ``flexcontact._drawing``);
+- the figures of ``run_scenario``: ``RUN_FIGURES``, drawn by ``draw_jobs`` (in a worker
+  process, see ``flexcontact._drawing``);
 - parameter studies: ``figure_sweep`` (a metric against a parameter).
 """
 
 from ._common import MODE_NAMES, circle_points, save_figure
-from ._run import RUN_FIGURES
+from ._run import RUN_FIGURES, draw_jobs
 from ._section_4 import figure_1, figure_1_of
 from ._section_8_1 import figure_2, figure_2_of, figure_3, figure_3_of, figure_4, figure_4_of
 from ._section_8_2 import figure_5, figure_5_of, figure_6, figure_6_of
@@ -47,9 +47,9 @@ from ._sweep import column_values, figure_sweep
 from ._task import figure_task, figure_task_of
 
 __all__ = [
-    "MODE_NAMES", "RUN_FIGURES", "circle_points", "column_values", "figure_1", "figure_14",
-    "figure_14_of",
-    "figure_17", "figure_17_of", "figure_18", "figure_18_of", "figure_19", "figure_19_of",
+    "MODE_NAMES", "RUN_FIGURES", "circle_points", "column_values", "draw_jobs", "figure_1",
+    "figure_14", "figure_14_of", "figure_17", "figure_17_of", "figure_18", "figure_18_of",
+    "figure_19", "figure_19_of",
     "figure_1_of", "figure_2", "figure_2_of", "figure_3", "figure_3_of", "figure_4",
     "figure_4_of", "figure_5", "figure_5_of", "figure_6", "figure_6_of", "figure_7",
     "figure_7_of", "figure_8", "figure_8_of", "figure_coordinates", "figure_coordinates_of",

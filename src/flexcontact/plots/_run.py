@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import traceback
+
+from ._common import save_figure
 from ._section_8_1 import figure_2_of, figure_3_of, figure_4_of
 from ._task import figure_task_of
 
@@ -13,3 +16,17 @@ RUN_FIGURES = {
 }
 """name -> ``draw(run)`` (a ``flexcontact._drawing.FinishedRun``) of the figures a run
 can draw; their file names are ``flexcontact.workflow.FIGURES``."""
+
+
+def draw_jobs(run, jobs) -> dict:
+    """Draw and write each ``(name, path)`` of ``jobs`` from ``run`` (a
+    ``flexcontact._drawing.FinishedRun``): ``{"done": [names], "errors": {name:
+    traceback}}``, every figure tried."""
+    done, errors = [], {}
+    for name, path in jobs:
+        try:
+            save_figure(RUN_FIGURES[name](run), path)
+            done.append(name)
+        except Exception:  # noqa: BLE001 - reported to the caller with its traceback
+            errors[name] = traceback.format_exc()
+    return {"done": done, "errors": errors}

@@ -10,24 +10,8 @@ from __future__ import annotations
 
 import pickle
 import sys
-import traceback
 
-from ._common import save_figure
-from ._run import RUN_FIGURES
-
-
-def draw_jobs(run, jobs) -> dict:
-    """Draw and write each ``(name, path)`` of ``jobs`` from ``run`` (a
-    ``flexcontact._drawing.FinishedRun``): ``{"done": [names], "errors": {name:
-    traceback}}``, every figure tried."""
-    done, errors = [], {}
-    for name, path in jobs:
-        try:
-            save_figure(RUN_FIGURES[name](run), path)
-            done.append(name)
-        except Exception:  # noqa: BLE001 - reported to the caller with its traceback
-            errors[name] = traceback.format_exc()
-    return {"done": done, "errors": errors}
+from ._run import draw_jobs
 
 
 def main() -> None:
