@@ -94,6 +94,8 @@ def test_a_worker_that_dies_is_reported_and_an_unused_one_is_ended(one_round, tm
     worker.close()
     assert list(tmp_path.iterdir()) == []
     idle = _drawing.FigureWorker()
+    # its own process group: a Ctrl-C in the terminal does not reach it
+    assert os.getpgid(idle._proc.pid) != os.getpgid(0)
     idle.close()
     assert idle._proc.returncode is not None
 

@@ -139,8 +139,11 @@ class FigureWorker:
         path = os.environ.get("PYTHONPATH")
         env = {**os.environ,
                "PYTHONPATH": package_root if not path else package_root + os.pathsep + path}
+        # its own session: a Ctrl-C in the terminal reaches the run's process only, which
+        # ends the worker (close) instead of both printing a traceback
         self._proc = subprocess.Popen([sys.executable, "-m", "flexcontact.plots._worker"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                      start_new_session=True)
         self._sender: threading.Thread | None = None
         self._jobs: list[tuple[str, str]] = []
         atexit.register(self.close)
