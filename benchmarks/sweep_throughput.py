@@ -58,8 +58,10 @@ def _members(distinct: int):
     return scs, (time.perf_counter() - t0) / distinct
 
 
-def _batch_call(scs, batch: int, backend: str | None = None):
-    """A function running one batched call of ``batch`` members (tiled from ``scs``)."""
+def _batch_call(scs, batch: int, backend: str | None = None, n_steps: int | None = None,
+                save_every: int = SAVE_EVERY):
+    """A function running one batched call of ``batch`` members (tiled from ``scs``, stacked
+    here once), and its steps (default: the scenarios' own)."""
     import jax
     import numpy as np
 
@@ -70,12 +72,13 @@ def _batch_call(scs, batch: int, backend: str | None = None):
     ctrls = fc.integrate.stack_trees([s.controller for s in members])
     q0 = np.stack([np.asarray(s.q0) for s in members])
     v0 = np.stack([np.asarray(s.v0) for s in members])
-    n_steps = int(round(members[0].t_final / float(members[0].stepper.h)))
+    if n_steps is None:
+        n_steps = int(round(members[0].t_final / float(members[0].stepper.h)))
 
     def call():
         traj = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
                                            n_steps=n_steps, controllers=ctrls,
-                                           batched_controller=True, save_every=SAVE_EVERY,
+                                           batched_controller=True, save_every=save_every,
                                            backend=backend)
         jax.block_until_ready(traj)
         return int(np.max(np.asarray(traj.status)))
@@ -208,35 +211,25 @@ def bench_device(runs_list, chunk: int, seconds: float, distinct: int) -> dict:
     n_steps = int(round(seconds / h))
     save_every = math.gcd(n_steps, DEVICE_SAVE_EVERY)  # a divisor of n_steps
 
-    def call(batch: int):
-        members = [scs[i % len(scs)] for i in range(batch)]
-        systems = fc.integrate.stack_trees([s.system for s in members])
-        ctrls = fc.integrate.stack_trees([s.controller for s in members])
-        q0 = np.stack([np.asarray(s.q0) for s in members])
-        v0 = np.stack([np.asarray(s.v0) for s in members])
-        traj = fc.integrate.simulate_batch(systems, q0, v0, stepper=members[0].stepper,
-                                           n_steps=n_steps, controllers=ctrls,
-                                           batched_controller=True,
-                                           save_every=save_every, backend="xla")
-        jax.block_until_ready(traj)
-        return int(np.max(np.asarray(traj.status)))
+    # one chunk's members, stacked once: every call of a study runs the same chunk
+    call, _ = _batch_call(scs, chunk, "xla", n_steps=n_steps, save_every=save_every)
 
     out = {"device": str(dev), "platform": dev.platform,
            "device_kind": getattr(dev, "device_kind", ""), "seconds": seconds,
            "steps": n_steps, "chunk": chunk, "save_every": save_every,
            "distinct_members": distinct, "studies": []}
-    first_s, _ = _timed(lambda: call(chunk))  # compiles
+    first_s, _ = _timed(call)  # compiles
     out["first_chunk_s"] = first_s
     for n_runs in runs_list:
-        sizes = [chunk] * (n_runs // chunk)  # n_runs is a multiple of chunk (checked)
+        calls = n_runs // chunk  # n_runs is a multiple of chunk (checked)
         t0 = time.perf_counter()
-        worst = max(call(b) for b in sizes)
+        worst = max(call() for _ in range(calls))
         wall = time.perf_counter() - t0
-        study = {"runs": n_runs, "calls": len(sizes), "wall_s": wall,
+        study = {"runs": n_runs, "calls": calls, "wall_s": wall,
                  "runs_per_s": n_runs / wall, "us_per_run_step": 1e6 * wall / (n_runs * n_steps),
                  "worst_step_status": worst}
         out["studies"].append(study)
-        print(f"{n_runs:>7} runs of {seconds:g} s on {dev.platform} ({len(sizes)} calls of "
+        print(f"{n_runs:>7} runs of {seconds:g} s on {dev.platform} ({calls} calls of "
               f"{chunk}): {wall:8.1f} s  {study['runs_per_s']:9.1f} runs/s  "
               f"{study['us_per_run_step']:.4f} us per run-step", flush=True)
     return out
