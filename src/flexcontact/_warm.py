@@ -198,7 +198,6 @@ class warm_jit:
         if "<" in self._name:
             raise ValueError(f"warm_jit needs a named module-level function; got {self._name}")
         self._programs: dict = {}
-        self._calls: dict = {}
 
     def __call__(self, *args):
         return self._prepare(args)()
@@ -226,17 +225,18 @@ class warm_jit:
             return plain
         program = self._programs.get(key)
         if program is None:
-            program = self._load(key)
-            if program is None:
-                program = self._export(key, treedef, static, leaves)
-            self._programs[key] = program
+            found = self._load(key)
+            if found is None:
+                found = self._export(key, treedef, static, leaves)
+            if found is not False:  # the exported program, as one jit for this process
+                exported, out_def, out_static = found
+                found = (jax.jit(exported.call,
+                                 compiler_options=CHECK_OPTIONS if self._check else None),
+                         out_def, out_static)
+            self._programs[key] = program = found
         if program is False:
             return plain
-        exported, out_def, out_static = program
-        call = self._calls.get(key)
-        if call is None:
-            call = self._calls[key] = jax.jit(
-                exported.call, compiler_options=CHECK_OPTIONS if self._check else None)
+        call, out_def, out_static = program
 
         def finish():
             return eqx.combine(jax.tree_util.tree_unflatten(out_def, call(*leaves)),
