@@ -96,6 +96,33 @@ def test_coriolis_force_matches_christoffel(name):
                                rtol=1e-12, atol=1e-12)
 
 
+def test_paper_coriolis_force_matches_closed_form():
+    """C(q, v) v of the two-link arm: with h = m2 l1 lc2 sin q2, (-h v2 (2 v1 + v2), h v1^2)."""
+    arm = paper_arm()
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q, v = rng.uniform(-np.pi, np.pi, 2), rng.normal(size=2) * 3
+        h = 1.0 * 0.5 * 0.25 * np.sin(q[1])
+        expect = [-h * v[1] * (2 * v[0] + v[1]), h * v[0] ** 2]
+        np.testing.assert_allclose(arm.coriolis_force(jnp.asarray(q), jnp.asarray(v)), expect,
+                                   rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", list(ARMS))
+def test_arm_christoffel_matches_derivatives_of_mass_matrix(name):
+    """The arm's Gamma and C v (from the centres' Jacobian and Hessian) against (9) and
+    C v of the general model, which differentiate M itself."""
+    arm = ARMS[name]()
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q, v = (jnp.asarray(rng.normal(size=arm.ndof)) for _ in range(2))
+        np.testing.assert_allclose(arm.christoffel(q), fc.model.RigidModel.christoffel(arm, q),
+                                   rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(arm.coriolis_force(q, v),
+                                   fc.model.RigidModel.coriolis_force(arm, q, v),
+                                   rtol=1e-12, atol=1e-13)
+
+
 def test_energy_conservation_identity():
     """d/dt (T + V) = v . (free force + M' v/2 ... ) vanishes: v^T (-(Cv + G)) + dT/dt + dV/dt = 0.
 

@@ -128,6 +128,36 @@ class PlanarArm(RigidModel):
         rot = jnp.einsum("i,ij,il->jl", self.inertias, w, w)
         return trans + rot
 
+    def christoffel(self, q):
+        """Gamma[i, j, k] of (9) from the centres of mass: sum_a m_a dc_a/dq_i .
+        d2c_a/(dq_j dq_k), the Jacobian and the Hessian of the centres by AD.
+
+        The same tensor as ``RigidModel.christoffel`` (which differentiates M): for
+        M = sum_a m_a Jc_a^T Jc_a + I_a w_a w_a^T with constant w_a, the half sum of the
+        derivatives of M in (9) reduces to this product. About half the operations.
+        """
+        jc = jax.jacfwd(self.com_positions)(q)  # (n, 2, n)
+        hc = jax.jacfwd(jax.jacfwd(self.com_positions))(q)  # (n, 2, n, n)
+        return jnp.einsum("a,aci,acjk->ijk", self.masses, jc, hc)
+
+    def coriolis_force(self, q, v):
+        """C(q, v) v from the centres of mass: sum_i m_i Jc_i^T (d^2 c_i / dt^2 at zero
+        acceleration), both by AD.
+
+        The same vector as ``RigidModel.coriolis_force`` (Christoffel symbols (9)
+        contracted twice with v): with T = 1/2 sum_i m_i |Jc_i v|^2 + 1/2 sum_i I_i (w_i . v)^2
+        and w_i constant, d/dt (dT/dv) - dT/dq = M v' + sum_i m_i Jc_i^T (dJc_i/dt) v. Here
+        it is one second-order forward pass and one reverse pass over the kinematics, about
+        a third of the operations of the general form, which differentiates M (three
+        times the operations of M itself on the report's arm).
+        """
+        def velocity(x):
+            return jax.jvp(self.com_positions, (x,), (v,))[1]
+
+        _, centripetal = jax.jvp(velocity, (q,), (v,))  # (n, 2): d2 c_i/dq2 [v, v]
+        _, pull = jax.vjp(self.com_positions, q)
+        return pull(self.masses[:, None] * centripetal)[0]
+
     def potential_energy(self, q):
         """Gravity potential g sum_i m_i y_i of the centres of mass, scalar, J."""
         return self.gravity * jnp.sum(self.masses * self.com_positions(q)[:, 1])
