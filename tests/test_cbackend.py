@@ -8,9 +8,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.experimental import jet
 
 import flexcontact as fc
-from flexcontact._scalarize import CBackendUnsupported, c_function, compiler, scalarized_call
+from flexcontact._scalarize import (
+    CBackendUnsupported,
+    c_function,
+    compiler,
+    emit_function,
+    scalarized_call,
+)
 from flexcontact._scalarize._c import ffi_include_dir
 from flexcontact._warm import warm_key
 from flexcontact.integrate._cbackend import resolve_backend
@@ -96,6 +103,31 @@ def test_nan_and_inf_semantics():
     assert zero == 0.0 and np.isnan(same)
     zero, same = jax.jit(lambda x: scalarized_call(lambda y: (y * 0.0, y * 1.0), x))(np.nan)
     assert float(zero) == 0.0 and np.isnan(float(same))
+
+
+def test_zero_numerators_and_equal_selects_fold():
+    """0 / x is folded to 0 as x * 0 is (so 0 / 0 is 0 there), and a select between equal
+    constants to the constant: the zero Taylor coefficients of a jet through a division
+    and a clip stay exact zeros, and their products are not emitted."""
+    def f(x, p):
+        return 0.0 / x, jnp.where(p > 0, 0.0, 0.0) * x, jnp.where(p > 0, 0.0, -0.0)
+    zero, prod, signed = c_function(f, 1.0, 1.0)(0.0, 1.0)
+    assert zero == 0.0 and prod == 0.0 and signed == 0.0
+    _, _, signed = c_function(f, 1.0, 1.0)(0.0, -1.0)
+    assert signed == 0.0 and np.signbit(signed)  # -0.0 and 0.0 are not merged
+    zero, prod, _ = jax.jit(lambda x, p: scalarized_call(f, x, p))(0.0, 1.0)
+    assert float(zero) == 0.0 and float(prod) == 0.0
+
+    def series(t, t0, duration):  # d/dt and d2/dt2 of s^3, s = clip((t - t0) / duration)
+        s = (t - t0) / duration
+        return jnp.where(s < 0.0, 0.0, jnp.where(s > 1.0, 1.0, s)) ** 3
+    def derivs(t, t0, duration):
+        return jet.jet(lambda tt: series(tt, t0, duration), (t,), ((1.0, 0.0, 0.0),))
+    src = emit_function(derivs, (0.3, 0.1, 2.0), "f")[0]
+    body = src.split("void f(", 1)[1]
+    # the second coefficient of s, 0 / duration, is neither divided nor multiplied
+    assert body.count(" / ") == 2 and body.count(" * ") <= 12  # 3 and 19 without the folds
+    _agree(derivs, 0.3, 0.1, 2.0)
 
 
 def test_a_scalarized_jaxpr_prints():

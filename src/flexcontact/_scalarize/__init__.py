@@ -25,9 +25,10 @@ Contract.
   chain, only the branch taken is computed; the XLA target: lax.switch of the
   scalarized branches), the index clamped to the branches as lax.switch does.
 - Folded: operations whose operands are all constants (by NumPy's IEEE arithmetic, or by
-  JAX), x + 0, x * 1, x / 1, select_n with a constant or repeated case, and **x * 0 = 0
-  for any x**: a NaN or inf that reaches a product only through an exact zero
-  constant (the one-hot tangents of ``jacfwd``) does not propagate there. A step that
+  JAX), x + 0, x * 1, x / 1, select_n with a constant predicate or equal cases, and **x * 0 = 0
+  and 0 / x = 0 for any x** (floating point): a NaN or inf that reaches a product or a
+  quotient only through an exact zero constant (the one-hot tangents of ``jacfwd``, the
+  zero Taylor coefficients of ``jet``) does not propagate there. A step that
   goes non-finite still reports it (its residual and state are checked).
 - Shared: identical operations on identical operands are computed once.
 - Empty reductions give the operation's identity (0, 1, -inf, +inf, True, False).

@@ -235,12 +235,17 @@ class _Scalarizer:
             return b if const(a, 1) else a if const(b, 1) else None
         if name == "div" and const(args[1], 1):
             return args[0]
+        if name == "div" and const(args[0], 0) and np.dtype(dtype).kind == "f":
+            return np.zeros((), dtype)[()]
         if name == "select_n":
             pred, *cases = args
             if _is_const(pred):
                 return cases[int(pred)]
             if all(c is cases[0] for c in cases):
                 return cases[0]
+            if all(_is_const(c) for c in cases) and len(
+                    {np.asarray(c).tobytes() for c in cases}) == 1:
+                return cases[0]  # equal constants (bit for bit: -0.0 and NaNs kept apart)
         if name == "convert_element_type" and not _is_const(args[0]) \
                 and args[0].dtype == dtype:
             return args[0]
