@@ -130,6 +130,26 @@ def test_zero_numerators_and_equal_selects_fold():
     _agree(derivs, 0.3, 0.1, 2.0)
 
 
+def test_source_tags_name_the_functions_and_change_only_comments():
+    """Inside ``source_tags`` every statement of the arm's mass matrix names its stack of
+    flexcontact frames; without the tags the program is the same text."""
+    import re
+
+    from flexcontact._scalarize import source_tags
+    arm = fc.model.paper_arm()
+    q = np.array([0.3, -0.9])
+    plain = emit_function(arm.mass_matrix, (q,), "f")[0]
+    with source_tags() as stacks:
+        tagged = emit_function(arm.mass_matrix, (q,), "f")[0]
+    assert re.sub(r" /\*@\d+\*/", "", tagged) == plain
+    body = tagged.split("void f(", 1)[1]
+    used = {int(k) for k in re.findall(r"/\*@(\d+)\*/", body)}
+    inner = {stacks[k][0][1] for k in used if stacks[k]}
+    assert {"PlanarArm.mass_matrix", "PlanarArm.joint_positions"} <= inner
+    assert all(f[0] == "_arm.py" for k in used for f in stacks[k])
+    assert "/*@" not in emit_function(arm.mass_matrix, (q,), "f")[0]  # closed again
+
+
 def test_a_scalarized_jaxpr_prints():
     """The operations the re-emitter creates (the products and sums of a dot, a
     reduction's maxima) carry the parameters JAX binds them with."""

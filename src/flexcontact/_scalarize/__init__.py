@@ -46,6 +46,7 @@ from ._c import (
     cache_dir,
     compiler,
     emit_function,
+    source_tags,
 )
 from ._jax import (
     SCALARIZE_MAX_ELEMENTS,
@@ -72,6 +73,7 @@ __all__ = [
     "direct_emission",
     "emit_function",
     "scalarized_call",
+    "source_tags",
     "supported_jax",
     "_Scalarizer",
     "_is_const",

@@ -4,6 +4,7 @@ the contract), and the system C compiler to build and cache the result."""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import math
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax._src import source_info_util
 from jax._src.interpreters import partial_eval as pe
 
 from ._jax import _is_const, _Scalarizer
@@ -132,6 +134,43 @@ _BINARY_B = {"and": "({0} && {1})", "or": "({0} || {1})", "xor": "({0} != {1})",
 _EXTRA_ELEMENTWISE = frozenset({"lgamma", "erf", "erfc"})
 
 
+#: The table of ``source_tags()`` while it is open (None: no tags are written).
+_TAGS: list[dict] = []
+
+
+@contextlib.contextmanager
+def source_tags():
+    """Tag every C statement emitted inside the block with where it comes from.
+
+    Each statement ends with a comment ``/*@k*/``; entry k of the yielded list is the
+    stack of flexcontact's frames of the jaxpr equation it computes, innermost first,
+    as ``(file name, function, line)`` tuples (JAX's frames and the re-emitter's own left
+    out). For profiles
+    of the emitted code: ``benchmarks/step_profile.py`` counts the statements and the
+    instructions executed per function with it. The tags are comments: the program is
+    the same, but its source (and so the cached object) differs.
+    """
+    table: list = []
+    _TAGS.append({"stacks": table, "ids": {}})
+    try:
+        yield table
+    finally:
+        _TAGS.pop()
+
+
+def _stack_of(eqn) -> tuple:
+    tb = eqn.source_info.traceback
+    if tb is None:
+        return ()
+    return tuple((os.path.basename(f.file_name), f.function_name, f.start_line)
+                 for f in source_info_util.user_frames(tb)
+                 if f.file_name.startswith(_PACKAGE_DIR) and not f.file_name.startswith(_OWN_DIR))
+
+
+_OWN_DIR = os.path.dirname(os.path.abspath(__file__))
+_PACKAGE_DIR = os.path.dirname(_OWN_DIR)
+
+
 class _CEmitter(_Scalarizer):
     """Evaluates a jaxpr on object arrays of ``CVar`` / NumPy scalars, writing C."""
 
@@ -140,6 +179,8 @@ class _CEmitter(_Scalarizer):
         self.lines: list[str] = []
         self._count = 0
         self._indent = 1
+        self._tags = _TAGS[-1] if _TAGS else None
+        self._tag = None
 
     # ---- program text
     def fresh(self, dtype, prefix="v") -> CVar:
@@ -147,7 +188,8 @@ class _CEmitter(_Scalarizer):
         return CVar(f"{prefix}{self._count}", dtype)
 
     def emit(self, text: str) -> None:
-        self.lines.append("  " * self._indent + text)
+        tag = "" if self._tag is None else f" /*@{self._tag}*/"
+        self.lines.append("  " * self._indent + text + tag)
 
     def ref(self, a, dtype) -> str:
         return _literal(a, dtype) if _is_const(a) or isinstance(a, (bool, int, float)) \
@@ -168,6 +210,18 @@ class _CEmitter(_Scalarizer):
         return np.asarray(obj, dtype=object).reshape(aval.shape)
 
     def eqn(self, eqn, ins):
+        if self._tags is not None:
+            outer, stack = self._tag, _stack_of(eqn)
+            self._tag = self._tags["ids"].setdefault(stack, len(self._tags["stacks"]))
+            if self._tag == len(self._tags["stacks"]):
+                self._tags["stacks"].append(stack)
+            try:
+                return self._eqn(eqn, ins)
+            finally:
+                self._tag = outer
+        return self._eqn(eqn, ins)
+
+    def _eqn(self, eqn, ins):
         if eqn.primitive.name in _EXTRA_ELEMENTWISE:
             return [self.elementwise(eqn, ins)]
         return super().eqn(eqn, ins)
