@@ -149,6 +149,7 @@ class _Scalarizer:
 
     def __init__(self):
         self._memo = {}
+        self._params_keys: dict = {}
 
     # ---- conversion between arrays and object arrays of scalars
     def split(self, x):
@@ -201,8 +202,12 @@ class _Scalarizer:
         folded = self._fold(name, args, out_dtype)
         if folded is not None:
             return folded
+        cached = self._params_keys.get(id(params))
+        if cached is None or cached[0] is not params:  # the dict kept: its id stays its own
+            cached = (params, tuple(sorted((k, repr(v)) for k, v in params.items())))
+            self._params_keys[id(params)] = cached
         key = (name, tuple((a.dtype.str, a.item()) if _is_const(a) else id(a) for a in args),
-               tuple(sorted((k, repr(v)) for k, v in params.items())))
+               cached[1])
         hit = self._memo.get(key)
         if hit is not None:
             return hit[0]
@@ -309,13 +314,14 @@ class _Scalarizer:
 
     def elementwise(self, eqn, ins):
         aval = eqn.outvars[0].aval
+        shape, dtype, prim, params = aval.shape, aval.dtype, eqn.primitive, eqn.params
         dtypes = [v.aval.dtype for v in eqn.invars]
-        ins = [np.broadcast_to(x, aval.shape) for x in ins]
-        out = np.empty(aval.shape, dtype=object)
-        for idx in np.ndindex(*aval.shape):
-            out[idx] = self.op(eqn.primitive, [x[idx] for x in ins], eqn.params, dtypes,
-                               aval.dtype)
-        return out
+        flat = [np.reshape(x if np.shape(x) == shape else np.broadcast_to(x, shape), -1)
+                for x in ins]
+        out = np.empty(len(flat[0]) if flat else 1, dtype=object)
+        for i in range(out.shape[0]):
+            out[i] = self.op(prim, [x[i] for x in flat], params, dtypes, dtype)
+        return out.reshape(shape)
 
     # structural (exact, no arithmetic)
     def rule_broadcast_in_dim(self, eqn, ins, aval, shape, broadcast_dimensions, **_):
