@@ -134,7 +134,7 @@ _BINARY_B = {"and": "({0} && {1})", "or": "({0} || {1})", "xor": "({0} != {1})",
 _EXTRA_ELEMENTWISE = frozenset({"lgamma", "erf", "erfc"})
 
 
-#: The table of ``source_tags()`` while it is open (None: no tags are written).
+#: The tables of the open ``source_tags()`` blocks, innermost last (empty: no tags).
 _TAGS: list[dict] = []
 
 
@@ -145,10 +145,10 @@ def source_tags():
     Each statement ends with a comment ``/*@k*/``; entry k of the yielded list is the
     stack of flexcontact's frames of the jaxpr equation it computes, innermost first,
     as ``(file name, function, line)`` tuples (JAX's frames and the re-emitter's own left
-    out). For profiles
-    of the emitted code: ``benchmarks/step_profile.py`` counts the statements and the
-    instructions executed per function with it. The tags are comments: the program is
-    the same, but its source (and so the cached object) differs.
+    out). For profiles of the emitted code: ``benchmarks/step_profile.py`` counts the
+    statements and the instructions executed per function with it. The tags are
+    comments: the program is the same, but its source (and so the cached object)
+    differs.
     """
     table: list = []
     _TAGS.append({"stacks": table, "ids": {}})
