@@ -72,6 +72,7 @@ int main(int argc, char **argv) {  /* object params carry n_windows save_every n
 """
 
 _TAG = re.compile(r"/\*@(\d+)\*/")
+_NO_FRAME = "(no flexcontact frame)"
 
 
 def _function_body(source: str, name: str) -> str:
@@ -83,7 +84,7 @@ def _label(frame) -> str:
 
 
 def _site(stack, depth: int) -> str:
-    return " < ".join(f"{f[1].split('.')[-1]}:{f[2]}" for f in stack[:depth]) or "(untagged)"
+    return " < ".join(f"{f[1].split('.')[-1]}:{f[2]}" for f in stack[:depth]) or _NO_FRAME
 
 
 def static_counts(source: str, stacks: list, name: str) -> collections.Counter:
@@ -93,7 +94,7 @@ def static_counts(source: str, stacks: list, name: str) -> collections.Counter:
         m = _TAG.search(line)
         if m:
             stack = stacks[int(m.group(1))]
-            counts[_label(stack[0]) if stack else "(no flexcontact frame)"] += 1
+            counts[_label(stack[0]) if stack else _NO_FRAME] += 1
     return counts
 
 
@@ -120,7 +121,7 @@ def instruction_counts(annotated: str, stacks: list, depth: int):
             tag = _TAG.search(m.group(2))
             if tag:
                 stack = stacks[int(tag.group(1))]
-                by_fn[_label(stack[0]) if stack else "(no flexcontact frame)"] += n
+                by_fn[_label(stack[0]) if stack else _NO_FRAME] += n
                 by_site[_site(stack, depth)] += n
     return by_fn, by_site, c_fns
 
@@ -168,9 +169,8 @@ def main() -> None:
     (work / "step.c").write_text(source)
     (work / "harness.c").write_text(_HARNESS)
     include = ffi_include_dir()
-    flags = [f for f in CFLAGS if f != "-shared"]
     cc = compiler()
-    subprocess.run([cc, "-g", *flags, "-shared", *(["-I", include] if include else []),
+    subprocess.run([cc, "-g", *CFLAGS, *(["-I", include] if include else []),
                     "-o", str(work / "step.so"), str(work / "step.c"), "-lm"], check=True)
     subprocess.run([cc, "-O1", "-o", str(work / "harness"), str(work / "harness.c"), "-ldl"],
                    check=True)

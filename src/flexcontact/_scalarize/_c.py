@@ -212,9 +212,11 @@ class _CEmitter(_Scalarizer):
     def eqn(self, eqn, ins):
         if self._tags is not None:
             outer, stack = self._tag, _stack_of(eqn)
-            self._tag = self._tags["ids"].setdefault(stack, len(self._tags["stacks"]))
-            if self._tag == len(self._tags["stacks"]):
-                self._tags["stacks"].append(stack)
+            ids, stacks = self._tags["ids"], self._tags["stacks"]
+            if stack not in ids:
+                ids[stack] = len(stacks)
+                stacks.append(stack)
+            self._tag = ids[stack]
             try:
                 return self._eqn(eqn, ins)
             finally:
