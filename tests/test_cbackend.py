@@ -3,6 +3,7 @@ XLA path."""
 
 import ctypes
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ from flexcontact._scalarize import (
     compiler,
     emit_function,
     scalarized_call,
+    source_tags,
 )
 from flexcontact._scalarize._c import ffi_include_dir
 from flexcontact._warm import warm_key
@@ -133,9 +135,6 @@ def test_zero_numerators_and_equal_selects_fold():
 def test_source_tags_name_the_functions_and_change_only_comments():
     """Inside ``source_tags`` every statement of the arm's mass matrix names its stack of
     flexcontact frames; without the tags the program is the same text."""
-    import re
-
-    from flexcontact._scalarize import source_tags
     arm = fc.model.paper_arm()
     q = np.array([0.3, -0.9])
     plain = emit_function(arm.mass_matrix, (q,), "f")[0]
