@@ -21,7 +21,9 @@ import numpy as np
 from jax._src import source_info_util
 from jax._src.interpreters import partial_eval as pe
 
+from .._errors import ConfigError
 from ._jax import _is_const, _Scalarizer
+from ._split import split_source
 from ._version import supported_jax, unsupported_message
 
 #: Compiler flags (the hash of the source, the compiler, these flags and the CPU model
@@ -609,29 +611,85 @@ def build(source: str, include: str | None = None, quick: bool = False) -> ctype
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     extra = [] if include is None else ["-I", include]
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
-    flags = [*CFLAGS, *extra]
+    flags, parts = [*CFLAGS, *extra], 1
     so = _object(source, cc, version, flags, headers)
     if quick and not so.exists():
-        flags = [*QUICK_CFLAGS, *extra]
-        so = _object(source, cc, version, flags, headers)
+        flags, parts = [*QUICK_CFLAGS, *extra], quick_parts()
+        so = _object(source, cc, version, flags + ([f"parts={parts}"] if parts > 1 else []),
+                     headers)
     d = so.parent
     try:
         d.mkdir(parents=True, exist_ok=True)
         if not so.exists():
             with tempfile.TemporaryDirectory(dir=d) as tmp:
-                c_file = Path(tmp) / "step.c"
-                c_file.write_text(source)
                 out = Path(tmp) / "step.so"
-                res = subprocess.run([cc, *flags, "-o", str(out), str(c_file), "-lm"],
-                                     capture_output=True, text=True)
-                if res.returncode != 0:
-                    raise CBackendUnsupported(
-                        f"the C compiler failed: {res.stderr[-2000:]}")
+                _compile(cc, flags, source, Path(tmp), out, parts)
                 os.replace(out, so)  # atomic: a half-written object is never loaded
         return ctypes.CDLL(str(so))
     except OSError as exc:  # an unwritable cache folder, a full disk, a bad object
         raise CBackendUnsupported(f"the C cache folder {d} cannot be used "
                                   f"(FLEXCONTACT_C_CACHE picks another): {exc}") from exc
+
+
+def quick_parts() -> int:
+    """Into how many parts a quick object's large functions are cut, each compiled by a
+    compiler process of its own, all at once (``split_source``): ``FLEXCONTACT_C_JOBS``
+    (a whole number >= 1), else the cores this process may use, at most 8; 1 where
+    ``FLEXCONTACT_CFLAGS`` is set (then there is no quick object).
+
+    Measured on paper-8.1's step (2 cores, ``benchmarks/compile_time.py``): the C
+    compile 2.9 s in one part, 1.9 s in two. The parts pass the variables that cross a
+    cut through memory and gcc optimises each part alone: 8 % more instructions per step
+    (valgrind's cachegrind, 13.9k -> 15.0k), so the optimised object (``CFLAGS``), which
+    runs long, is not cut."""
+    if os.environ.get("FLEXCONTACT_CFLAGS"):
+        return 1
+    raw = os.environ.get("FLEXCONTACT_C_JOBS")
+    if raw is None or raw == "":
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):  # not on Linux
+            cores = os.cpu_count() or 1
+        return max(1, min(8, cores))
+    try:
+        jobs = int(raw)
+    except ValueError:
+        jobs = 0
+    if jobs < 1 or str(jobs) != raw.strip():
+        raise ConfigError(f"FLEXCONTACT_C_JOBS must be a whole number >= 1 (compiler "
+                          f"processes at once); got {raw!r}")
+    return jobs
+
+
+def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int = 1) -> None:
+    """Compile ``source`` into the shared object ``out``; with ``parts`` > 1, its large
+    functions cut into up to that many parts (``split_source``), one compiler process
+    per part at once, then linked."""
+    main, part_srcs = split_source(source, parts, _PRELUDE)
+    if not part_srcs:
+        c_file = tmp / "step.c"
+        c_file.write_text(source)
+        _check(subprocess.run([cc, *flags, "-o", str(out), str(c_file), "-lm"],
+                              capture_output=True, text=True))
+        return
+    files = []
+    for k, text in enumerate([main, *part_srcs]):
+        files.append(tmp / f"step{k}.c")
+        files[-1].write_text(text)
+    procs = [subprocess.Popen([cc, *flags, "-c", "-o", str(f.with_suffix(".o")), str(f)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for f in files]
+    outputs = [p.communicate() for p in procs]  # all have ended before a failure is raised
+    for p, (stdout, stderr) in zip(procs, outputs, strict=True):
+        _check(subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr))
+    _check(subprocess.run([cc, *flags, "-o", str(out), *(str(f.with_suffix(".o"))
+                                                          for f in files), "-lm"],
+                          capture_output=True, text=True))
+
+
+def _check(res: subprocess.CompletedProcess) -> None:
+    if res.returncode != 0:
+        raise CBackendUnsupported(f"the C compiler failed: {res.stderr[-2000:]}")
 
 
 class _Aval:

@@ -36,7 +36,7 @@ from .._scalarize import (
     direct_emission,
     emit_function,
 )
-from .._scalarize._c import _PRELUDE, _Aval, _cast, ffi_include_dir
+from .._scalarize._c import _PRELUDE, _Aval, _cast, ffi_include_dir, quick_parts
 from .._warm import load_entry, save_entry, warm_key
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
@@ -353,7 +353,9 @@ def resolve_backend(backend: str | None) -> str:
                           f"{', '.join(map(repr, BACKENDS))} (or set {ENV_BACKEND})")
     if backend == "auto":
         on_cpu = jax.default_backend() == "cpu"
-        return "c" if on_cpu and compiler() is not None else "xla"
+        backend = "c" if on_cpu and compiler() is not None else "xla"
+    if backend == "c":
+        quick_parts()  # a bad FLEXCONTACT_C_JOBS fails here, before anything is traced
     return backend
 
 
