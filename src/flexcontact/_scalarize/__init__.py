@@ -34,6 +34,10 @@ Contract.
 - Empty reductions give the operation's identity (0, 1, -inf, +inf, True, False).
 - Not supported: a primitive without a rule. ``scalarized_call`` applies it to the
   re-assembled arrays (any model works); the C target raises ``CBackendUnsupported``.
+- C objects: ``build`` may compile a source's large functions cut into parts, one
+  compiler process per part at once (``_split``): the same statements in the same
+  order, the variables that cross a cut stored and loaded, so the same results bit
+  for bit.
 - JAX versions: tested for ``TESTED_JAX`` (``_version``); outside it nothing is
   re-emitted (``scalarized_call`` calls the function as it is; the C target refuses).
 """
