@@ -642,23 +642,21 @@ def quick_parts() -> int:
     cut through memory and gcc optimises each part alone: 8 % more instructions per step
     (valgrind's cachegrind, 13.9k -> 15.0k), so the optimised object (``CFLAGS``), which
     runs long, is not cut."""
-    if os.environ.get("FLEXCONTACT_CFLAGS"):
-        return 1
     raw = os.environ.get("FLEXCONTACT_C_JOBS")
     if raw is None or raw == "":
         try:
-            cores = len(os.sched_getaffinity(0))
+            jobs = max(1, min(8, len(os.sched_getaffinity(0))))
         except (AttributeError, OSError):  # not on Linux
-            cores = os.cpu_count() or 1
-        return max(1, min(8, cores))
-    try:
-        jobs = int(raw)
-    except ValueError:
-        jobs = 0
-    if jobs < 1 or str(jobs) != raw.strip():
-        raise ConfigError(f"FLEXCONTACT_C_JOBS must be a whole number >= 1 (compiler "
-                          f"processes at once); got {raw!r}")
-    return jobs
+            jobs = max(1, min(8, os.cpu_count() or 1))
+    else:
+        try:
+            jobs = int(raw)
+        except ValueError:
+            jobs = 0
+        if jobs < 1 or str(jobs) != raw.strip():
+            raise ConfigError(f"FLEXCONTACT_C_JOBS must be a whole number >= 1 (compiler "
+                              f"processes at once); got {raw!r}")
+    return 1 if os.environ.get("FLEXCONTACT_CFLAGS") else jobs
 
 
 def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int = 1) -> None:
