@@ -2,6 +2,7 @@
 XLA path."""
 
 import ctypes
+import math
 import os
 import re
 
@@ -407,3 +408,67 @@ def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
         _agree(three, np.int32(k), np.array([0.3, 1.2]))
     src = c_function(two, np.array([0.5, -1.0])).source
     assert "} else {" in src
+
+
+def _trig_object():
+    from flexcontact._scalarize import _c
+
+    lib = _c.build(_c.prelude() + "void fc_trig(const double *x, double *s, double *c, long n)\n"
+                   "{ for (long i = 0; i < n; ++i) {\n"
+                   "  s[i] = fc_sin(x[i]); c[i] = fc_cos(x[i]); } }\n")
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn = lib.fc_trig
+    fn.argtypes, fn.restype = [dp, dp, dp, ctypes.c_long], None
+
+    def call(x):
+        x = np.ascontiguousarray(x, np.float64)
+        s, c = np.empty_like(x), np.empty_like(x)
+        fn(x.ctypes.data_as(dp), s.ctypes.data_as(dp), c.ctypes.data_as(dp), x.size)
+        return s, c
+    return call
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="no extended long double")
+def test_the_emitted_sine_and_cosine_are_within_one_ulp(monkeypatch):
+    """fc_sin / fc_cos against sin and cos in long double (64-bit mantissa): within 0.8
+    ulp over ranges up to 5e5 and at multiples of pi/4 (where the reduction cancels);
+    beyond 2^19, inf and NaN: the C library's; the sign of zero kept."""
+    monkeypatch.delenv("FLEXCONTACT_C_TRIG", raising=False)
+    trig = _trig_object()
+    rng = np.random.default_rng(3)
+    k = np.arange(-3000, 3000)
+    samples = [rng.uniform(-0.8, 0.8, 200_000), rng.uniform(-20.0, 20.0, 200_000),
+               rng.uniform(-5e5, 5e5, 200_000), k * (np.pi / 4),
+               np.nextafter(k * (np.pi / 2), np.inf), np.array([1e-8, 5e-324, 1e-300])]
+    for x in samples:
+        s, c = trig(x)
+        for got, f in ((s, np.sin), (c, np.cos)):
+            ref = f(x.astype(np.longdouble))
+            ulp = np.spacing(np.abs(ref.astype(np.float64))).astype(np.longdouble)
+            assert float(np.max(np.abs(got - ref) / ulp)) < 0.8
+    big = [524289.0, -1e22, 3e300]  # the C library's (Python's math calls it)
+    s, c = trig(np.array(big))
+    assert list(s) == [math.sin(x) for x in big] and list(c) == [math.cos(x) for x in big]
+    s, c = trig(np.array([np.inf, -np.inf, np.nan]))
+    assert np.isnan(s).all() and np.isnan(c).all()
+    s, c = trig(np.array([0.0, -0.0]))
+    assert list(np.signbit(s)) == [False, True] and list(c) == [1.0, 1.0]
+
+
+def test_a_sine_brings_its_cosine_and_the_c_library_is_an_option(monkeypatch):
+    """The emitter writes cos(x) beside sin(x) (one of each, however often they are
+    used); FLEXCONTACT_C_TRIG=libm gives the C library's functions, unknown values fail."""
+    from flexcontact._scalarize import _c
+
+    def f(x):
+        return jnp.sin(x) * 2.0, jnp.cos(x) + jnp.sin(x), jnp.cos(x + 1.0)
+    src = c_function(f, 0.3).source
+    assert src.count("fc_sin(") == 2 and src.count("fc_cos(") == 2
+    want = [math.sin(0.3) * 2.0, math.cos(0.3) + math.sin(0.3), math.cos(1.3)]
+    monkeypatch.setenv("FLEXCONTACT_C_TRIG", "libm")
+    assert "#define fc_sin sin" in _c.prelude()
+    got = c_function(f, 0.3)(0.3)
+    np.testing.assert_array_equal(np.asarray(got), want)  # the C library's (Python's math)
+    monkeypatch.setenv("FLEXCONTACT_C_TRIG", "fast")
+    with pytest.raises(fc.ConfigError, match="FLEXCONTACT_C_TRIG = 'fast'"):
+        resolve_backend("c")

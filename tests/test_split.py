@@ -62,7 +62,7 @@ def test_cut_parts_keep_every_statement_in_order(monkeypatch):
     loads from and stores to the struct, or the inputs read again from ``in``."""
     x = np.linspace(0.3, 1.7, 6)
     src = emit_function(_mixed, (x, np.int32(0)))[0]
-    main, parts = split_source(src, 3, _c._PRELUDE, min_lines=40)
+    main, parts = split_source(_c.prelude() + src, 3, min_lines=40)
     assert len(parts) == 3
     body = src[src.index("{\n") + 2:src.rindex("\n}\n")].split("\n")
     kept = []
@@ -81,10 +81,10 @@ def test_cut_parts_keep_every_statement_in_order(monkeypatch):
 def test_a_cut_function_gives_the_same_bits_and_agrees_with_jax(tmp_path, monkeypatch):
     x = np.linspace(0.3, 1.7, 6)
     src, n_in, n_out, _, _ = emit_function(_mixed, (x, np.int32(0)))
-    source = _c._PRELUDE + src
+    source = _c.prelude() + src
     whole = _load(source, tmp_path, 1, "whole")
     monkeypatch.setattr(_split, "MIN_PART_LINES", 40)
-    assert len(split_source(source, 3, _c._PRELUDE)[1]) == 3
+    assert len(split_source(source, 3)[1]) == 3
     cut = _load(source, tmp_path, 3, "cut")
     assert hasattr(cut, "fc_step__part2") and not hasattr(whole, "fc_step__part0")
     want = jax.tree_util.tree_leaves(jax.jit(_mixed)(x, np.int32(0)))

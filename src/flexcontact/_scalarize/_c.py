@@ -107,7 +107,7 @@ def _literal(value, dtype) -> str:
 
 _UNARY_F = {
     "neg": "(-{0})", "abs": "fabs({0})", "sqrt": "sqrt({0})", "cbrt": "cbrt({0})",
-    "sin": "sin({0})", "cos": "cos({0})", "tan": "tan({0})", "exp": "exp({0})",
+    "sin": "fc_sin({0})", "cos": "fc_cos({0})", "tan": "tan({0})", "exp": "exp({0})",
     "exp2": "exp2({0})", "log": "log({0})", "log1p": "log1p({0})", "expm1": "expm1({0})",
     "tanh": "tanh({0})", "sinh": "sinh({0})", "cosh": "cosh({0})", "asin": "asin({0})",
     "acos": "acos({0})", "atan": "atan({0})", "asinh": "asinh({0})", "acosh": "acosh({0})",
@@ -117,6 +117,7 @@ _UNARY_F = {
     "sign": "({0} > 0 ? 1.0 : ({0} < 0 ? -1.0 : {0}))",
     "erf": "erf({0})", "erfc": "erfc({0})",
 }
+_SINCOS = {"sin": "cos", "cos": "sin"}
 _BINARY = {"add": "({0} + {1})", "add_any": "({0} + {1})", "sub": "({0} - {1})",
            "mul": "({0} * {1})", "div": "({0} / {1})", "eq": "({0} == {1})",
            "ne": "({0} != {1})", "lt": "({0} < {1})", "le": "({0} <= {1})",
@@ -236,7 +237,17 @@ class _CEmitter(_Scalarizer):
 
     # ---- scalar operations (folding and sharing are the evaluator's)
     def emit_op(self, prim, args, params, dtypes, out_dtype):
-        return self.define(self._expr(prim.name, args, params, dtypes, out_dtype), out_dtype)
+        out = self.define(self._expr(prim.name, args, params, dtypes, out_dtype), out_dtype)
+        partner = _SINCOS.get(prim.name)
+        if partner is not None and np.dtype(out_dtype) == np.float64:
+            # the other of sin / cos at once, beside it: the compiler shares their argument
+            # reduction (and drops the one never used); a later use finds it here
+            key = self.memo_key(partner, args, params)
+            if key not in self._memo:
+                other = self.define(_UNARY_F[partner].format(self.ref(args[0], dtypes[0])),
+                                    out_dtype)
+                self._memo[key] = (other, args)
+        return out
 
     def _expr(self, name, args, params, dtypes, out_dtype) -> str:
         r = [self.ref(a, d) for a, d in zip(args, dtypes, strict=True)]
@@ -491,10 +502,95 @@ class _CEmitter(_Scalarizer):
 
 
 # ----- the program around the step ------------------------------------------------------
-_PRELUDE = """#include <math.h>
+#: The emitted C's sine and cosine (``fc_sin``, ``fc_cos``; inline). For |x| <= 2^19 the
+#: argument is reduced modulo pi/2 with pi/2 in three parts (the first two of 33 bits,
+#: so that their products with the quadrant are exact; the reduced argument kept as a
+#: head and a tail), then a
+#: polynomial on [-pi/4, pi/4] gives the sine or the cosine (fdlibm's minimax
+#: coefficients); beyond, and for inf and NaN, the C library's. Within 0.78 ulp of the
+#: exact values (the C library's: 0.52), measured against long double on 2 x 10^6
+#: points per range up to 5 x 10^5 (``tests/test_cbackend.py``). Inline, a sine and a
+#: cosine of the same argument (the emitter writes them side by side) share the
+#: reduction: paper-8.1's step, 13.9k -> 12.2k instructions.
+_SIN_COS = r"""
+static inline __attribute__((always_inline)) double fc_sin_kernel(double x, double y)
+{
+  const double z = x * x, v = z * x;
+  const double r = 8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04
+                   + z * (2.75573137070700676789e-06 + z * (-2.50507602534068634195e-08
+                   + z * 1.58969099521155010221e-10)));
+  return x - ((z * (0.5 * y - v * r) - y) - v * -1.66666666666666324348e-01);
+}
+static inline __attribute__((always_inline)) double fc_cos_kernel(double x, double y)
+{
+  const double z = x * x;
+  const double r = z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03
+                   + z * (2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07
+                   + z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11)))));
+  const double hz = 0.5 * z, w = 1.0 - hz;
+  return w + (((1.0 - w) - hz) + (z * r - x * y));
+}
+/* x - k pi/2 = *hi + *lo, |x| <= 2^19, k the nearest integer; returns k mod 4 */
+static inline __attribute__((always_inline)) int fc_reduce(double x, double *hi, double *lo)
+{
+  const double k = nearbyint(x * 6.36619772367581382433e-01);
+  const double t = x - k * 1.57079632673412561417e+00;  /* exact: 33 bits times k */
+  double w = k * 6.07710050630396597660e-11;
+  const double r = t - w;
+  w = k * 2.02226624879595063154e-21 - ((t - r) - w);
+  *hi = r - w;
+  *lo = (r - *hi) - w;
+  return (int) ((long long) k & 3);
+}
+static inline __attribute__((always_inline)) double fc_sin(double x)
+{
+  if (!(fabs(x) <= 524288.0)) return sin(x);
+  if (fabs(x) < 0.7853981633974483) return fc_sin_kernel(x, 0.0);
+  double h, l;
+  switch (fc_reduce(x, &h, &l)) {
+    case 0: return fc_sin_kernel(h, l);
+    case 1: return fc_cos_kernel(h, l);
+    case 2: return -fc_sin_kernel(h, l);
+    default: return -fc_cos_kernel(h, l);
+  }
+}
+static inline __attribute__((always_inline)) double fc_cos(double x)
+{
+  if (!(fabs(x) <= 524288.0)) return cos(x);
+  if (fabs(x) < 0.7853981633974483) return fc_cos_kernel(x, 0.0);
+  double h, l;
+  switch (fc_reduce(x, &h, &l)) {
+    case 0: return fc_cos_kernel(h, l);
+    case 1: return -fc_sin_kernel(h, l);
+    case 2: return -fc_cos_kernel(h, l);
+    default: return fc_sin_kernel(h, l);
+  }
+}
+"""
+
+_INCLUDES = """#include <math.h>
 #include <stdint.h>
 #include <string.h>
 """
+#: The C library's sine and cosine instead (``FLEXCONTACT_C_TRIG=libm``).
+_LIBM_SIN_COS = "#define fc_sin sin\n#define fc_cos cos\n"
+TRIG_CHOICES = ("own", "libm")
+
+
+def trig() -> str:
+    """The sine and cosine of the emitted C: ``"own"`` (``fc_sin`` and ``fc_cos``, inline,
+    the default) or ``"libm"`` (the C library's), from ``FLEXCONTACT_C_TRIG``."""
+    raw = os.environ.get("FLEXCONTACT_C_TRIG") or "own"
+    if raw not in TRIG_CHOICES:
+        raise ConfigError(f"FLEXCONTACT_C_TRIG = {raw!r}: expected one of "
+                          f"{', '.join(map(repr, TRIG_CHOICES))}")
+    return raw
+
+
+def prelude() -> str:
+    """What the emitted functions need before them: the C headers and the sine and
+    cosine (``trig``)."""
+    return _INCLUDES + (_LIBM_SIN_COS if trig() == "libm" else _SIN_COS)
 
 
 def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
@@ -663,7 +759,7 @@ def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int
     """Compile ``source`` into the shared object ``out``; with ``parts`` > 1, its large
     functions cut into up to that many parts (``split_source``), one compiler process
     per part at once, then linked."""
-    main, part_srcs = split_source(source, parts, _PRELUDE)
+    main, part_srcs = split_source(source, parts)
     if not part_srcs:
         c_file = tmp / "step.c"
         c_file.write_text(source)
@@ -709,7 +805,7 @@ def c_function(fn, *args):
     Python function of arrays shaped like ``args`` (for tests and for checking a model's
     functions against JAX)."""
     src, n_in, n_out, out_tree, out_avals = emit_function(fn, args)
-    lib = build(_PRELUDE + src)
+    lib = build(prelude() + src)
     f = lib.fc_step
     dp = ctypes.POINTER(ctypes.c_double)
     f.argtypes = [dp, dp]

@@ -202,18 +202,22 @@ class _Scalarizer:
         folded = self._fold(name, args, out_dtype)
         if folded is not None:
             return folded
-        cached = self._params_keys.get(id(params))
-        if cached is None or cached[0] is not params:  # the dict kept: its id stays its own
-            cached = (params, tuple(sorted((k, repr(v)) for k, v in params.items())))
-            self._params_keys[id(params)] = cached
-        key = (name, tuple((a.dtype.str, a.item()) if _is_const(a) else id(a) for a in args),
-               cached[1])
+        key = self.memo_key(name, args, params)
         hit = self._memo.get(key)
         if hit is not None:
             return hit[0]
         out = self.emit_op(prim, args, params, dtypes, out_dtype)
         self._memo[key] = (out, args)  # args kept alive: their ids stay unique
         return out
+
+    def memo_key(self, name, args, params) -> tuple:
+        """The sharing key of the operation ``name`` on ``args`` with ``params``."""
+        cached = self._params_keys.get(id(params))
+        if cached is None or cached[0] is not params:  # the dict kept: its id stays its own
+            cached = (params, tuple(sorted((k, repr(v)) for k, v in params.items())))
+            self._params_keys[id(params)] = cached
+        return (name, tuple((a.dtype.str, a.item()) if _is_const(a) else id(a) for a in args),
+                cached[1])
 
     def emit_op(self, prim, args, params, dtypes, out_dtype):
         """The target's scalar operation (not constant, not folded, not seen before):

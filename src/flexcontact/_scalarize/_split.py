@@ -142,15 +142,18 @@ def _order(v: str):
     return (v[0], int(v[1:]))
 
 
-def split_source(source: str, parts: int, prelude: str, min_lines: int | None = None):
+def split_source(source: str, parts: int, min_lines: int | None = None):
     """(main source, [part sources]): ``source`` with each emitted function of more than
     ``2 * min_lines`` lines (default ``MIN_PART_LINES``) cut into up to ``parts`` parts
     (about ``min_lines`` or more each).
-    Each part source starts with ``prelude`` (the ``#include`` lines the statements
-    need); the main source declares the parts and calls them. ``parts < 2`` or no
-    function large enough: (source, [])."""
-    if parts < 2:
+    Each part source starts with what ``source`` has before its first emitted function
+    (the ``#include`` lines and the inline functions the statements need); the main
+    source declares the parts and calls them. ``parts < 2`` or no function large
+    enough: (source, [])."""
+    first = _HEAD.search(source)
+    if parts < 2 or first is None:
         return source, []
+    prelude = source[:first.start()]
     min_lines = MIN_PART_LINES if min_lines is None else min_lines
     out, pos, part_srcs = [], 0, []
     for m in _HEAD.finditer(source):

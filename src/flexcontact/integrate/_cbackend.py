@@ -36,7 +36,7 @@ from .._scalarize import (
     direct_emission,
     emit_function,
 )
-from .._scalarize._c import _PRELUDE, _Aval, _cast, ffi_include_dir, quick_parts
+from .._scalarize._c import _Aval, _cast, ffi_include_dir, prelude, quick_parts, trig
 from .._warm import load_entry, save_entry, warm_key
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
@@ -182,7 +182,7 @@ class CChunk:
                                 o_acc=int(offs[acc_ids[0]]), n_imp=n_imp,
                                 o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
                                 o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
-        self.source = _PRELUDE + src + st_src + driver
+        self.source = prelude() + src + st_src + driver
         self.n_equations = len(src.splitlines())
         if before_build is not None:
             before_build()
@@ -354,8 +354,9 @@ def resolve_backend(backend: str | None) -> str:
     if backend == "auto":
         on_cpu = jax.default_backend() == "cpu"
         backend = "c" if on_cpu and compiler() is not None else "xla"
-    if backend == "c":
-        quick_parts()  # a bad FLEXCONTACT_C_JOBS fails here, before anything is traced
+    if backend == "c":  # a bad FLEXCONTACT_C_JOBS or _C_TRIG fails before anything is traced
+        quick_parts()
+        trig()
     return backend
 
 
