@@ -34,6 +34,10 @@ Contract.
 - Empty reductions give the operation's identity (0, 1, -inf, +inf, True, False).
 - Not supported: a primitive without a rule. ``scalarized_call`` applies it to the
   re-assembled arrays (any model works); the C target raises ``CBackendUnsupported``.
+- Sine and cosine: the C target computes them itself (``fc_sin``, ``fc_cos`` in
+  ``_c``: within 0.8 ulp, against the C library's 0.52, so results can differ from
+  the XLA target's in the last bit); ``FLEXCONTACT_C_TRIG=libm`` takes the C
+  library's.
 - C objects: ``build`` may compile a source's large functions cut into parts, one
   compiler process per part at once (``_split``): the same statements in the same
   order, the variables that cross a cut stored and loaded, so the same results bit
