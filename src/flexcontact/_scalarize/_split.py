@@ -84,7 +84,8 @@ def _cuts(body: list[str], segs, parts: int) -> list[int]:
 
 
 def _split_function(name: str, body: list[str], parts: int):
-    """(new body of ``name``, [part sources], struct declaration) or None (not cut)."""
+    """(the new body of ``name``: its calls of the parts, [part sources], the struct and
+    the parts' declarations for the main source) or None (not cut)."""
     segs = _segments(body)
     cuts = _cuts(body, segs, parts)
     if not cuts:
@@ -103,7 +104,7 @@ def _split_function(name: str, body: list[str], parts: int):
     for a, b in ranges:
         w = set()
         for line in body[a:b]:
-            m = _DECL.match(line) or None
+            m = _DECL.match(line)
             if m:
                 w.add(m.group(3))
             else:
