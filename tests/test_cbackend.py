@@ -436,10 +436,14 @@ def test_the_emitted_sine_and_cosine_are_within_one_ulp(monkeypatch):
     monkeypatch.delenv("FLEXCONTACT_C_TRIG", raising=False)
     trig = _trig_object()
     rng = np.random.default_rng(3)
-    k = np.arange(-3000, 3000)
+    k = np.arange(-333_772, 333_773)  # every multiple of pi/2 up to 2^19: the reduction
+    near = k * (np.pi / 2)            # cancels most there
+    near = near[np.abs(near) <= 2.0**19]
     samples = [rng.uniform(-0.8, 0.8, 200_000), rng.uniform(-20.0, 20.0, 200_000),
-               rng.uniform(-5e5, 5e5, 200_000), k * (np.pi / 4),
-               np.nextafter(k * (np.pi / 2), np.inf), np.array([1e-8, 5e-324, 1e-300])]
+               rng.uniform(-5e5, 5e5, 200_000), np.arange(-3000, 3000) * (np.pi / 4),
+               near, np.nextafter(near, np.inf), np.nextafter(near, -np.inf),
+               np.array([413441.44719405076, -413441.44719405076, 321307.9594422229,
+                         1e-8, 5e-324, 1e-300])]
     for x in samples:
         s, c = trig(x)
         for got, f in ((s, np.sin), (c, np.cos)):

@@ -70,7 +70,9 @@ def test_cut_parts_keep_every_statement_in_order(monkeypatch):
         lines = part[part.index("*restrict L)\n{\n") + len("*restrict L)\n{\n"):
                      part.rindex("\n}\n")].split("\n")
         kept += [ln for ln in lines if "L->" not in ln]
-    inputs = {ln for ln in body if re.match(r"^  const \w+ i\d+ = ", ln)}
+    # declarations of nothing but inputs and constants, which a part declares again
+    inputs = {ln for ln in body if re.match(r"^  const \w+ [vcnbi]\d+ = ", ln)
+              and len(re.findall(r"\b[vcnbi]\d+\b", ln)) == 1}
     extra = [ln for ln in kept if ln not in body or ln in inputs]
     assert [ln for ln in kept if ln not in inputs] == [ln for ln in body if ln not in inputs]
     assert all(ln in inputs for ln in extra)
@@ -95,6 +97,27 @@ def test_a_cut_function_gives_the_same_bits_and_agrees_with_jax(tmp_path, monkey
     got = _call(cut, n_in, n_out, (x, 0))
     flat = np.concatenate([np.ravel(np.asarray(w, np.float64)) for w in want])
     np.testing.assert_allclose(got, flat, rtol=1e-12, atol=1e-12)
+
+
+def test_a_cut_between_a_loop_carry_and_its_loop(tmp_path, monkeypatch):
+    """Cut where a while loop's carries are declared in one part and the loop runs in the
+    next: the carries are loaded, updated and stored again; the same bits."""
+    x = np.linspace(0.3, 1.7, 6)
+    src, n_in, n_out, _, _ = emit_function(_mixed, (x, np.int32(0)))
+    source = _c.prelude() + src
+    body = src[src.index("{\n") + 2:src.rindex("\n}\n")].split("\n")
+    loop = next(k for k, ln in enumerate(body) if ln.startswith("  for (;;) {"))
+    assert re.match(r"^  \w+ c\d+ = ", body[loop - 1])  # a carry, just before its loop
+    monkeypatch.setattr(_split, "_cuts", lambda body_, segs, parts: [loop])
+    monkeypatch.setattr(_split, "MIN_PART_LINES", 1)
+    main, parts = split_source(source, 2)
+    assert len(parts) == 2 and "L->c" in parts[1]
+    whole = _load(source, tmp_path, 1, "whole")
+    cut = _load(source, tmp_path, 2, "cut")
+    assert hasattr(cut, "fc_step__part1")
+    for sample in (x, -x[::-1]):
+        np.testing.assert_array_equal(_call(whole, n_in, n_out, (sample, 0)),
+                                      _call(cut, n_in, n_out, (sample, 0)))
 
 
 def test_a_quick_object_in_parts_runs_the_same_steps(tmp_path, monkeypatch):

@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -503,13 +504,15 @@ class _CEmitter(_Scalarizer):
 
 # ----- the program around the step ------------------------------------------------------
 #: The emitted C's sine and cosine (``fc_sin``, ``fc_cos``; inline). For |x| <= 2^19 the
-#: argument is reduced modulo pi/2 with pi/2 in three parts (the first two of 33 bits,
-#: so that their products with the quadrant are exact; the reduced argument kept as a
-#: head and a tail), then a
+#: argument is reduced modulo pi/2 with pi/2 in four parts (the first three of 33 bits,
+#: so that their products with the quadrant are exact; the rounding errors of the
+#: subtractions kept; the reduced argument a head and a tail), then a
 #: polynomial on [-pi/4, pi/4] gives the sine or the cosine (fdlibm's minimax
 #: coefficients); beyond, and for inf and NaN, the C library's. Within 0.78 ulp of the
 #: exact values (the C library's: 0.52), measured against long double on 2 x 10^6
-#: points per range up to 5 x 10^5 (``tests/test_cbackend.py``). Inline, a sine and a
+#: random points per range up to 5 x 10^5, and within 0.5 ulp at every multiple of
+#: pi/2 up to 2^19 and its neighbours (``tests/test_cbackend.py`` checks 0.8 ulp on
+#: fewer random points and on those). Inline, a sine and a
 #: cosine of the same argument (the emitter writes them side by side) share the
 #: reduction: paper-8.1's step, 13.9k -> 12.2k instructions.
 _SIN_COS = r"""
@@ -535,11 +538,13 @@ static inline __attribute__((always_inline)) int fc_reduce(double x, double *hi,
 {
   const double k = nearbyint(x * 6.36619772367581382433e-01);
   const double t = x - k * 1.57079632673412561417e+00;  /* exact: 33 bits times k */
-  double w = k * 6.07710050630396597660e-11;
-  const double r = t - w;
-  w = k * 2.02226624879595063154e-21 - ((t - r) - w);
-  *hi = r - w;
-  *lo = (r - *hi) - w;
+  const double w2 = k * 6.07710050630396597660e-11;     /* exact: the next 33 bits */
+  const double r2 = t - w2, e2 = (t - r2) - w2;          /* r2 + e2 = t - w2 */
+  const double w3 = k * 2.02226624871116645580e-21;     /* exact: the next 33 bits */
+  const double r3 = r2 - w3, e3 = (r2 - r3) - w3;        /* r3 + e3 = r2 - w3 */
+  const double tail = (k * 8.47842766036889956997e-32 - e3) - e2;
+  *hi = r3 - tail;
+  *lo = (r3 - *hi) - tail;
   return (int) ((long long) k & 3);
 }
 static inline __attribute__((always_inline)) double fc_sin(double x)
@@ -770,12 +775,18 @@ def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int
     for k, text in enumerate([main, *part_srcs]):
         files.append(tmp / f"step{k}.c")
         files[-1].write_text(text)
-    procs = [subprocess.Popen([cc, *flags, "-c", "-o", str(f.with_suffix(".o")), str(f)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for f in files]
-    outputs = [p.communicate() for p in procs]  # all have ended before a failure is raised
-    for p, (stdout, stderr) in zip(procs, outputs, strict=True):
-        _check(subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr))
+    def one(f: Path):
+        try:
+            return subprocess.run([cc, *flags, "-c", "-o", str(f.with_suffix(".o")), str(f)],
+                                  capture_output=True, text=True)
+        except OSError as exc:  # the compiler could not be started
+            return subprocess.CompletedProcess([cc], 1, "", f"{cc} could not run: {exc}")
+
+    # at most ``parts`` compilers at once; all have ended before a failure is raised
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        results = list(pool.map(one, files))
+    for res in results:
+        _check(res)
     _check(subprocess.run([cc, *flags, "-o", str(out), *(str(f.with_suffix(".o"))
                                                           for f in files), "-lm"],
                           capture_output=True, text=True))
