@@ -514,7 +514,9 @@ class _CEmitter(_Scalarizer):
 #: pi/2 up to 2^19 and its neighbours (``tests/test_cbackend.py`` checks 0.8 ulp on
 #: fewer random points and on those). Inline, a sine and a
 #: cosine of the same argument (the emitter writes them side by side) share the
-#: reduction: paper-8.1's step, 13.9k -> 12.2k instructions.
+#: reduction: paper-8.1's step, 13.9k -> 12.3k instructions. ``fc_sin`` and ``fc_cos`` are
+#: written out apiece: one function of a quarter-turn shift (sin(x + k pi/2)) gave the
+#: same bits for 12.4k-12.9k instructions per step.
 _SIN_COS = r"""
 static inline __attribute__((always_inline)) double fc_sin_kernel(double x, double y)
 {
