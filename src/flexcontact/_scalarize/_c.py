@@ -187,6 +187,10 @@ class _CEmitter(_Scalarizer):
         self._tag = None
 
     # ---- program text
+    def ctype(self, dtype) -> str:
+        """The C type of a variable of ``dtype``."""
+        return _ctype(dtype)
+
     def fresh(self, dtype, prefix="v") -> CVar:
         self._count += 1
         return CVar(f"{prefix}{self._count}", dtype)
@@ -199,9 +203,17 @@ class _CEmitter(_Scalarizer):
         return _literal(a, dtype) if _is_const(a) or isinstance(a, (bool, int, float)) \
             else a.name
 
+    def to_double(self, a, dtype) -> str:
+        """``a`` (a variable or a constant of ``dtype``) as an output entry."""
+        return f"(double) {self.ref(a, dtype)}"
+
+    def frame(self, name: str, body: str) -> str:
+        """The function ``name`` around the statements ``body``."""
+        return f"void {name}(const double *restrict in, double *restrict out)\n{{\n{body}\n}}\n"
+
     def define(self, expr: str, dtype) -> CVar:
         out = self.fresh(dtype)
-        self.emit(f"const {_ctype(dtype)} {out.name} = {expr};")
+        self.emit(f"const {self.ctype(dtype)} {out.name} = {expr};")
         return out
 
     # ---- arrays: nothing is ever a JAX value here
@@ -391,7 +403,7 @@ class _CEmitter(_Scalarizer):
             arr = np.empty(a.shape, dtype=object)
             for idx in np.ndindex(*a.shape):
                 var = self.fresh(a.dtype, prefix)
-                self.emit(f"{_ctype(a.dtype)} {var.name} = {first(idx)};")
+                self.emit(f"{self.ctype(a.dtype)} {var.name} = {first(idx)};")
                 arr[idx] = var
             out.append(arr)
         return out
@@ -423,7 +435,7 @@ class _CEmitter(_Scalarizer):
         for arr, new, a in zip(carry, outs, avals, strict=True):
             for idx in np.ndindex(*a.shape):
                 tmp = self.fresh(a.dtype, "n")
-                self.emit(f"const {_ctype(a.dtype)} {tmp.name} = "
+                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = "
                           f"{self.ref(np.asarray(new, dtype=object)[idx], a.dtype)};")
                 staged.append((arr[idx], tmp))
         for var, tmp in staged:
@@ -517,7 +529,7 @@ class _CEmitter(_Scalarizer):
 #: reduction: paper-8.1's step, 13.9k -> 12.3k instructions. ``fc_sin`` and ``fc_cos`` are
 #: written out apiece: one function of a quarter-turn shift (sin(x + k pi/2)) gave the
 #: same bits for 12.4k-12.9k instructions per step.
-_SIN_COS = r"""
+_SIN_COS_KERNELS = r"""
 static inline __attribute__((always_inline)) double fc_sin_kernel(double x, double y)
 {
   const double z = x * x, v = z * x;
@@ -535,6 +547,8 @@ static inline __attribute__((always_inline)) double fc_cos_kernel(double x, doub
   const double hz = 0.5 * z, w = 1.0 - hz;
   return w + (((1.0 - w) - hz) + (z * r - x * y));
 }
+"""
+_SIN_COS = _SIN_COS_KERNELS + r"""
 /* x - k pi/2 = *hi + *lo, |x| <= 2^19, k the nearest integer; returns k mod 4 */
 static inline __attribute__((always_inline)) int fc_reduce(double x, double *hi, double *lo)
 {
@@ -601,7 +615,7 @@ def prelude() -> str:
 
 
 def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
-                  variants: dict | None = None):
+                  variants: dict | None = None, emitter=None):
     """C source of ``void name(const double *in, double *out)`` computing ``fn(*args)``.
 
     ``args``: a pytree of arrays (the inputs, flattened in order into ``in`` as doubles);
@@ -613,7 +627,18 @@ def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
     the program of the kept outputs only (the operations that only the others need are
     removed, loops included), with the same ``in`` and ``out`` layout (the other entries
     of ``out`` are left as they are).
+
+    ``emitter``: a function of no arguments returning the emitter (default ``_CEmitter``;
+    ``_lanes.LaneEmitter`` writes the same program on vectors of members).
     """
+    closed, out_tree = trace_function(fn, args, timings)
+    src, pos, k, out_avals = emit_traced(closed, name, timings, variants, emitter)
+    return src, pos, k, out_tree, out_avals
+
+
+def trace_function(fn, args, timings: dict | None = None):
+    """(closed jaxpr, output tree) of ``fn(*args)``, for ``emit_traced`` (once for
+    several emissions)."""
     if not supported_jax():
         raise CBackendUnsupported(unsupported_message())
     timings = {} if timings is None else timings
@@ -623,25 +648,34 @@ def emit_function(fn, args, name: str = "fc_step", timings: dict | None = None,
         jax.tree_util.tree_structure(args), xs)), return_shape=True)(*leaves)
     if closed.effects:
         raise CBackendUnsupported("the step has side effects")
-    mid = time.perf_counter()
-    timings["trace_s"] = timings.get("trace_s", 0.0) + mid - start
-    src, pos, k = _emit_jaxpr(closed, name)
+    timings["trace_s"] = timings.get("trace_s", 0.0) + time.perf_counter() - start
+    return closed, jax.tree_util.tree_structure(out_shape)
+
+
+def emit_traced(closed, name: str, timings: dict | None = None, variants: dict | None = None,
+                emitter=None):
+    """(source, n_in, n_out, out_avals) of ``closed`` (``trace_function``), as
+    ``emit_function`` writes them."""
+    timings = {} if timings is None else timings
+    start = time.perf_counter()
+    src, pos, k = _emit_jaxpr(closed, name, emitter=emitter)
     n_out = len(closed.jaxpr.outvars)
     for other, keep in (variants or {}).items():
-        src += _emit_jaxpr(closed, other, [bool(keep(i, n_out)) for i in range(n_out)])[0]
+        src += _emit_jaxpr(closed, other, [bool(keep(i, n_out)) for i in range(n_out)],
+                           emitter)[0]
     out_avals = [v.aval for v in closed.jaxpr.outvars]
-    timings["emit_s"] = timings.get("emit_s", 0.0) + time.perf_counter() - mid
-    return src, pos, k, jax.tree_util.tree_structure(out_shape), out_avals
+    timings["emit_s"] = timings.get("emit_s", 0.0) + time.perf_counter() - start
+    return src, pos, k, out_avals
 
 
-def _emit_jaxpr(closed, name: str, keep: list | None = None):
+def _emit_jaxpr(closed, name: str, keep: list | None = None, emitter=None):
     """(source, n_in, n_out) of the C function of ``closed``; with ``keep`` (a flag per
     output), of the kept outputs only. JAX's dead-code elimination goes first."""
     keep = [True] * len(closed.jaxpr.outvars) if keep is None else keep
     # the operations no output needs are not emitted (nor scalarized)
     jaxpr, _ = pe.dce_jaxpr(closed.jaxpr, keep, instantiate=True)
     out_index = [i for i, kept in enumerate(keep) if kept]
-    em = _CEmitter()
+    em = _CEmitter() if emitter is None else emitter()
     ins, pos = [], 0
     for v in jaxpr.invars:
         a = v.aval
@@ -649,7 +683,7 @@ def _emit_jaxpr(closed, name: str, keep: list | None = None):
         for idx in np.ndindex(*a.shape):
             var = em.fresh(a.dtype, "i")
             conv = em._convert(f"in[{pos}]", np.dtype(np.float64), np.dtype(a.dtype))
-            em.emit(f"const {_ctype(a.dtype)} {var.name} = {conv};")
+            em.emit(f"const {em.ctype(a.dtype)} {var.name} = {conv};")
             arr[idx] = var
             pos += 1
         ins.append(arr)
@@ -660,15 +694,22 @@ def _emit_jaxpr(closed, name: str, keep: list | None = None):
     for i, o, v in zip(out_index, outs, jaxpr.outvars, strict=True):
         arr = np.asarray(o, dtype=object).reshape(v.aval.shape)
         for j, idx in enumerate(np.ndindex(*v.aval.shape)):
-            em.emit(f"out[{int(offsets[i]) + j}] = (double) {em.ref(arr[idx], v.aval.dtype)};")
-    body = "\n".join(em.lines)
-    src = f"void {name}(const double *restrict in, double *restrict out)\n{{\n{body}\n}}\n"
-    return src, pos, int(offsets[-1])
+            em.emit(f"out[{int(offsets[i]) + j}] = {em.to_double(arr[idx], v.aval.dtype)};")
+    return em.frame(name, "\n".join(em.lines)), pos, int(offsets[-1])
 
 
 def compiler() -> str | None:
     """The C compiler used (``$CC``, else cc / gcc / clang on the PATH), or None."""
     for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def cxx_compiler() -> str | None:
+    """The C++ compiler of the member-vector objects (``_lanes``: ``$CXX``, else c++ /
+    g++ / clang++ on the PATH), or None."""
+    for cand in (os.environ.get("CXX"), "c++", "g++", "clang++"):
         if cand and shutil.which(cand):
             return shutil.which(cand)
     return None
@@ -698,7 +739,8 @@ def _object(source: str, cc: str, version: str, flags: list, headers: str) -> Pa
     return cache_dir() / f"fc_{key}.so"
 
 
-def build(source: str, include: str | None = None, quick: bool = False) -> ctypes.CDLL:
+def build(source: str, include: str | None = None, quick: bool = False,
+          cxx: bool = False) -> ctypes.CDLL:
     """Compile ``source`` into a shared object (cached by a hash of the source, the
     compiler, its flags and the include folder with the jaxlib version) and load it.
 
@@ -707,10 +749,12 @@ def build(source: str, include: str | None = None, quick: bool = False) -> ctype
         include: a folder of headers (``ffi_include_dir()`` for a ``jax.ffi`` handler).
         quick: for a short run: an object built with ``CFLAGS`` is loaded if there is
             one, else one is built (or loaded) with ``QUICK_CFLAGS``.
+        cxx: the source is C++ (``cxx_compiler``), built with ``CFLAGS``.
     """
-    cc = compiler()
+    cc = cxx_compiler() if cxx else compiler()
     if cc is None:
-        raise CBackendUnsupported("no C compiler found (set CC, or install gcc)")
+        raise CBackendUnsupported("no C++ compiler found (set CXX, or install g++)" if cxx
+                                  else "no C compiler found (set CC, or install gcc)")
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     extra = [] if include is None else ["-I", include]
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
@@ -726,7 +770,7 @@ def build(source: str, include: str | None = None, quick: bool = False) -> ctype
         if not so.exists():
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 out = Path(tmp) / "step.so"
-                _compile(cc, flags, source, Path(tmp), out, parts)
+                _compile(cc, flags, source, Path(tmp), out, parts, ".cc" if cxx else ".c")
                 os.replace(out, so)  # atomic: a half-written object is never loaded
         return ctypes.CDLL(str(so))
     except OSError as exc:  # an unwritable cache folder, a full disk, a bad object
@@ -762,13 +806,14 @@ def quick_parts() -> int:
     return 1 if os.environ.get("FLEXCONTACT_CFLAGS") else jobs
 
 
-def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int = 1) -> None:
+def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int = 1,
+             suffix: str = ".c") -> None:
     """Compile ``source`` into the shared object ``out``; with ``parts`` > 1, its large
     functions cut into up to that many parts (``split_source``), one compiler process
     per part at once, then linked."""
     main, part_srcs = split_source(source, parts)
     if not part_srcs:
-        c_file = tmp / "step.c"
+        c_file = tmp / ("step" + suffix)
         c_file.write_text(source)
         _check(subprocess.run([cc, *flags, "-o", str(out), str(c_file), "-lm"],
                               capture_output=True, text=True))

@@ -34,9 +34,18 @@ from .._scalarize import (
     build,
     compiler,
     direct_emission,
-    emit_function,
 )
-from .._scalarize._c import _Aval, _cast, ffi_include_dir, prelude, quick_parts, trig
+from .._scalarize._c import (
+    _Aval,
+    _cast,
+    emit_traced,
+    ffi_include_dir,
+    prelude,
+    quick_parts,
+    trace_function,
+    trig,
+)
+from .._scalarize._lanes import LaneEmitter, lane_prelude, lanes
 from .._warm import load_entry, save_entry, warm_key
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
@@ -75,6 +84,49 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
     fc_state(st_in, end + 2 * {n_q} + {n_g});
   }}
   memcpy(carry, in + {n_par}, sizeof(double) * {n_carry});
+  return 0;
+}}
+"""
+
+
+#: ``fc_run`` on vectors of ``FC_W`` members (``_scalarize._lanes``): the parameters
+#: ``(n_par, FC_W)``, the carry ``(n_carry, FC_W)`` (updated) and the saved rows
+#: ``(n_windows, n_row, FC_W)``, each entry's members side by side.
+_LANE_DRIVER = """
+extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
+                      int64_t save_every, double *saved)
+{{
+  vd in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}], st_out[{n_st}];
+  memcpy(in, params, sizeof(vd) * {n_par});
+  memcpy(st_in, params, sizeof(vd) * {n_par});
+  memcpy(in + {n_par}, carry, sizeof(vd) * {n_carry});
+  for (int64_t w = 0; w < n_windows; ++w) {{
+    double *row = saved + w * {n_row} * FC_W;
+    for (int64_t s = 0; s < save_every; ++s) {{
+      if (s == 0) {{
+        fc_step(in, out);
+        memcpy(row, out + {o_first}, sizeof(vd) * {n_first});
+        memcpy(acc, out + {o_acc}, sizeof(vd) * {n_acc});
+      }} else {{
+        {inner_step}(in, out);
+        for (int j = 0; j < {n_imp}; ++j) acc[j] += out[{o_acc} + j];
+        for (int j = {n_imp}; j < 2 * {n_imp}; ++j)
+          acc[j] = (acc[j] != 0 || out[{o_acc} + j] != 0) ? fc_d(1.0) : fc_d(0.0);
+        for (int j = 2 * {n_imp}; j < {n_acc}; ++j) acc[j] = fmax(acc[j], out[{o_acc} + j]);
+      }}
+      memcpy(in + {n_par}, out, sizeof(vd) * {n_carry});
+    }}
+    memcpy(row + {n_first} * FC_W, acc, sizeof(vd) * {n_acc});
+    double *end = row + ({n_first} + {n_acc}) * FC_W;
+    memcpy(end, in + {n_par} + {o_q}, sizeof(vd) * {n_q});
+    memcpy(end + {n_q} * FC_W, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
+    memcpy(end + 2 * {n_q} * FC_W, in + {n_par} + {o_g}, sizeof(vd) * {n_g});
+    memcpy(st_in + {n_par}, in + {n_par} + {o_q}, sizeof(vd) * {n_q});
+    memcpy(st_in + {n_par} + {n_q}, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
+    fc_state(st_in, st_out);
+    memcpy(end + (2 * {n_q} + {n_g}) * FC_W, st_out, sizeof(vd) * {n_st});
+  }}
+  memcpy(carry, in + {n_par}, sizeof(vd) * {n_carry});
   return 0;
 }}
 """
@@ -124,6 +176,48 @@ XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
 _FFI_TARGETS: set = set()
 
 
+class _LaneObject:
+    """A ``CChunk``'s program on vectors of ``width`` members (``_scalarize._lanes``):
+    the same inputs, carry and saved rows, each entry the members' side by side."""
+
+    def __init__(self, chunk: CChunk, width: int):
+        self.width = width
+        key = None if chunk._key is None else f"{chunk._key}-lanes{width}-{trig()}"
+        meta = load_entry(key)
+        if meta is None:
+            step_t, state_t = chunk._traced()
+            timings = {}
+            src = emit_traced(step_t[0], "fc_step", timings, chunk._variants(True),
+                              LaneEmitter)[0]
+            src += emit_traced(state_t[0], "fc_state", timings, None, LaneEmitter)[0]
+            save_entry(key, dict(src=src))
+        else:
+            src = meta["src"]
+        inner = "fc_step_inner" if "fc_step_inner(" in src else "fc_step"
+        self.source = lane_prelude(width) + src + _LANE_DRIVER.format(inner_step=inner,
+                                                                       **chunk._layout)
+        start = time.perf_counter()
+        self._run = build(self.source, cxx=True).fc_run
+        self.compile_s = time.perf_counter() - start
+        self._run.restype = ctypes.c_int
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp]
+        self._n_row = chunk._row
+
+    def run_group(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
+                  save_every: int) -> np.ndarray:
+        """Run ``width`` members: ``params`` (width, n_par), ``cbuf`` (width, n_carry),
+        updated in place; the saved rows (width, n_windows, n_row). Releases the GIL."""
+        pbuf = np.ascontiguousarray(params.T, dtype=np.float64)
+        cb = np.ascontiguousarray(cbuf.T)
+        saved = np.zeros((n_windows, self._n_row, self.width))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._run(pbuf.ctypes.data_as(dp), cb.ctypes.data_as(dp), n_windows, save_every,
+                  saved.ctypes.data_as(dp))
+        cbuf[...] = cb.T
+        return saved.transpose(2, 0, 1)
+
+
 class CChunk:
     """``_run_chunk`` of the XLA path, as compiled C (same inputs, same saved dict); also
     a ``jax.ffi`` target, so that a caller's ``jit`` can run it (``run_traced``)."""
@@ -143,19 +237,11 @@ class CChunk:
         self._carry_fields = {name: (int(offs_c[i]), self._carry_avals[i]) for name, i in
                               (("q", tagged.q), ("v", tagged.v), ("gap", tagged.contact.gap))}
 
-        def step(par, cl):
-            sys_, stp, ctrl, t0_, k_ = eqx.combine(
-                jax.tree_util.tree_unflatten(self._par_tree, par), static)
-            c = eqx.combine(jax.tree_util.tree_unflatten(self._carry_tree, cl), c_static)
-            new, (u, rec, imp, act, it, st) = _one_step(sys_, stp, ctrl, t0_, c, k_)
-            new_leaves = jax.tree_util.tree_leaves(eqx.filter(new, eqx.is_array))
-            first = (u, rec)
-            return new_leaves, first, (imp, act, it, st)
-
         self.timings: dict = {}
+        self._static, self._c_leaves, self._trace_cache = static, c_leaves, None
         key = warm_key((system, stepper, controller, t0, k_end, carry))
         src, st_src, n_st, n_in, n_out, out_tree, out_avals = self._sources(
-            key, step, static, c_leaves, windowed=not quick)
+            key, windowed=not quick)
         self._n_par = sum(int(np.prod(np.shape(x))) for x in self._par_leaves)
         self._n_carry = sum(int(np.prod(np.shape(x))) for x in c_leaves)
         new_t, first_t, acc_t = jax.tree_util.tree_unflatten(
@@ -176,12 +262,14 @@ class CChunk:
         self._n_end = 2 * n_q + n_g
         self._row = n_first + n_acc + self._n_end + n_st
         inner = "fc_step_inner" if "fc_step_inner(" in src else "fc_step"
-        driver = _DRIVER.format(inner_step=inner, n_in=n_in, n_out=n_out, n_acc=n_acc,
-                                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row,
-                                o_first=int(offs[first_ids[0]]), n_first=n_first,
-                                o_acc=int(offs[acc_ids[0]]), n_imp=n_imp,
-                                o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
-                                o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
+        self._layout = dict(n_in=n_in, n_out=n_out, n_acc=n_acc, n_par=self._n_par,
+                            n_carry=self._n_carry, n_row=self._row,
+                            o_first=int(offs[first_ids[0]]), n_first=n_first,
+                            o_acc=int(offs[acc_ids[0]]), n_imp=n_imp, n_st=n_st,
+                            o_q=self._carry_fields["q"][0], o_v=self._carry_fields["v"][0],
+                            o_g=self._carry_fields["gap"][0], n_q=n_q, n_g=n_g)
+        self._key, self._lanes = key, {}
+        driver = _DRIVER.format(inner_step=inner, **self._layout)
         self.source = prelude() + src + st_src + driver
         self.n_equations = len(src.splitlines())
         if before_build is not None:
@@ -218,7 +306,7 @@ class CChunk:
             return lib, None
         return lib, name
 
-    def _sources(self, key, step, static, c_leaves, windowed: bool):
+    def _sources(self, key, windowed: bool):
         """The C sources of the step and of the state quantities (gap velocities, kinetic
         energy) with the step's output layout: from the warm cache under ``key`` (no
         trace), else emitted from the traced functions and cached.
@@ -234,28 +322,62 @@ class CChunk:
         if meta is not None:
             return (meta["src"], meta["st_src"], meta["n_st"], meta["n_in"], meta["n_out"],
                     meta["out_tree"], [_Aval(shape, dtype) for shape, dtype in meta["out_avals"]])
-        n_carry = len(c_leaves)
-        # the outputs: the new carry's leaves, then u and the records, then 4 accumulated
-        variants = {"fc_step_inner": lambda i, n: i < n_carry or i >= n - 4} if windowed \
-            else None
-        with direct_emission():
-            src, n_in, n_out, out_tree, out_avals = emit_function(
-                step, (self._par_leaves, c_leaves), timings=self.timings, variants=variants)
+        step_t, state_t = self._traced()
+        src, n_in, n_out, out_avals = emit_traced(step_t[0], "fc_step", self.timings,
+                                                  self._variants(windowed))
+        out_tree = step_t[1]
         out_avals = [_Aval(a.shape, a.dtype) for a in out_avals]
-
-        def state(par, q, v):
-            sys_ = eqx.combine(jax.tree_util.tree_unflatten(self._par_tree, par), static)[0]
-            return sys_.gap_jacobian(q) @ v, sys_.model.kinetic_energy(q, v)
-
-        q_aval = self._carry_fields["q"][1]
-        zeros = np.zeros(q_aval.shape, q_aval.dtype)
-        st_src, _, n_st, _, _ = emit_function(state, (self._par_leaves, zeros, zeros),
-                                              name="fc_state", timings=self.timings)
+        st_src, _, n_st, _ = emit_traced(state_t[0], "fc_state", self.timings)
         save_entry(key_w if windowed else key,
                    dict(src=src, st_src=st_src, n_st=n_st, n_in=n_in, n_out=n_out,
                         out_tree=out_tree,
                         out_avals=[(a.shape, str(a.dtype)) for a in out_avals]))
         return src, st_src, n_st, n_in, n_out, out_tree, out_avals
+
+    def _variants(self, windowed: bool):
+        # the outputs: the new carry's leaves, then u and the records, then 4 accumulated
+        n_carry = len(self._carry_avals)
+        return {"fc_step_inner": lambda i, n: i < n_carry or i >= n - 4} if windowed \
+            else None
+
+    def _traced(self):
+        """The step's and the state quantities' traces ((closed jaxpr, output tree) each),
+        traced once per runner."""
+        if self._trace_cache is None:
+            par_tree, static = self._par_tree, self._static
+            carry_tree, c_static = self._carry_tree, self._carry_static
+
+            def step(par, cl):
+                sys_, stp, ctrl, t0_, k_ = eqx.combine(
+                    jax.tree_util.tree_unflatten(par_tree, par), static)
+                c = eqx.combine(jax.tree_util.tree_unflatten(carry_tree, cl), c_static)
+                new, (u, rec, imp, act, it, st) = _one_step(sys_, stp, ctrl, t0_, c, k_)
+                new_leaves = jax.tree_util.tree_leaves(eqx.filter(new, eqx.is_array))
+                return new_leaves, (u, rec), (imp, act, it, st)
+
+            def state(par, q, v):
+                sys_ = eqx.combine(jax.tree_util.tree_unflatten(par_tree, par), static)[0]
+                return sys_.gap_jacobian(q) @ v, sys_.model.kinetic_energy(q, v)
+
+            q_aval = self._carry_fields["q"][1]
+            zeros = np.zeros(q_aval.shape, q_aval.dtype)
+            with direct_emission():
+                step_t = trace_function(step, (self._par_leaves, self._c_leaves), self.timings)
+            state_t = trace_function(state, (self._par_leaves, zeros, zeros), self.timings)
+            self._trace_cache = (step_t, state_t)
+        return self._trace_cache
+
+    def lanes(self, width: int):
+        """The member-vector object of this structure (``width`` members per statement,
+        ``_scalarize._lanes``), built once per runner; None where it cannot be built
+        here (the reason in ``lanes_unavailable``)."""
+        if width not in self._lanes:
+            try:
+                self._lanes[width] = _LaneObject(self, width)
+            except CBackendUnsupported as exc:
+                self._lanes[width] = None
+                self.lanes_unavailable = str(exc)
+        return self._lanes[width]
 
     def parameters_of(self, system, stepper, controller, t0, k_end) -> np.ndarray:
         return flat_leaves((system, stepper, controller, t0, k_end))
@@ -354,9 +476,10 @@ def resolve_backend(backend: str | None) -> str:
     if backend == "auto":
         on_cpu = jax.default_backend() == "cpu"
         backend = "c" if on_cpu and compiler() is not None else "xla"
-    if backend == "c":  # a bad FLEXCONTACT_C_JOBS or _C_TRIG fails before anything is traced
-        quick_parts()
+    if backend == "c":  # a bad FLEXCONTACT_C_JOBS, _C_TRIG or _C_LANES fails before
+        quick_parts()    # anything is traced
         trig()
+        lanes()
     return backend
 
 
@@ -459,19 +582,34 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
                                             t0, carries, n_steps, np)
     cbuf = flat_leaves(carries, n_batch)
     n_windows = n_steps // save_every
-    rows, last = [None] * n_batch, [None] * n_batch
+    width = lanes()
+    lane = runner.lanes(width) if width and n_batch > 1 else None
+    size = 1 if lane is None else width
+    groups = -(-n_batch // size)
+    if groups * size > n_batch:  # the last group filled with copies of the last member
+        pad = groups * size - n_batch
+        params = np.concatenate([params, np.repeat(params[-1:], pad, axis=0)])
+        cbuf = np.concatenate([cbuf, np.repeat(cbuf[-1:], pad, axis=0)])
+    rows, last = [None] * groups, [None] * groups
 
-    def one(b):
-        buf = np.ascontiguousarray(cbuf[b])
-        rows[b] = runner.run_buffers(params[b], buf, n_windows, save_every)
-        cbuf[b] = buf
-        # One more window of one frozen step (k = n_steps): its input and records are
-        # those at t_N, as simulate's last window.
-        last[b] = runner.run_buffers(params[b], np.array(buf), 1, 1)
+    def one(g):
+        sl = slice(g * size, (g + 1) * size)
+        buf = np.array(cbuf[sl])
+        if lane is None:
+            rows[g] = runner.run_buffers(params[g], buf[0], n_windows, save_every)[None]
+            # One more window of one frozen step (k = n_steps): its input and records
+            # are those at t_N, as simulate's last window.
+            last[g] = runner.run_buffers(params[g], np.array(buf[0]), 1, 1)[None]
+        else:
+            rows[g] = lane.run_group(params[sl], buf, n_windows, save_every)
+            last[g] = lane.run_group(params[sl], np.array(buf), 1, 1)
+        cbuf[sl] = buf
 
     with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
-        list(pool.map(one, range(n_batch)))
-    saved = _with_final_point(runner, np.stack(rows), np.stack(last), np)
+        list(pool.map(one, range(groups)))
+    cbuf = cbuf[:n_batch]
+    saved = _with_final_point(runner, np.concatenate(rows)[:n_batch],
+                              np.concatenate(last)[:n_batch], np)
     return runner.carry_from_buffer(cbuf, (n_batch,)), saved
 
 

@@ -1,0 +1,137 @@
+"""The member-vector C++ emitter (``_scalarize._lanes``): every lane gives the scalar C
+program's result for that member bit for bit, construct by construct and for whole
+batches of closed-loop runs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexcontact as fc
+from flexcontact._checks import ConfigError
+from flexcontact._scalarize import CBackendUnsupported, c_function, compiler
+from flexcontact._scalarize._c import cxx_compiler
+from flexcontact._scalarize._lanes import lanes, lanes_function
+
+pytestmark = pytest.mark.skipif(compiler() is None or cxx_compiler() is None,
+                                reason="no C and C++ compilers")
+
+RNG = np.random.default_rng(11)
+
+
+def _same_per_member(fn, *batch, width=4):
+    """lanes_function(fn) on the batch equals c_function(fn) member by member, bit for
+    bit (NaN where NaN)."""
+    first = [np.asarray(b)[0] for b in batch]
+    scalar = c_function(fn, *first)
+    got = jax.tree_util.tree_leaves(lanes_function(fn, *first, width=width)(*batch))
+    n = np.shape(batch[0])[0]
+    for m in range(n):
+        want = jax.tree_util.tree_leaves(scalar(*[np.asarray(b)[m] for b in batch]))
+        assert len(want) == len(got)
+        for k, (w, g) in enumerate(zip(want, got, strict=True)):
+            w, g = np.asarray(w), np.asarray(g)[m]
+            assert w.dtype == g.dtype and w.shape == g.shape, (k, w.dtype, g.dtype)
+            bits = (lambda a: np.atleast_1d(a).view(np.uint64)) if w.dtype.kind == "f" \
+                else np.asarray
+            assert np.array_equal(bits(w), bits(g)), (m, k, w, g)
+
+
+def _loops_and_branches(x, k):
+    """A while loop whose trip count differs between members, a switch with members in
+    every branch (and out of range), an integer division inside a branch whose divisor
+    is zero for the members that do not take it."""
+    y = jnp.sin(x) * jnp.cos(x[::-1]) + jnp.sqrt(jnp.abs(x))
+
+    def cond(c):
+        return (c[1] < 25) & (jnp.abs(c[0]) > 1e-3)
+
+    def body(c):
+        return c[0] * 0.5 + jnp.where(c[0] > 4.0, -1.0, 0.0), c[1] + 1
+
+    z, n = jax.lax.while_loop(cond, body, (y.sum() * 7.0, 0))
+    safe = jnp.where(k == 1, 3, 0)
+    w = jax.lax.switch(k, [lambda a, d: (a * 2, d), lambda a, d: (a - 1, 10 // d),
+                           lambda a, d: (jnp.exp(a), d + 1)], y, safe)
+    return z, n, w
+
+
+@pytest.mark.parametrize("width", [2, 4])
+def test_loops_and_branches_per_member(width):
+    x = RNG.normal(size=(9, 3)) * 3
+    k = np.array([0, 1, 2, 5, -1, 1, 0, 2, 1], np.int32)
+    _same_per_member(_loops_and_branches, x, k, width=width)
+
+
+def test_elementwise_semantics_per_member():
+    """Conversions (NaN, out of range, booleans), comparisons and orders of booleans,
+    argmax with NaN and on booleans, signs, integer powers, is_finite, sine and cosine
+    far out and at -0.0, inf and NaN."""
+    def f(x, i):
+        b = x > 0.25
+        return (x.astype(jnp.int32), (x * 1e12).astype(jnp.int32), b.astype(jnp.float64),
+                b.astype(jnp.int32), jnp.argmax(x), jnp.argmax(b), jnp.argmin(x),
+                b[0] < b[1], b[1] >= b[2], jnp.maximum(b[0], b[2]), jnp.sign(x),
+                jnp.sign(i), jnp.isfinite(x), x ** 0, x ** 5, x ** -6, jnp.sin(x),
+                jnp.cos(x), jnp.floor(x), jnp.round(x), jnp.arctan2(x, x[::-1]),
+                jnp.where(b, i // 3, i % 4), jnp.maximum(x, x[::-1]), jnp.clip(x, -1.0, 1.0))
+
+    x = np.concatenate([RNG.normal(size=(6, 4)) * 2,
+                        np.array([[np.nan, -0.0, 0.0, 1.0], [np.inf, -np.inf, 3e5, 7e5],
+                                  [1e300, -1e300, 0.3, 0.3], [0.7853981633974483,
+                                                              -1.5707963267948966, 2.0, -2.0]])])
+    i = RNG.integers(-20, 20, size=(10, 4)).astype(np.int32)
+    _same_per_member(f, x, i)
+
+
+def test_float32_is_refused():
+    with pytest.raises(CBackendUnsupported, match="float32"):
+        lanes_function(lambda x: x * 2, np.ones(2, np.float32))
+
+
+def test_the_lane_setting_is_checked(monkeypatch):
+    monkeypatch.setenv("FLEXCONTACT_C_LANES", "3")
+    with pytest.raises(ConfigError, match="FLEXCONTACT_C_LANES = '3'"):
+        lanes()
+    from flexcontact.integrate._cbackend import resolve_backend
+    with pytest.raises(ConfigError, match="FLEXCONTACT_C_LANES"):
+        resolve_backend("c")
+    monkeypatch.setenv("FLEXCONTACT_C_LANES", "0")
+    assert lanes() == 0
+
+
+@pytest.mark.parametrize("name", ["paper-8.1", "flexible-joint-stop"])
+def test_a_batch_in_member_vectors_is_the_batch_member_by_member(name, monkeypatch):
+    """simulate_batch with members four by four in vectors (the default) against the
+    same batch run member by member (FLEXCONTACT_C_LANES=0): every saved array and
+    record the same bit for bit; 5 members, so the last group is padded."""
+    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+
+    if name == "paper-8.1":
+        members = [fc.scenarios.load(name, rounds=1, K=k, gamma1=g)
+                   for k, g in ((2000.0, 10.0), (1500.0, 12.0), (2500.0, 8.0),
+                                (1000.0, 10.0), (3000.0, 11.0))]
+    else:
+        members = [fc.scenarios.load(name, rounds=1, K=k, e=e)
+                   for k, e in ((100.0, 0.0), (150.0, 0.5), (120.0, 0.2), (90.0, 0.9),
+                                (200.0, 0.3))]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=4000, save_every=5, backend="c",
+              controllers=stack_trees([m.controller for m in members]),
+              batched_controller=True)
+    monkeypatch.setenv("FLEXCONTACT_C_LANES", "4")
+    vec = simulate_batch(systems, q0, v0, **kw)
+    assert any(r._lanes.get(4) is not None for r in _cbackend._CHUNKS.values())
+    monkeypatch.setenv("FLEXCONTACT_C_LANES", "0")
+    one = simulate_batch(systems, q0, v0, **kw)
+    assert np.asarray(one.status).max() == 0
+    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
+                "normal_velocity", "newton_iterations", "status", "u"):
+        np.testing.assert_array_equal(np.asarray(getattr(vec, key)),
+                                      np.asarray(getattr(one, key)), err_msg=key)
+    assert sorted(vec.records) == sorted(one.records)
+    for key in one.records:
+        np.testing.assert_array_equal(np.asarray(vec.records[key]),
+                                      np.asarray(one.records[key]), err_msg=key)
