@@ -135,3 +135,25 @@ def test_a_batch_in_member_vectors_is_the_batch_member_by_member(name, monkeypat
     for key in one.records:
         np.testing.assert_array_equal(np.asarray(vec.records[key]),
                                       np.asarray(one.records[key]), err_msg=key)
+
+
+def test_without_a_cxx_compiler_a_batch_runs_member_by_member(monkeypatch):
+    """No C++ compiler: a warning names the reason, and the batch runs member by member
+    with the same results as with one."""
+    from flexcontact._scalarize import _c
+    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+
+    members = [fc.scenarios.load("bouncing-ball", e=e) for e in (0.0, 0.5, 0.9)]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=600, save_every=3, backend="c")
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    vec = simulate_batch(systems, q0, v0, **kw)
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    monkeypatch.setattr(_c, "cxx_compiler", lambda: None)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
+        one = simulate_batch(systems, q0, v0, **kw)
+    for key in ("q", "v", "impulses", "status", "newton_iterations"):
+        np.testing.assert_array_equal(np.asarray(getattr(vec, key)),
+                                      np.asarray(getattr(one, key)), err_msg=key)

@@ -855,7 +855,7 @@ def _cast(x, dtype):
     dt = np.dtype(dtype)
     if dt == np.bool_:
         return x != 0
-    return x.astype(dt)
+    return x.astype(dt, copy=False) if isinstance(x, np.ndarray) else x.astype(dt)
 
 
 def c_function(fn, *args):

@@ -95,7 +95,7 @@ static inline int fc_any(vl m)
 _SIN_COS_LANES = r"""
 /* the scalar program's reduction (fc_reduce) on vectors: x - k pi/2 = *hi + *lo, the
    quadrant k mod 4; |x| < pi/4 is not reduced (its sign of zero kept), as fc_sin does */
-static inline void fc_reduce(vd x, vd *hi, vd *lo, vl *quadrant)
+static inline __attribute__((always_inline)) void fc_reduce(vd x, vd *hi, vd *lo, vl *quadrant)
 {
   const vd k = nearbyint(x * 6.36619772367581382433e-01);
   const vd t = x - k * 1.57079632673412561417e+00;
@@ -113,7 +113,7 @@ static inline void fc_reduce(vd x, vd *hi, vd *lo, vl *quadrant)
 /* the C library's value in the members beyond the reduction's range (and inf, NaN) */
 #define FC_WIDE(f, x, r) do { const vl wide = !(fabs(x) <= 524288.0); \
   if (fc_any(wide)) for (int l = 0; l < FC_W; ++l) if (wide[l]) r[l] = ::f(x[l]); } while (0)
-static inline vd fc_sin(vd x)
+static inline __attribute__((always_inline)) vd fc_sin(vd x)
 {
   vd h, lo; vl q;
   fc_reduce(x, &h, &lo, &q);
@@ -123,7 +123,7 @@ static inline vd fc_sin(vd x)
   FC_WIDE(sin, x, r);
   return r;
 }
-static inline vd fc_cos(vd x)
+static inline __attribute__((always_inline)) vd fc_cos(vd x)
 {
   vd h, lo; vl q;
   fc_reduce(x, &h, &lo, &q);

@@ -21,6 +21,7 @@ import hashlib
 import math
 import os
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import equinox as eqx
@@ -90,18 +91,17 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
 
 
 #: ``fc_run`` on vectors of ``FC_W`` members (``_scalarize._lanes``): the parameters
-#: ``(n_par, FC_W)``, the carry ``(n_carry, FC_W)`` (updated) and the saved rows
-#: ``(n_windows, n_row, FC_W)``, each entry's members side by side.
+#: ``(n_par, FC_W)`` and the carry ``(n_carry, FC_W)`` (updated), each entry's members
+#: side by side; member l's saved row w at ``saved + (l * member_stride + w) * n_row``.
 _LANE_DRIVER = """
 extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
-                      int64_t save_every, double *saved)
+                      int64_t save_every, double *saved, int64_t member_stride)
 {{
-  vd in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}], st_out[{n_st}];
+  vd in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}], row[{n_row}];
   memcpy(in, params, sizeof(vd) * {n_par});
   memcpy(st_in, params, sizeof(vd) * {n_par});
   memcpy(in + {n_par}, carry, sizeof(vd) * {n_carry});
   for (int64_t w = 0; w < n_windows; ++w) {{
-    double *row = saved + w * {n_row} * FC_W;
     for (int64_t s = 0; s < save_every; ++s) {{
       if (s == 0) {{
         fc_step(in, out);
@@ -116,15 +116,18 @@ extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
       }}
       memcpy(in + {n_par}, out, sizeof(vd) * {n_carry});
     }}
-    memcpy(row + {n_first} * FC_W, acc, sizeof(vd) * {n_acc});
-    double *end = row + ({n_first} + {n_acc}) * FC_W;
+    memcpy(row + {n_first}, acc, sizeof(vd) * {n_acc});
+    vd *end = row + {n_first} + {n_acc};
     memcpy(end, in + {n_par} + {o_q}, sizeof(vd) * {n_q});
-    memcpy(end + {n_q} * FC_W, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
-    memcpy(end + 2 * {n_q} * FC_W, in + {n_par} + {o_g}, sizeof(vd) * {n_g});
+    memcpy(end + {n_q}, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
+    memcpy(end + 2 * {n_q}, in + {n_par} + {o_g}, sizeof(vd) * {n_g});
     memcpy(st_in + {n_par}, in + {n_par} + {o_q}, sizeof(vd) * {n_q});
     memcpy(st_in + {n_par} + {n_q}, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
-    fc_state(st_in, st_out);
-    memcpy(end + (2 * {n_q} + {n_g}) * FC_W, st_out, sizeof(vd) * {n_st});
+    fc_state(st_in, end + 2 * {n_q} + {n_g});
+    for (int l = 0; l < FC_W; ++l) {{  /* member l's row w */
+      double *dst = saved + (l * member_stride + w) * {n_row};
+      for (int j = 0; j < {n_row}; ++j) dst[j] = row[j][l];
+    }}
   }}
   memcpy(carry, in + {n_par}, sizeof(vd) * {n_carry});
   return 0;
@@ -201,21 +204,22 @@ class _LaneObject:
         self.compile_s = time.perf_counter() - start
         self._run.restype = ctypes.c_int
         dp = ctypes.POINTER(ctypes.c_double)
-        self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp]
+        self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp, ctypes.c_int64]
         self._n_row = chunk._row
 
     def run_group(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
-                  save_every: int) -> np.ndarray:
+                  save_every: int, saved: np.ndarray, first: int = 0) -> None:
         """Run ``width`` members: ``params`` (width, n_par), ``cbuf`` (width, n_carry),
-        updated in place; the saved rows (width, n_windows, n_row). Releases the GIL."""
+        updated in place; their saved rows into ``saved[:, first:first + n_windows]``
+        (``saved``: (width, n, n_row), C-contiguous). Releases the GIL."""
+        assert saved.flags.c_contiguous and saved.shape[0] == self.width
+        assert saved.shape[2] == self._n_row and first + n_windows <= saved.shape[1]
         pbuf = np.ascontiguousarray(params.T, dtype=np.float64)
         cb = np.ascontiguousarray(cbuf.T)
-        saved = np.zeros((n_windows, self._n_row, self.width))
         dp = ctypes.POINTER(ctypes.c_double)
         self._run(pbuf.ctypes.data_as(dp), cb.ctypes.data_as(dp), n_windows, save_every,
-                  saved.ctypes.data_as(dp))
+                  saved[:, first:].ctypes.data_as(dp), saved.shape[1])
         cbuf[...] = cb.T
-        return saved.transpose(2, 0, 1)
 
 
 class CChunk:
@@ -274,8 +278,15 @@ class CChunk:
         self.n_equations = len(src.splitlines())
         if before_build is not None:
             before_build()
+        self._quick, self._lib, self._ffi_name = quick, None, None
+
+    def ensure_built(self) -> None:
+        """Compile (or load) the object, once: ``chunk_runner`` does it at once; a batch
+        whose members run in vectors (``lanes``) does not need it."""
+        if self._lib is not None:
+            return
         start = time.perf_counter()
-        self._lib, self._ffi_name = self._build(quick)
+        self._lib, self._ffi_name = self._build(self._quick)
         self.timings["compile_s"] = time.perf_counter() - start
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
@@ -403,11 +414,15 @@ class CChunk:
                            self._carry_static)
 
     def run_buffers(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
-                    save_every: int) -> np.ndarray:
-        """Run from the flat carry ``cbuf`` (updated in place); the raw saved rows.
-        Releases the GIL (ctypes), so members of a batch run on several threads."""
+                    save_every: int, saved: np.ndarray | None = None) -> np.ndarray:
+        """Run from the flat carry ``cbuf`` (updated in place); the raw saved rows (into
+        ``saved``, C-contiguous ``(n_windows, row)``, where given). Releases the GIL
+        (ctypes), so members of a batch run on several threads."""
+        self.ensure_built()
         pbuf = np.ascontiguousarray(params, dtype=np.float64)
-        saved = np.zeros((n_windows, self._row))
+        if saved is None:
+            saved = np.zeros((n_windows, self._row))
+        assert saved.flags.c_contiguous and saved.shape == (n_windows, self._row)
         dp = ctypes.POINTER(ctypes.c_double)
         self._run(pbuf.ctypes.data_as(dp), cbuf.ctypes.data_as(dp), n_windows, save_every,
                   saved.ctypes.data_as(dp))
@@ -416,6 +431,7 @@ class CChunk:
     def run_traced(self, params, carry_buf, n_windows: int, save_every: int):
         """``run_buffers`` as a JAX operation (``jax.ffi``), for arrays traced by a caller's
         ``jit``: (new flat carry, saved rows), leading axes of ``carry_buf`` as members."""
+        self.ensure_built()
         if self._ffi_name is None:
             raise CBackendUnsupported("this jaxlib ships no XLA FFI header")
         lead = carry_buf.shape[:-1]
@@ -424,14 +440,19 @@ class CChunk:
         call = jax.ffi.ffi_call(self._ffi_name, out, vmap_method="broadcast_all")
         return call(params, carry_buf, jnp.asarray(save_every, jnp.int64))
 
-    def unpack(self, saved) -> dict:
+    def unpack(self, saved, final_point: bool = False) -> dict:
         """The saved dict of the XLA path from raw rows (shape ``batch + (n_windows, row)``;
-        NumPy, or traced JAX arrays from ``run_traced``)."""
+        NumPy, or traced JAX arrays from ``run_traced``). ``final_point``: the last row
+        is one more window of one frozen step (k = n_steps), whose input and records
+        only are taken (as ``simulate``'s last window)."""
         xp = jnp if isinstance(saved, jax.core.Tracer) else np
-        lead = saved.shape[:-1]
         first_t, slots = self._first
+        lead = saved.shape[:-1]
         firsts = [_cast(saved[..., o:o + math.prod(a.shape)].reshape((*lead, *a.shape)),
                         a.dtype) for o, a in slots]
+        if final_point:
+            saved = saved[..., :-1, :]
+        lead = saved.shape[:-1]
         u, rec = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(first_t), firsts)
         accs, pos = [], self._n_first
         for a in self._acc_avals:
@@ -502,21 +523,23 @@ QUICK_STEPS = 2_000_000
 
 
 def chunk_runner(system, stepper, controller, t0, carry, k_end, quick: bool = False,
-                 before_build=None) -> CChunk:
+                 before_build=None, build_now: bool = True) -> CChunk:
     """The compiled C chunk for this structure (built once per process and structure;
     the shared object is also cached on disk). ``quick``: for a short run (``build``).
     ``before_build()``: called after the emission, before the object is compiled or
-    loaded (the checks of a run that must not wait for a compile)."""
+    loaded (the checks of a run that must not wait for a compile). ``build_now``: False
+    leaves the compile to the first call that needs the object (``ensure_built``)."""
     key = _structure_key((system, stepper, controller, t0, k_end, carry))
     key = None if key is None else (key, bool(quick))
     if key is not None and key in _FAILED:
         raise CBackendUnsupported(_FAILED[key])
     hit = _CHUNKS.get(key) if key is not None else None
-    if hit is not None:
-        return hit
     try:
-        runner = CChunk(system, stepper, controller, t0, carry, k_end, quick=quick,
-                        before_build=before_build)
+        runner = hit if hit is not None else CChunk(
+            system, stepper, controller, t0, carry, k_end, quick=quick,
+            before_build=before_build)
+        if build_now:
+            runner.ensure_built()
     except CBackendUnsupported as exc:
         if key is not None:
             _FAILED[key] = str(exc)
@@ -553,7 +576,8 @@ def _batch_runner(systems, stepper, controllers, batched_controller: bool, t0, c
         return jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, tree)
 
     ctrl0 = member(controllers) if batched_controller else controllers
-    runner = chunk_runner(member(systems), stepper, ctrl0, t0, member(carries), k_end)
+    runner = chunk_runner(member(systems), stepper, ctrl0, t0, member(carries), k_end,
+                          build_now=False)
     parts = [flat_leaves(tree, n_batch if batched else None, xp) for tree, batched in
              zip((systems, stepper, controllers, t0, k_end),
                  (True, False, bool(batched_controller), False, False), strict=True)]
@@ -565,11 +589,15 @@ def _batch_runner(systems, stepper, controllers, batched_controller: bool, t0, c
 def _with_final_point(runner, rows, last_rows, xp) -> dict:
     """The saved dict of the batch's windows, its input and records extended by those of
     the frozen window at t_N (``last_rows``), as ``simulate``'s last window gives them."""
-    saved, last = runner.unpack(rows), runner.unpack(last_rows)
-    saved["u"] = xp.concatenate([saved["u"], last["u"]], axis=1)
-    saved["rec"] = jax.tree_util.tree_map(lambda a, b: xp.concatenate([a, b], axis=1),
-                                          saved["rec"], last["rec"])
-    return saved
+    return runner.unpack(xp.concatenate([rows, last_rows], axis=-2), final_point=True)
+
+
+def _warn_once(runner) -> None:
+    if not getattr(runner, "_warned", False):
+        runner._warned = True
+        warnings.warn(f"C backend: the batch's members run one by one, not in vectors "
+                      f"({runner.lanes_unavailable}; FLEXCONTACT_C_LANES=0 turns vectors "
+                      f"off)", RuntimeWarning, stacklevel=4)
 
 
 def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carries,
@@ -584,33 +612,35 @@ def run_batch(systems, stepper, controllers, batched_controller: bool, t0, carri
     n_windows = n_steps // save_every
     width = lanes()
     lane = runner.lanes(width) if width and n_batch > 1 else None
+    if lane is None:
+        if width and n_batch > 1:
+            _warn_once(runner)
+        runner.ensure_built()
     size = 1 if lane is None else width
     groups = -(-n_batch // size)
     if groups * size > n_batch:  # the last group filled with copies of the last member
         pad = groups * size - n_batch
         params = np.concatenate([params, np.repeat(params[-1:], pad, axis=0)])
         cbuf = np.concatenate([cbuf, np.repeat(cbuf[-1:], pad, axis=0)])
-    rows, last = [None] * groups, [None] * groups
+    # each member's windows, then one more window of one frozen step (k = n_steps):
+    # its input and records are those at t_N, as simulate's last window
+    rows = np.empty((groups * size, n_windows + 1, runner._row))
 
     def one(g):
         sl = slice(g * size, (g + 1) * size)
         buf = np.array(cbuf[sl])
         if lane is None:
-            rows[g] = runner.run_buffers(params[g], buf[0], n_windows, save_every)[None]
-            # One more window of one frozen step (k = n_steps): its input and records
-            # are those at t_N, as simulate's last window.
-            last[g] = runner.run_buffers(params[g], np.array(buf[0]), 1, 1)[None]
+            runner.run_buffers(params[g], buf[0], n_windows, save_every, rows[g, :-1])
+            runner.run_buffers(params[g], np.array(buf[0]), 1, 1, rows[g, -1:])
         else:
-            rows[g] = lane.run_group(params[sl], buf, n_windows, save_every)
-            last[g] = lane.run_group(params[sl], np.array(buf), 1, 1)
+            lane.run_group(params[sl], buf, n_windows, save_every, rows[sl])
+            lane.run_group(params[sl], np.array(buf), 1, 1, rows[sl], n_windows)
         cbuf[sl] = buf
 
     with ThreadPoolExecutor(max_workers=max(1, int(workers))) as pool:
         list(pool.map(one, range(groups)))
-    cbuf = cbuf[:n_batch]
-    saved = _with_final_point(runner, np.concatenate(rows)[:n_batch],
-                              np.concatenate(last)[:n_batch], np)
-    return runner.carry_from_buffer(cbuf, (n_batch,)), saved
+    saved = runner.unpack(rows[:n_batch], final_point=True)
+    return runner.carry_from_buffer(cbuf[:n_batch], (n_batch,)), saved
 
 
 def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0, carries,
