@@ -6,7 +6,8 @@ compile time, and a Dask LocalCluster of 2 workers against a single process.
 
 What is timed (medians of ``--repeats`` after one untimed first call):
 
-* ``batch``: one ``simulate_batch`` call of B closed-loop runs of paper-8.1,
+* ``batch``: one ``simulate_batch`` call of B closed-loop runs of paper-8.1 on each
+  backend (the C backend at each ``--lanes`` width: members per vector statement),
   ``rounds=1`` (10 s, 10,000 steps), ``save_every=10``; compile = first call minus
   the median. The B members are built from ``--distinct`` scenarios (K spread over
   500..3000 N m/rad) repeated, because building one paper-8.1 scenario costs about a
@@ -261,6 +262,10 @@ def _device_main(args) -> None:
 _DEFAULT_OUT = "benchmarks/results/sweep_throughput.json"
 
 
+def _label(r: dict) -> str:
+    return r["backend"] if r.get("lanes") is None else f"c lanes={r['lanes']}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -268,6 +273,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--backends", nargs="+", default=["xla", "c"], choices=["xla", "c"],
                     help="backends of the batched runs (Dask workers use the default)")
+    ap.add_argument("--lanes", type=int, nargs="+", default=[4], choices=[0, 2, 4, 8],
+                    help="members per vector statement of the C batches, each measured "
+                         "(FLEXCONTACT_C_LANES; 0: one member at a time)")
     ap.add_argument("--distinct", type=int, default=4,
                     help="distinct scenarios built per batch (tiled to the batch size)")
     ap.add_argument("--dask-batch", type=int, default=64, help="runs per Dask chunk")
@@ -298,10 +306,14 @@ def main() -> None:
            "save_every": SAVE_EVERY, "distinct_members": args.distinct,
            "scenario_build_s": build_s, "repeats": args.repeats, "batch": []}
     for b in args.batches:
-        for backend in args.backends:  # side by side, in one sitting
+        for backend, width in [(bk, w) for bk in args.backends  # side by side, in one sitting
+                               for w in (args.lanes if bk == "c" else [None])]:
+            if width is not None:  # read by each C batch call
+                os.environ["FLEXCONTACT_C_LANES"] = str(width)
             r = bench_batch(scs, b, args.repeats, backend)
+            r["lanes"] = width
             res["batch"].append(r)
-            print(f"B={b:5d} {backend:>4}: {r['runs_per_s']:8.2f} runs/s  "
+            print(f"B={b:5d} {_label(r):>9}: {r['runs_per_s']:8.2f} runs/s  "
                   f"{r['us_per_step']:8.3f} us per run-step  compile {r['compile_s']:6.1f} s  "
                   f"(median {r['median_s']:.3f} s)", flush=True)
     if not args.no_dask:
@@ -316,10 +328,10 @@ def main() -> None:
           f"save_every={SAVE_EVERY}, {res['machine']['nproc']} CPUs, "
           f"medians of {args.repeats}")
     print(f"scenario build: {build_s:.2f} s per run (not in the batch numbers)")
-    print(f"{'batch':>6} {'runs/s':>9} {'us/step':>9} {'compile s':>10} {'call s':>8} "
-          f"{'peak MiB':>9}")
+    print(f"{'batch':>6} {'backend':>9} {'runs/s':>9} {'us/step':>9} {'compile s':>10} "
+          f"{'call s':>8} {'peak MiB':>9}")
     for r in res["batch"]:
-        print(f"{r['batch']:>6} {r['runs_per_s']:>9.2f} {r['us_per_step']:>9.3f} "
+        print(f"{r['batch']:>6} {_label(r):>9} {r['runs_per_s']:>9.2f} {r['us_per_step']:>9.3f} "
               f"{r['compile_s']:>10.1f} {r['median_s']:>8.3f} {r['peak_rss_mib_after']:>9.0f}")
     if not args.no_dask:
         s, d = res["single"], res["dask"]

@@ -365,7 +365,8 @@ def test_manifest_is_created_exclusively(tmp_path):
 
 def test_second_sweep_process_into_the_same_folder_is_refused(tmp_path):
     spec = tmp_path / "slow.toml"
-    # long enough for the C backend too (about 0.2 us per step): killed at the end
+    # long enough for the C backend too (about 0.2 us per step, its members one by one):
+    # killed at the end
     spec.write_text('scenario = "bouncing-ball"\nsave_every = 1000\n[fixed]\nt_final = 90000.0\n'
                     '[grid]\ne = [0.1, 0.2, 0.3, 0.4]\n')
     out = tmp_path / "out"
@@ -373,7 +374,8 @@ def test_second_sweep_process_into_the_same_folder_is_refused(tmp_path):
             "--jax-cache", "none"]
     first = subprocess.Popen([sys.executable, "-m", "flexcontact.cli", *args],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             start_new_session=True)
+                             start_new_session=True,
+                             env={**os.environ, "FLEXCONTACT_C_LANES": "0"})
     try:
         deadline = time.monotonic() + 120
         while not (out / "manifest.json").exists():  # written with the lock held

@@ -38,6 +38,10 @@ Contract.
   ``_c``: within 0.8 ulp, against the C library's 0.52, so results can differ from
   the XLA target's in the last bit); ``FLEXCONTACT_C_TRIG=libm`` takes the C
   library's.
+- Member vectors (``_lanes``): the same program with every variable a vector of batch
+  members (C++, GCC's vector extensions); loops run while a member needs them, run-time
+  branches are computed where a member takes them and selected: each member's results
+  are the scalar program's bit for bit.
 - C objects: ``build`` may compile a source's large functions cut into parts, one
   compiler process per part at once (``_split``): the same statements in the same
   order, the variables that cross a cut stored and loaded, so the same results bit

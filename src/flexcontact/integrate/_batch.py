@@ -152,7 +152,8 @@ def simulate_batch(systems, q0, v0, *, stepper: MoreauJean | None = None, n_step
         t0: time at the start (finite), shared by the batch.
         save_every: keep one point every ``save_every`` steps (default: only the end).
         backend: as for ``simulate``; with "c" (or "auto" on a CPU with a C compiler)
-            each member runs as a C loop, the members split over the cores. Inside a
+            the members run four at a time in vector statements (with a C++ compiler;
+            else one by one; ``FLEXCONTACT_C_LANES``), the groups split over the cores. Inside a
             caller's ``jax.jit`` the same C program runs as a ``jax.ffi`` target (the
             members one after the other), or as XLA where jaxlib has no FFI header.
         meta: the run context: one dict for every member, or a list of B dicts, one per
@@ -218,7 +219,7 @@ def _run(systems, stepper, controllers, batched_controller: bool, t0, q0, v0, n_
             if tracing:  # the same C program as a jax.ffi target
                 saved = run_batch_traced(systems, stepper, controllers, batched_controller,
                                          t0, carries, n_steps, save_every)
-            else:  # members as C loops on threads (ctypes)
+            else:  # members in vectors (or one by one) as C loops on threads (ctypes)
                 _, saved = run_batch(systems, stepper, controllers, batched_controller, t0,
                                      carries, n_steps, save_every, _n_workers())
         except CBackendUnsupported as exc:
