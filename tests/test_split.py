@@ -38,11 +38,11 @@ def _mixed(x, k):
     return w, root, iters, (w > 0.5) ^ (y < 0), jnp.sum(w * y)
 
 
-def _load(cc_source: str, tmp, parts: int, name: str):
+def _load(cc_source: str, tmp, parts: int, name: str, whole: bool = False):
     out = tmp / f"{name}.so"
     include = _c.ffi_include_dir()
     flags = [*_c.QUICK_CFLAGS, *(["-I", include] if include else [])]
-    _c._compile(_c.compiler(), flags, cc_source, tmp, out, parts)
+    _c._compile(_c.compiler(), flags, cc_source, tmp, out, parts, whole=whole)
     return ctypes.CDLL(str(out))
 
 
@@ -122,8 +122,9 @@ def test_a_cut_between_a_loop_carry_and_its_loop(tmp_path, monkeypatch):
 
 def test_a_quick_object_in_parts_runs_the_same_steps(tmp_path, monkeypatch):
     """A closed loop's windowed step (the controller's Newton solves, its phase branches,
-    the LCP, the stepper's Newton loop) cut into parts: the same saved rows, bit for bit,
-    as the object in one part."""
+    the LCP, the stepper's Newton loop) cut into parts, and its functions kept whole in
+    two units (the optimised object): the same saved rows, bit for bit, as the object in
+    one part."""
     sc = fc.scenarios.load("paper-8.1", rounds=1)
     system, stepper, ctrl = sc.system, sc.stepper, sc.controller
     t0, k_end = jnp.asarray(0.0), jnp.asarray(400, jnp.int64)
@@ -136,9 +137,12 @@ def test_a_quick_object_in_parts_runs_the_same_steps(tmp_path, monkeypatch):
     assert "void fc_step_inner(" in runner.source
     params = np.ascontiguousarray(runner.parameters_of(system, stepper, ctrl, t0, k_end))
     rows = {}
-    for parts in (1, 3):
-        lib = _load(runner.source, tmp_path, parts, f"run{parts}")
-        assert hasattr(lib, "fc_step_inner__part1") == (parts > 1)
+    main, units = _split.separate_functions(runner.source, 2)
+    assert len(units) == 2 and sum(u.count("\nvoid fc_step_inner(") for u in units) == 1
+    assert "void fc_step(const double *restrict in, double *restrict out);" in main
+    for parts, whole in ((1, False), (3, False), (2, True)):
+        lib = _load(runner.source, tmp_path, parts, f"run{parts}{whole}", whole)
+        assert hasattr(lib, "fc_step_inner__part1") == (parts > 1 and not whole)
         run = lib.fc_run
         run.restype = ctypes.c_int
         run.argtypes = [DP, DP, ctypes.c_int64, ctypes.c_int64, DP]
@@ -147,7 +151,7 @@ def test_a_quick_object_in_parts_runs_the_same_steps(tmp_path, monkeypatch):
         assert run(params.ctypes.data_as(DP), cbuf.ctypes.data_as(DP), 40, 10,
                    saved.ctypes.data_as(DP)) == 0
         rows[parts] = (saved, cbuf)
-    for parts in (3,):
+    for parts in (3, 2):
         np.testing.assert_array_equal(rows[parts][0], rows[1][0])
         np.testing.assert_array_equal(rows[parts][1], rows[1][1])
     assert np.isfinite(rows[1][0]).all()

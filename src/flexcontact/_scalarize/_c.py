@@ -24,7 +24,7 @@ from jax._src.interpreters import partial_eval as pe
 
 from .._errors import ConfigError
 from ._jax import _is_const, _Scalarizer
-from ._split import split_source
+from ._split import separate_functions, split_source
 from ._version import supported_jax, unsupported_message
 
 #: Compiler flags (the hash of the source, the compiler, these flags and the CPU model
@@ -758,10 +758,11 @@ def build(source: str, include: str | None = None, quick: bool = False,
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     extra = [] if include is None else ["-I", include]
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
-    flags, parts = [*CFLAGS, *extra], 1
+    # the optimised object: its functions whole, in up to compile_jobs() units at once
+    flags, parts, whole = [*CFLAGS, *extra], compile_jobs(), True
     so = _object(source, cc, version, flags, headers)
     if quick and not so.exists():
-        flags, parts = [*QUICK_CFLAGS, *extra], quick_parts()
+        flags, parts, whole = [*QUICK_CFLAGS, *extra], quick_parts(), False
         so = _object(source, cc, version, flags + ([f"parts={parts}"] if parts > 1 else []),
                      headers)
     d = so.parent
@@ -770,7 +771,8 @@ def build(source: str, include: str | None = None, quick: bool = False,
         if not so.exists():
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 out = Path(tmp) / "step.so"
-                _compile(cc, flags, source, Path(tmp), out, parts, ".cc" if cxx else ".c")
+                _compile(cc, flags, source, Path(tmp), out, parts, ".cc" if cxx else ".c",
+                         whole)
                 os.replace(out, so)  # atomic: a half-written object is never loaded
         return ctypes.CDLL(str(so))
     except OSError as exc:  # an unwritable cache folder, a full disk, a bad object
@@ -780,15 +782,22 @@ def build(source: str, include: str | None = None, quick: bool = False,
 
 def quick_parts() -> int:
     """Into how many parts a quick object's large functions are cut, each compiled by a
-    compiler process of its own, all at once (``split_source``): ``FLEXCONTACT_C_JOBS``
-    (a whole number >= 1), else the cores this process may use, at most 8; 1 where
-    ``FLEXCONTACT_CFLAGS`` is set (then there is no quick object).
+    compiler process of its own, all at once (``split_source``): ``compile_jobs()``; 1
+    where ``FLEXCONTACT_CFLAGS`` is set (then there is no quick object).
 
     Measured on paper-8.1's step (2 cores, ``benchmarks/compile_time.py``): the C
     compile 2.9 s in one part, 1.9 s in two. The parts pass the variables that cross a
     cut through memory and gcc optimises each part alone: 8 % more instructions per step
     (valgrind's cachegrind, 13.9k -> 15.0k), so the optimised object (``CFLAGS``), which
-    runs long, is not cut."""
+    runs long, is not cut: its functions are compiled whole, each in a unit of its own
+    (``separate_functions``), up to ``compile_jobs()`` at once."""
+    jobs = compile_jobs()  # checked also where FLEXCONTACT_CFLAGS is set
+    return 1 if os.environ.get("FLEXCONTACT_CFLAGS") else jobs
+
+
+def compile_jobs() -> int:
+    """Compiler processes at once: ``FLEXCONTACT_C_JOBS`` (a whole number >= 1), else the
+    cores this process may use, at most 8."""
     raw = os.environ.get("FLEXCONTACT_C_JOBS")
     if raw is None or raw == "":
         try:
@@ -803,15 +812,16 @@ def quick_parts() -> int:
         if jobs < 1 or str(jobs) != raw.strip():
             raise ConfigError(f"FLEXCONTACT_C_JOBS must be a whole number >= 1 (compiler "
                               f"processes at once); got {raw!r}")
-    return 1 if os.environ.get("FLEXCONTACT_CFLAGS") else jobs
+    return jobs
 
 
 def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int = 1,
-             suffix: str = ".c") -> None:
+             suffix: str = ".c", whole: bool = False) -> None:
     """Compile ``source`` into the shared object ``out``; with ``parts`` > 1, its large
-    functions cut into up to that many parts (``split_source``), one compiler process
-    per part at once, then linked."""
-    main, part_srcs = split_source(source, parts)
+    functions cut into up to that many parts (``split_source``; ``whole``: its functions
+    kept whole, in up to that many units, ``separate_functions``), one compiler process
+    per unit at once, then linked."""
+    main, part_srcs = (separate_functions if whole else split_source)(source, parts)
     if not part_srcs:
         c_file = tmp / ("step" + suffix)
         c_file.write_text(source)
@@ -820,7 +830,7 @@ def _compile(cc: str, flags: list, source: str, tmp: Path, out: Path, parts: int
         return
     files = []
     for k, text in enumerate([main, *part_srcs]):
-        files.append(tmp / f"step{k}.c")
+        files.append(tmp / f"step{k}{suffix}")
         files[-1].write_text(text)
     def one(f: Path):
         try:

@@ -172,3 +172,41 @@ def split_source(source: str, parts: int, min_lines: int | None = None):
     out.append(source[pos:])
     return "".join(out), part_srcs
 
+
+
+#: The head of an emitted function, scalar (``_c``) or on member vectors (``_lanes``).
+_ANY_HEAD = re.compile(r'^(?:extern "C" )?void (\w+)\((?:const double \*restrict in, '
+                       r'double \*restrict out|const vd \*__restrict in, vd \*__restrict out)'
+                       r'\)\n\{\n', re.MULTILINE)
+
+
+def separate_functions(source: str, units: int):
+    """(main source, [unit sources]): the emitted functions of ``source`` (scalar or on
+    member vectors) moved whole into up to ``units`` translation units, the largest
+    first into the unit with the fewest lines so far; the main source keeps the rest
+    (the driver) and declares them. No function is cut, so the program is the same; the
+    units compile at once. Each unit starts with what ``source`` has before its first
+    emitted function. Fewer than two units with a function: (source, [])."""
+    heads = list(_ANY_HEAD.finditer(source))
+    if units < 2 or len(heads) < 2:
+        return source, []
+    prelude = source[:heads[0].start()]
+    spans = []
+    for m in heads:
+        end = source.index("\n}\n", m.end()) + 3
+        spans.append((m.start(), end, source[m.start():m.end()].rstrip("\n{").rstrip()))
+    bins: list[list] = [[] for _ in range(units)]
+    sizes = [0] * units
+    for start, end, _head in sorted(spans, key=lambda s: s[0] - s[1]):  # largest first
+        k = sizes.index(min(sizes))
+        bins[k].append((start, end))
+        sizes[k] += source.count("\n", start, end)
+    bins = [sorted(b) for b in bins if b]
+    if len(bins) < 2:
+        return source, []
+    main, pos = [], 0
+    for start, end, head in spans:
+        main.append(source[pos:start] + head + ";\n")
+        pos = end
+    main.append(source[pos:])
+    return "".join(main), [prelude + "".join(source[a:b] for a, b in unit) for unit in bins]
