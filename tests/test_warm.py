@@ -130,3 +130,28 @@ def test_a_check_program_agrees_with_filter_jit_to_round_off(tmp_path, monkeypat
     got, ref = warm(*args), warm._jit(*args)
     for a, b in zip(got, ref, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-13)
+
+
+def test_the_in_process_signature_separates_what_the_key_separates():
+    """``signature`` (the in-process memo of ``warm_key``): equal for other array values,
+    different for another shape, dtype, weak type or static value (-0.0 against 0.0
+    included), and the memo gives the key computed afresh."""
+    from flexcontact import _warm
+
+    sc = fc.scenarios.load("bouncing-ball")
+    strong, weak = jnp.asarray(np.float64(2.0)), jnp.asarray(2.0)
+    assert weak.weak_type and not strong.weak_type
+    a = (sc.system, np.zeros(3), strong, 0.0)
+    same = (sc.system, np.ones(3), jnp.asarray(np.float64(5.0)), 0.0)
+    others = [(sc.system, np.zeros(4), strong, 0.0),
+              (sc.system, np.zeros(3, np.int32), strong, 0.0),
+              (sc.system, np.zeros(3), weak, 0.0), (sc.system, np.zeros(3), strong, -0.0),
+              (fc.scenarios.load("bouncing-ball", e=0.3).system, np.zeros(3), strong, 0.0)]
+    assert _warm.signature(a) == _warm.signature(same)
+    assert warm_key(a) == warm_key(same) == _warm._warm_key(same)
+    for other in others[:4]:
+        assert _warm.signature(other) != _warm.signature(a)
+        assert warm_key(other) == _warm._warm_key(other)
+    assert warm_key(others[3]) != warm_key(a)  # a static -0.0 is not a static 0.0
+    # another parameter value of the same structure (an array leaf): the same key
+    assert warm_key(others[4]) == warm_key(a)

@@ -38,7 +38,7 @@ import numpy as np
 
 from ._scalarize import cache_dir
 
-__all__ = ["load_entry", "save_entry", "warm_enabled", "warm_jit", "warm_key"]
+__all__ = ["load_entry", "save_entry", "signature", "warm_enabled", "warm_jit", "warm_key"]
 
 _SOURCE_HASH: list = []
 CHECK_OPTIONS = {"xla_backend_optimization_level": 0}
@@ -117,11 +117,48 @@ def _describe(treedef) -> str | None:
     return f"{kind.__module__}.{kind.__qualname__}[{aux_text}]({','.join(children)})"
 
 
+def signature(tree):
+    """The structure of ``tree`` as a hashable value for this process: its tree, the
+    shape, dtype and weak type of each array leaf, every other leaf itself (a float by its
+    text, so that -0.0 and 0.0 differ); None where a leaf is not hashable. Two trees with
+    equal signatures have the same ``warm_key``, and trace to the same program."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    desc = []
+    for x in leaves:
+        if eqx.is_array(x):
+            desc.append((np.shape(x), x.dtype, bool(getattr(x, "weak_type", False))))
+        elif isinstance(x, float):
+            desc.append(("float", repr(x)))
+        else:
+            desc.append((type(x), x))
+    key = (treedef, tuple(desc))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+#: ``warm_key`` of the signatures seen in this process.
+_KEYS: dict = {}
+
+
 def warm_key(tree) -> str | None:
     """A key from the structure of ``tree`` (static parts, leaf shapes and dtypes), the
     package source and the versions, under which a process may reuse the program another
     one emitted (no trace); None where a part of the structure is not reproducible across
-    processes (functions of the user's own, lambdas, closures)."""
+    processes (functions of the user's own, lambdas, closures). Computed once per
+    ``signature`` in a process."""
+    sig = signature(tree)
+    if sig is not None and sig in _KEYS:
+        return _KEYS[sig]
+    key = _warm_key(tree)
+    if sig is not None:
+        _KEYS[sig] = key
+    return key
+
+
+def _warm_key(tree) -> str | None:
     dyn, static = eqx.partition(tree, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dyn)
     s_leaves, s_def = jax.tree_util.tree_flatten(static)

@@ -47,7 +47,7 @@ from .._scalarize._c import (
     trig,
 )
 from .._scalarize._lanes import LaneEmitter, lane_prelude, lanes
-from .._warm import load_entry, save_entry, warm_key
+from .._warm import load_entry, save_entry, signature, warm_key
 from ._loop import _one_step
 from ._stepper import STEP_STATUS
 
@@ -505,16 +505,8 @@ def resolve_backend(backend: str | None) -> str:
 
 
 def _structure_key(tree):
-    dyn, static = eqx.partition(tree, eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(dyn)
-    s_leaves, s_def = jax.tree_util.tree_flatten(static)
-    key = (treedef, tuple((np.shape(x), str(jnp.result_type(x))) for x in leaves), s_def,
-           tuple(s_leaves))
-    try:
-        hash(key)
-    except TypeError:
-        return None
-    return key
+    """The in-process key of a structure (``_warm.signature``), or None."""
+    return signature(tree)
 
 
 #: Steps of a single run below which a structure without an object at ``CFLAGS`` gets one
