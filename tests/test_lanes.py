@@ -157,3 +157,33 @@ def test_without_a_cxx_compiler_a_batch_runs_member_by_member(monkeypatch):
     for key in ("q", "v", "impulses", "status", "newton_iterations"):
         np.testing.assert_array_equal(np.asarray(getattr(vec, key)),
                                       np.asarray(getattr(one, key)), err_msg=key)
+
+
+_UNBOUNDED = r"""
+import jax, jax.numpy as jnp, numpy as np
+import flexcontact
+from flexcontact._scalarize._lanes import lanes_function
+
+def f(x, k):
+    def count_down(x):  # ends only from x >= 0: the members of branch 1
+        return jax.lax.while_loop(lambda c: c[0] != 0, lambda c: (c[0] - 1, c[1] + 1),
+                                  (x, 0))[1]
+    return jax.lax.switch(k, [lambda x: x * 0 - 1, count_down], x)
+
+x = np.array([3, -5, 7, -1, 0, -9], np.int64)
+k = np.array([1, 0, 1, 0, 1, 0], np.int32)
+print(np.asarray(lanes_function(f, x[0], k[0])(x, k)).tolist())
+"""
+
+
+def test_a_loop_in_a_branch_runs_only_for_the_members_that_take_it():
+    """A while loop inside a switch branch that would never end for the members of the
+    other branch: it runs for the members taking it only (in a child process, so that a
+    loop that does not end fails the test instead of hanging it)."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _UNBOUNDED], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "[3, -1, 7, -1, 0, -1]"

@@ -19,6 +19,9 @@ What changes against the scalar C (``_c``):
   it runs alone.
 - A ``lax.cond`` on a run-time index computes each branch that some member takes and
   selects the results member by member.
+- Inside a loop's body or a branch, a loop runs only for the members the body or the
+  branch is for (their mask), so that a member that does not take a branch never
+  iterates there, and a loop never runs longer than its members need.
 - Integer division and remainder divide by 1 where the divisor is 0 (a member that
   does not take a branch must not trap there).
 
@@ -160,6 +163,20 @@ _FLIPPED = {"lt": "gt", "le": "ge", "gt": "lt", "ge": "le"}
 class LaneEmitter(_CEmitter):
     """``_CEmitter`` writing vectors of members (see the module docstring)."""
 
+    def __init__(self):
+        super().__init__()
+        #: the mask of the members the statements being emitted are for (inside a loop's
+        #: body or a branch; None: all of them)
+        self._active = None
+
+    def _masked(self, mask: str) -> str:
+        """``mask`` within the active members, as a variable."""
+        if self._active is None:
+            return mask
+        both = self.fresh(np.bool_, "m")
+        self.emit(f"const vl {both.name} = ({mask} && {self._active});")
+        return both.name
+
     def ctype(self, dtype) -> str:
         _check_dtype(dtype)
         return "vd" if np.dtype(dtype).kind == "f" else "vl"
@@ -249,12 +266,16 @@ class LaneEmitter(_CEmitter):
                 self.emit("break;")
             mask = None
         else:
-            self.emit(f"if (!fc_any({p.name})) break;")
-            mask = p.name
+            # a member whose loop has ended, or that is not active here (another branch,
+            # an enclosing loop that has ended for it), keeps its carry
+            mask = self._masked(p.name)
+            self.emit(f"if (!fc_any({mask})) break;")
         # loop-carried variables are rewritten: nothing computed from them may be shared
         self._memo = dict(outer)
+        active, self._active = self._active, mask if mask is not None else self._active
         outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
                          [*bc, *carry])
+        self._active = active
         staged = []
         for arr, new, a in zip(carry, outs, avals, strict=True):
             for idx in np.ndindex(*a.shape):
@@ -290,10 +311,13 @@ class LaneEmitter(_CEmitter):
             test = (f"{index.name} <= 0" if b == 0 else f"{index.name} >= {b}" if b == last
                     else f"{index.name} == {b}")
             self.emit(f"const vl {take.name} = ({test});")
-            self.emit(f"if (fc_any({take.name})) {{")
+            mask = self._masked(take.name)
+            self.emit(f"if (fc_any({mask})) {{")
             self._indent += 1
             self._memo = dict(outer)
+            active, self._active = self._active, mask
             outs = self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
+            self._active = active
             for arr, new, a in zip(results, outs, avals, strict=True):
                 for idx in np.ndindex(*a.shape):
                     value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
