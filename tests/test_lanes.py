@@ -10,7 +10,7 @@ import pytest
 import flexcontact as fc
 from flexcontact._checks import ConfigError
 from flexcontact._scalarize import CBackendUnsupported, c_function, compiler
-from flexcontact._scalarize._c import cxx_compiler
+from flexcontact._scalarize._c import cxx_compiler, ffi_include_dir
 from flexcontact._scalarize._lanes import lanes, lanes_function
 
 pytestmark = pytest.mark.skipif(compiler() is None or cxx_compiler() is None,
@@ -187,3 +187,42 @@ def test_a_loop_in_a_branch_runs_only_for_the_members_that_take_it():
                          timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip().splitlines()[-1] == "[3, -1, 7, -1, 0, -1]"
+
+
+def test_the_c_librarys_sine_and_cosine_per_member(monkeypatch):
+    """FLEXCONTACT_C_TRIG=libm: the vector program calls the C library's sine and cosine
+    lane by lane, as the scalar program calls them."""
+    monkeypatch.setenv("FLEXCONTACT_C_TRIG", "libm")
+    x = np.concatenate([RNG.normal(size=(5, 3)) * 10, [[1e6, -0.0, np.nan]]])
+    _same_per_member(lambda v: (jnp.sin(v), jnp.cos(v) * v), x)
+
+
+@pytest.mark.skipif(ffi_include_dir() is None, reason="this jaxlib ships no XLA FFI header")
+def test_a_batch_inside_jit_runs_in_member_vectors_through_jax_ffi(monkeypatch):
+    """simulate_batch traced by a caller's jit: the vector object's jax.ffi handler (5
+    members: a group of four and one padded) gives the member-by-member handler's
+    trajectory bit for bit."""
+    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+
+    members = [fc.scenarios.load("flexible-joint-stop", rounds=1, K=k, e=e)
+               for k, e in ((100.0, 0.0), (150.0, 0.5), (120.0, 0.2), (90.0, 0.9),
+                            (200.0, 0.3))]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=1500, save_every=5, backend="c",
+              controllers=stack_trees([m.controller for m in members]),
+              batched_controller=True)
+    out = {}
+    for width in ("4", "0"):
+        monkeypatch.setenv("FLEXCONTACT_C_LANES", width)
+        out[width] = jax.jit(lambda q: simulate_batch(systems, q, v0, **kw))(jnp.asarray(q0))
+    assert any(r._lanes.get(4) is not None and r._lanes[4].ffi_name
+               for r in _cbackend._CHUNKS.values())
+    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
+                "normal_velocity", "newton_iterations", "status", "u"):
+        np.testing.assert_array_equal(np.asarray(getattr(out["4"], key)),
+                                      np.asarray(getattr(out["0"], key)), err_msg=key)
+    for key in out["0"].records:
+        np.testing.assert_array_equal(np.asarray(out["4"].records[key]),
+                                      np.asarray(out["0"].records[key]), err_msg=key)

@@ -7,12 +7,13 @@ What changes against the scalar C (``_c``):
   ``vl`` (``width`` int64; a boolean is -1 or 0, as vector comparisons give it).
   Integers of 32 bits are computed in 64-bit lanes (they differ from the scalar
   program's only where its arithmetic would overflow 32 bits). float32 is refused.
-- Selects, comparisons and logical operators are elementwise (an order of booleans
-  compares the masks the other way round) (C++ vector ``?:``, ``&&``,
-  ``||``, ``!``); the C library's functions are applied lane by lane (the compiler
-  turns those it has instructions for, the square root, floor, rounding, into vector
-  instructions); the sine and cosine are the scalar program's (``fc_sin``, ``fc_cos``:
-  the same reduction and kernels, both kernels computed, the quadrant by selects).
+- Selects, comparisons and logical operators are elementwise (C++ vector ``?:``,
+  ``&&``, ``||``, ``!``; an order of booleans compares the masks the other way round).
+- The C library's functions are applied lane by lane (the compiler turns those it has
+  instructions for, the square root, floor, rounding, into vector instructions); the
+  sine and cosine are the scalar program's (``fc_sin``, ``fc_cos``: the same reduction
+  and kernels, both kernels computed, the quadrant by selects).
+- No FMA contraction, as in the scalar program (``CFLAGS``).
 - A while loop runs while its predicate holds in any member; a member whose predicate
   fails keeps its carry from then on (its predicate, a function of the carry and of
   loop constants, stays false). A member's loop therefore runs exactly the iterations

@@ -140,10 +140,10 @@ extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
 #: results the new carry and the saved rows ``(..., n_windows, n_row)``; the leading axes
 #: are members, each run as its own loop. The metadata query of the registration is
 #: answered with the API version the header declares.
-_FFI_DRIVER = """
+_FFI_HEAD = """
 #include "xla/ffi/api/c_api.h"
 
-XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
+{linkage}XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
 {{
   for (XLA_FFI_InternalExtension *e = cf->extension_start; e != NULL; e = e->next) {{
     if (e->type == XLA_FFI_Extension_Metadata) {{
@@ -167,6 +167,8 @@ XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
   const double *p = (const double *) par->data;
   const double *c = (const double *) car->data;
   double *co = (double *) car_out->data, *rows = (double *) saved->data;
+"""
+_FFI_DRIVER = _FFI_HEAD.replace("{linkage}", "") + """
   for (int64_t b = 0; b < n_batch; ++b) {{
     memcpy(co + b * {n_carry}, c + b * {n_carry}, sizeof(double) * {n_carry});
     fc_run(p + b * {n_par}, co + b * {n_carry}, n_windows, save_every,
@@ -175,8 +177,50 @@ XLA_FFI_Error *fc_ffi(XLA_FFI_CallFrame *cf)
   return NULL;
 }}
 """
+#: The ``jax.ffi`` handler of the vector object's ``fc_run``: the members ``FC_W`` at a
+#: time, gathered side by side (the last group filled with copies of the last member,
+#: whose rows go to a scratch buffer).
+_LANE_FFI_DRIVER = _FFI_HEAD.replace("{linkage}", 'extern "C" ') + """
+  double pg[{n_par} * FC_W + 1], cg[{n_carry} * FC_W + 1];
+  for (int64_t first = 0; first < n_batch; first += FC_W) {{
+    const int64_t n = n_batch - first < FC_W ? n_batch - first : FC_W;
+    for (int l = 0; l < FC_W; ++l) {{
+      const int64_t m = first + (l < n ? l : n - 1);
+      for (int j = 0; j < {n_par}; ++j) pg[j * FC_W + l] = p[m * {n_par} + j];
+      for (int j = 0; j < {n_carry}; ++j) cg[j * FC_W + l] = c[m * {n_carry} + j];
+    }}
+    double *dst = rows + first * n_windows * {n_row}, *scratch = NULL;
+    if (n < FC_W) {{
+      scratch = (double *) malloc(sizeof(double) * FC_W * n_windows * {n_row});
+      if (scratch == NULL) return NULL;  /* not reached for the sizes of a batch */
+      dst = scratch;
+    }}
+    fc_run(pg, cg, n_windows, save_every, dst, n_windows);
+    if (scratch != NULL) {{
+      memcpy(rows + first * n_windows * {n_row}, scratch, sizeof(double) * n * n_windows * {n_row});
+      free(scratch);
+    }}
+    for (int64_t l = 0; l < n; ++l)
+      for (int j = 0; j < {n_carry}; ++j) co[(first + l) * {n_carry} + j] = cg[j * FC_W + l];
+  }}
+  return NULL;
+}}
+"""
 #: ``jax.ffi`` targets registered in this process (one per shared object).
 _FFI_TARGETS: set = set()
+
+
+def _register(source: str, lib) -> str | None:
+    """The ``jax.ffi`` target of ``lib.fc_ffi``, named by a hash of its source and
+    registered once per process; None where this jax cannot register it."""
+    name = "flexcontact_" + hashlib.sha256(source.encode()).hexdigest()[:20]
+    try:
+        if name not in _FFI_TARGETS:
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(lib.fc_ffi), platform="cpu")
+            _FFI_TARGETS.add(name)
+    except Exception:  # noqa: BLE001  (a jax without this API: ctypes only)
+        return None
+    return name
 
 
 class _LaneObject:
@@ -200,12 +244,29 @@ class _LaneObject:
         self.source = lane_prelude(width) + src + _LANE_DRIVER.format(inner_step=inner,
                                                                        **chunk._layout)
         start = time.perf_counter()
-        self._run = build(self.source, cxx=True).fc_run
+        lib, self.ffi_name = self._build(chunk._layout)
+        self._run = lib.fc_run
         self.compile_s = time.perf_counter() - start
         self._run.restype = ctypes.c_int
         dp = ctypes.POINTER(ctypes.c_double)
         self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp, ctypes.c_int64]
         self._n_row = chunk._row
+
+    def _build(self, layout: dict):
+        """The loaded object, with its ``jax.ffi`` handler where jaxlib's FFI header
+        compiles here, and the name of its registered target (None: ctypes only)."""
+        include = ffi_include_dir()
+        if include is not None:
+            source = self.source + '#include <stdlib.h>\n' + _LANE_FFI_DRIVER.format(**layout)
+            try:
+                lib = build(source, include, cxx=True)
+            except CBackendUnsupported:  # the header does not compile here: ctypes only
+                include = None
+            else:
+                self.source = source
+        if include is None:
+            return build(self.source, cxx=True), None
+        return lib, _register(self.source, lib)
 
     def run_group(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
                   save_every: int, saved: np.ndarray, first: int = 0) -> None:
@@ -308,14 +369,7 @@ class CChunk:
                 self.source = ffi_source
         if include is None:
             return build(self.source, quick=quick), None
-        name = "flexcontact_" + hashlib.sha256(self.source.encode()).hexdigest()[:20]
-        try:
-            if name not in _FFI_TARGETS:
-                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(lib.fc_ffi), platform="cpu")
-                _FFI_TARGETS.add(name)
-        except Exception:  # noqa: BLE001  (a jax without this API: ctypes only)
-            return lib, None
-        return lib, name
+        return lib, _register(self.source, lib)
 
     def _sources(self, key, windowed: bool):
         """The C sources of the step and of the state quantities (gap velocities, kinetic
@@ -428,16 +482,21 @@ class CChunk:
                   saved.ctypes.data_as(dp))
         return saved
 
-    def run_traced(self, params, carry_buf, n_windows: int, save_every: int):
+    def run_traced(self, params, carry_buf, n_windows: int, save_every: int,
+                   target: str | None = None):
         """``run_buffers`` as a JAX operation (``jax.ffi``), for arrays traced by a caller's
-        ``jit``: (new flat carry, saved rows), leading axes of ``carry_buf`` as members."""
-        self.ensure_built()
-        if self._ffi_name is None:
+        ``jit``: (new flat carry, saved rows), leading axes of ``carry_buf`` as members.
+        ``target``: another registered handler of the same layout (the vector
+        object's, ``_LaneObject.ffi_name``)."""
+        if target is None:
+            self.ensure_built()
+            target = self._ffi_name
+        if target is None:
             raise CBackendUnsupported("this jaxlib ships no XLA FFI header")
         lead = carry_buf.shape[:-1]
         out = (jax.ShapeDtypeStruct(carry_buf.shape, jnp.float64),
                jax.ShapeDtypeStruct((*lead, n_windows, self._row), jnp.float64))
-        call = jax.ffi.ffi_call(self._ffi_name, out, vmap_method="broadcast_all")
+        call = jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")
         return call(params, carry_buf, jnp.asarray(save_every, jnp.int64))
 
     def unpack(self, saved, final_point: bool = False) -> dict:
@@ -643,7 +702,10 @@ def run_batch_traced(systems, stepper, controllers, batched_controller: bool, t0
     more frozen step) included, as ``run_batch``."""
     runner, n_batch, params = _batch_runner(systems, stepper, controllers, batched_controller,
                                             t0, carries, n_steps, jnp)
+    width = lanes()
+    lane = runner.lanes(width) if width and n_batch > 1 else None
+    target = None if lane is None else lane.ffi_name
     cbuf, rows = runner.run_traced(params, flat_leaves(carries, n_batch, jnp),
-                                   n_steps // save_every, save_every)
-    _, last = runner.run_traced(params, cbuf, 1, 1)
+                                   n_steps // save_every, save_every, target)
+    _, last = runner.run_traced(params, cbuf, 1, 1, target)
     return _with_final_point(runner, rows, last, jnp)
