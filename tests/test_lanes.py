@@ -226,3 +226,26 @@ def test_a_batch_inside_jit_runs_in_member_vectors_through_jax_ffi(monkeypatch):
     for key in out["0"].records:
         np.testing.assert_array_equal(np.asarray(out["4"].records[key]),
                                       np.asarray(out["0"].records[key]), err_msg=key)
+
+
+def test_narrow_integers_wrap_as_in_the_scalar_program():
+    """Integers narrower than 64 bits: conversions and arithmetic that leave the type's
+    range wrap (two's complement) member by member as in the scalar C; integer powers."""
+    def f(i, j):
+        big = i.astype(jnp.int64) * 3_000_000_000
+        u = j.astype(jnp.uint32)
+        return (big.astype(jnp.int32), big.astype(jnp.uint8), (i * 1_000_003) * 4_001,
+                u + jnp.uint32(4_000_000_000), u * u, (-i).astype(jnp.uint32),
+                i ** 0, i ** 3, i ** 5, jnp.abs(i), i // jnp.where(j == 0, 1, j))
+
+    i = RNG.integers(-50_000, 50_000, size=(7, 3)).astype(np.int32)
+    j = RNG.integers(-7, 70_000, size=(7, 3)).astype(np.int32)
+    i[0] = [np.iinfo(np.int32).min, np.iinfo(np.int32).max, 0]
+    _same_per_member(f, i, j)
+    # and JAX's own values (XLA wraps the same way)
+    want = jax.tree_util.tree_leaves(jax.jit(jax.vmap(f))(i, j))
+    got = jax.tree_util.tree_leaves(lanes_function(f, i[0], j[0])(i, j))
+    for k, (w, g) in enumerate(zip(want, got, strict=True)):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w), err_msg=str(k))
+    with pytest.raises(CBackendUnsupported, match="uint64"):
+        lanes_function(lambda x: x + 1, np.ones(2, np.uint64))

@@ -155,3 +155,21 @@ def test_the_in_process_signature_separates_what_the_key_separates():
     assert warm_key(others[3]) != warm_key(a)  # a static -0.0 is not a static 0.0
     # another parameter value of the same structure (an array leaf): the same key
     assert warm_key(others[4]) == warm_key(a)
+
+
+def test_the_signature_separates_static_fields_by_their_text():
+    """Static fields compare with == in a tree's equality (0.0 == -0.0, 2 == True): the
+    signature tells them apart, as the key does."""
+    import equinox as eqx
+
+    from flexcontact import _warm
+
+    class Offset(eqx.Module):
+        offset: object = eqx.field(static=True)
+        x: object = None
+
+    trees = [(Offset(0.0, np.zeros(2)),), (Offset(-0.0, np.zeros(2)),),
+             (Offset(2, np.zeros(2)),), (Offset(True, np.zeros(2)),)]
+    sigs = [_warm.signature(t) for t in trees]
+    assert len(set(sigs)) == 4
+    assert warm_key(trees[1]) == _warm._warm_key(trees[1]) != warm_key(trees[0])

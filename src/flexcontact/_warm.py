@@ -118,9 +118,10 @@ def _describe(treedef) -> str | None:
 
 
 def signature(tree):
-    """The structure of ``tree`` as a hashable value for this process: its tree, the
-    shape, dtype and weak type of each array leaf, every other leaf itself (a float by its
-    text, so that -0.0 and 0.0 differ); None where a leaf is not hashable. Two trees with
+    """The structure of ``tree`` as a hashable value for this process: its tree (and its
+    text, with the static fields' values), the shape, dtype and weak type of each array
+    leaf, every other leaf itself (a float by its text, so that -0.0 and 0.0 differ);
+    None where a leaf is not hashable. Two trees with
     equal signatures have the same ``warm_key``, and trace to the same program."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     desc = []
@@ -131,7 +132,9 @@ def signature(tree):
             desc.append(("float", repr(x)))
         else:
             desc.append((type(x), x))
-    key = (treedef, tuple(desc))
+    # the tree's text too: its equality compares static fields by ==, so that 0.0 and
+    # -0.0, or 2 and True, would be the same tree
+    key = (treedef, str(treedef), tuple(desc))
     try:
         hash(key)
     except TypeError:

@@ -276,6 +276,11 @@ class _CEmitter(_Scalarizer):
             return expr
         if name == "convert_element_type":
             return self._convert(r[0], np.dtype(dtypes[0]), np.dtype(out_dtype))
+        if name == "integer_pow" and kind in "iu":  # exact, wrapping as JAX's
+            y = int(params["y"])
+            if y < 0:
+                raise CBackendUnsupported("integer_pow of an integer with a negative power")
+            return f"(({_ctype(out_dtype)}) 1)" if y == 0 else "(" + " * ".join([r[0]] * y) + ")"
         if name == "integer_pow":
             return self._integer_pow(r[0], int(params["y"]))
         if name == "clamp":

@@ -5,8 +5,9 @@ it for ``width`` members of a batch at once (AVX2: four doubles per instruction)
 What changes against the scalar C (``_c``):
 - Types: a float64 is a ``vd`` (``width`` doubles); every integer and boolean is a
   ``vl`` (``width`` int64; a boolean is -1 or 0, as vector comparisons give it).
-  Integers of 32 bits are computed in 64-bit lanes (they differ from the scalar
-  program's only where its arithmetic would overflow 32 bits). float32 is refused.
+  Narrower integers are computed in 64-bit lanes and reduced to their type after
+  every conversion and every operation that can leave its range (two's complement, as
+  a C cast or an unsigned type's arithmetic gives it). float32 and uint64 are refused.
 - Selects, comparisons and logical operators are elementwise (C++ vector ``?:``,
   ``&&``, ``||``, ``!``; an order of booleans compares the masks the other way round).
 - The C library's functions are applied lane by lane (the compiler turns those it has
@@ -76,6 +77,7 @@ _LIBM_2 = ("pow", "atan2", "fmod", "nextafter", "fmax")
 
 _HEAD = """#include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 #define FC_W {width}
 typedef double vd __attribute__((vector_size(8 * FC_W)));
@@ -154,8 +156,23 @@ def lane_prelude(width: int) -> str:
 
 def _check_dtype(dtype) -> None:
     dt = np.dtype(dtype)
-    if dt.kind == "f" and dt != np.float64 or dt.kind not in "fiub":
+    if dt.kind == "f" and dt != np.float64 or dt.kind not in "fiub" or dt == np.uint64:
         raise CBackendUnsupported(f"dtype {dt} has no member-vector type here")
+
+
+def _wrap(x: str, dt) -> str:
+    """The int64 lanes ``x`` reduced to the integer type ``dt`` (two's complement, as a
+    C cast or the wrapping arithmetic of that type gives it)."""
+    bits = 8 * np.dtype(dt).itemsize
+    if bits == 64:
+        return x
+    if np.dtype(dt).kind == "u":
+        return f"({x} & fc_l(INT64_C({(1 << bits) - 1})))"
+    return f"(({x} << {64 - bits}) >> {64 - bits})"
+
+
+#: integer operations whose result can leave the range of a narrower type
+_WRAPPING = frozenset({"add", "add_any", "sub", "mul", "neg", "integer_pow", "div", "abs"})
 
 
 _FLIPPED = {"lt": "gt", "le": "ge", "gt": "lt", "ge": "le"}
@@ -206,16 +223,17 @@ class LaneEmitter(_CEmitter):
         for d in (*dtypes, out_dtype):
             _check_dtype(d)
         kind = np.dtype(dtypes[0]).kind if dtypes else "f"
-        if kind in "iu" and name in ("div", "rem"):
+        if kind in "iu" and name == "rem":
             a, b = (self.ref(x, d) for x, d in zip(args, dtypes, strict=True))
-            op = "/" if name == "div" else "%"
-            return f"({a} {op} ({b} == 0 ? fc_l(1) : {b}))"
+            return f"({a} % ({b} == 0 ? fc_l(1) : {b}))"
         if kind in "iu" and name == "sign":
             x = self.ref(args[0], dtypes[0])
             return f"({x} > 0 ? fc_l(1) : ({x} < 0 ? fc_l(-1) : fc_l(0)))"
         if kind == "f" and name == "is_finite":
             x = self.ref(args[0], dtypes[0])
             return f"(({x} - {x}) == 0.0)"
+        if kind in "iu" and name in _WRAPPING:
+            return _wrap(self._int_expr(name, args, params, dtypes, out_dtype), out_dtype)
         if kind == "f" and name == "integer_pow" and int(params["y"]) == 0:
             return "fc_d(1.0)"
         if kind == "f" and name == "integer_pow" and abs(int(params["y"])) > 4:
@@ -223,6 +241,18 @@ class LaneEmitter(_CEmitter):
             return f"(1.0 / pow({x}, {float(abs(y))!r}))" if y < 0 else f"pow({x}, {float(y)!r})"
         if kind == "b" and name in _FLIPPED:  # true is -1 here: the order reversed
             name = _FLIPPED[name]
+        return super()._expr(name, args, params, dtypes, out_dtype)
+
+    def _int_expr(self, name, args, params, dtypes, out_dtype) -> str:
+        """An integer operation of ``_WRAPPING`` on int64 lanes (before ``_wrap``)."""
+        r = [self.ref(x, d) for x, d in zip(args, dtypes, strict=True)]
+        if name == "div":  # a member that does not take a branch must not trap there
+            return f"({r[0]} / ({r[1]} == 0 ? fc_l(1) : {r[1]}))"
+        if name == "integer_pow":
+            y = int(params["y"])
+            if y < 0:
+                raise CBackendUnsupported("integer_pow of an integer with a negative power")
+            return "fc_l(1)" if y == 0 else "(" + " * ".join([r[0]] * y) + ")"
         return super()._expr(name, args, params, dtypes, out_dtype)
 
     def _arg(self, x, axes, index_dtype, dtype, cmp):
@@ -238,7 +268,10 @@ class LaneEmitter(_CEmitter):
             return f"({x} != 0)"
         if src == np.bool_:  # -1 / 0
             return f"({x} ? fc_d(1.0) : fc_d(0.0))" if dst.kind == "f" else f"(-{x})"
-        if dst.kind == src.kind or dst.kind in "iu" and src.kind in "iu":
+        if dst.kind in "iu" and src.kind in "iu":
+            return _wrap(x, dst) if dst.itemsize < src.itemsize or dst.kind != src.kind \
+                else x
+        if dst.kind == src.kind:
             return x
         if dst.kind == "f":
             return f"__builtin_convertvector({x}, vd)"
@@ -378,14 +411,17 @@ _GROUP_CALL = """
 extern "C" void fc_groups(const double *in, double *out, int64_t groups, int64_t n_in,
                           int64_t n_out)
 {
-  vd *a = new vd[n_in > 0 ? n_in : 1], *b = new vd[n_out];
+  /* aligned for vd (64 bytes covers every width; the size a multiple of it) */
+  const size_t na = sizeof(vd) * (n_in > 0 ? n_in : 1), nb = sizeof(vd) * n_out;
+  vd *a = (vd *) aligned_alloc(64, (na + 63) / 64 * 64);
+  vd *b = (vd *) aligned_alloc(64, (nb + 63) / 64 * 64);
   for (int64_t g = 0; g < groups; ++g) {
     memcpy(a, in + g * n_in * FC_W, sizeof(vd) * n_in);
     memset(b, 0, sizeof(vd) * n_out);
     fc_step(a, b);
     memcpy(out + g * n_out * FC_W, b, sizeof(vd) * n_out);
   }
-  delete[] a;
-  delete[] b;
+  free(a);
+  free(b);
 }
 """

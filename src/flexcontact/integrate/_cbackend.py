@@ -92,10 +92,12 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
 
 #: ``fc_run`` on vectors of ``FC_W`` members (``_scalarize._lanes``): the parameters
 #: ``(n_par, FC_W)`` and the carry ``(n_carry, FC_W)`` (updated), each entry's members
-#: side by side; member l's saved row w at ``saved + (l * member_stride + w) * n_row``.
+#: side by side; member l's saved row w at ``saved + (l * member_stride + w) * n_row``,
+#: for the first ``n_members`` lanes (the others are a padded group's copies).
 _LANE_DRIVER = """
 extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
-                      int64_t save_every, double *saved, int64_t member_stride)
+                      int64_t save_every, double *saved, int64_t member_stride,
+                      int64_t n_members)
 {{
   vd in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}], row[{n_row}];
   memcpy(in, params, sizeof(vd) * {n_par});
@@ -124,7 +126,7 @@ extern "C" int fc_run(const double *params, double *carry, int64_t n_windows,
     memcpy(st_in + {n_par}, in + {n_par} + {o_q}, sizeof(vd) * {n_q});
     memcpy(st_in + {n_par} + {n_q}, in + {n_par} + {o_v}, sizeof(vd) * {n_q});
     fc_state(st_in, end + 2 * {n_q} + {n_g});
-    for (int l = 0; l < FC_W; ++l) {{  /* member l's row w */
+    for (int l = 0; l < n_members; ++l) {{  /* member l's row w (the first n_members) */
       double *dst = saved + (l * member_stride + w) * {n_row};
       for (int j = 0; j < {n_row}; ++j) dst[j] = row[j][l];
     }}
@@ -179,7 +181,7 @@ _FFI_DRIVER = _FFI_HEAD.replace("{linkage}", "") + """
 """
 #: The ``jax.ffi`` handler of the vector object's ``fc_run``: the members ``FC_W`` at a
 #: time, gathered side by side (the last group filled with copies of the last member,
-#: whose rows go to a scratch buffer).
+#: whose rows are not written).
 _LANE_FFI_DRIVER = _FFI_HEAD.replace("{linkage}", 'extern "C" ') + """
   double pg[{n_par} * FC_W + 1], cg[{n_carry} * FC_W + 1];
   for (int64_t first = 0; first < n_batch; first += FC_W) {{
@@ -189,17 +191,7 @@ _LANE_FFI_DRIVER = _FFI_HEAD.replace("{linkage}", 'extern "C" ') + """
       for (int j = 0; j < {n_par}; ++j) pg[j * FC_W + l] = p[m * {n_par} + j];
       for (int j = 0; j < {n_carry}; ++j) cg[j * FC_W + l] = c[m * {n_carry} + j];
     }}
-    double *dst = rows + first * n_windows * {n_row}, *scratch = NULL;
-    if (n < FC_W) {{
-      scratch = (double *) malloc(sizeof(double) * FC_W * n_windows * {n_row});
-      if (scratch == NULL) return NULL;  /* not reached for the sizes of a batch */
-      dst = scratch;
-    }}
-    fc_run(pg, cg, n_windows, save_every, dst, n_windows);
-    if (scratch != NULL) {{
-      memcpy(rows + first * n_windows * {n_row}, scratch, sizeof(double) * n * n_windows * {n_row});
-      free(scratch);
-    }}
+    fc_run(pg, cg, n_windows, save_every, rows + first * n_windows * {n_row}, n_windows, n);
     for (int64_t l = 0; l < n; ++l)
       for (int j = 0; j < {n_carry}; ++j) co[(first + l) * {n_carry} + j] = cg[j * FC_W + l];
   }}
@@ -249,7 +241,8 @@ class _LaneObject:
         self.compile_s = time.perf_counter() - start
         self._run.restype = ctypes.c_int
         dp = ctypes.POINTER(ctypes.c_double)
-        self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp, ctypes.c_int64]
+        self._run.argtypes = [dp, dp, ctypes.c_int64, ctypes.c_int64, dp, ctypes.c_int64,
+                              ctypes.c_int64]
         self._n_row = chunk._row
 
     def _build(self, layout: dict):
@@ -257,7 +250,7 @@ class _LaneObject:
         compiles here, and the name of its registered target (None: ctypes only)."""
         include = ffi_include_dir()
         if include is not None:
-            source = self.source + '#include <stdlib.h>\n' + _LANE_FFI_DRIVER.format(**layout)
+            source = self.source + _LANE_FFI_DRIVER.format(**layout)
             try:
                 lib = build(source, include, cxx=True)
             except CBackendUnsupported:  # the header does not compile here: ctypes only
@@ -279,7 +272,7 @@ class _LaneObject:
         cb = np.ascontiguousarray(cbuf.T)
         dp = ctypes.POINTER(ctypes.c_double)
         self._run(pbuf.ctypes.data_as(dp), cb.ctypes.data_as(dp), n_windows, save_every,
-                  saved[:, first:].ctypes.data_as(dp), saved.shape[1])
+                  saved[:, first:].ctypes.data_as(dp), saved.shape[1], self.width)
         cbuf[...] = cb.T
 
 

@@ -395,8 +395,9 @@ def _run_windows(run_chunk, carry, windows: int, chunk: int, save_every: int, n_
 
 
 def _concat(xs, n):
-    if len(xs) == 1:  # one chunk: its arrays as they are (no copy)
-        return np.asarray(xs[0])[:n]
+    if len(xs) == 1:  # one chunk: its arrays as they are (no copy; an XLA buffer is)
+        a = np.asarray(xs[0])[:n]
+        return a if a.flags.writeable else a.copy()
     return np.concatenate([np.asarray(x) for x in xs], axis=0)[:n]
 
 
