@@ -151,3 +151,47 @@ def test_the_worker_module_runs_cleanly_and_exits_on_an_empty_input():
     out = subprocess.run([sys.executable, "-m", "flexcontact.plots._worker"], input=b"",
                          capture_output=True, timeout=120)
     assert (out.returncode, out.stdout, out.stderr) == (0, b"", b"")
+
+
+_FORKED = r"""
+import os, pickle, sys
+from pathlib import Path
+from flexcontact import _drawing
+from flexcontact.plots import _run, _worker
+run, out, dying = pickle.load(open(sys.argv[1], "rb"))
+_worker._cores = lambda: 2
+names = ["task", "figure_2", "figure_3", "figure_4"]
+first = _worker.draw_forked(run, _drawing.jobs_of(names, Path(out)))
+if dying:
+    _run.RUN_FIGURES[dying] = lambda run: os._exit(3)
+second = _worker.draw_forked(run, _drawing.jobs_of(["figure_2", "figure_3"], Path(out) / "b"))
+print(repr((first, second, "jax" in sys.modules)))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no os.fork")
+def test_the_worker_splits_its_figures_with_a_forked_child(one_round, tmp_path):
+    """``draw_forked`` (the worker's drawing on two cores, in a process without JAX, as
+    the worker): every figure drawn, named in the jobs' order; a child that dies has its
+    figures reported as not drawn."""
+    import ast
+    import pickle
+    import subprocess
+    import sys
+
+    groups = _drawing.split(_drawing.jobs_of(["figure_2", "figure_3"], tmp_path), 2)
+    dying = groups[1][0][0]  # the child draws the second group
+    (tmp_path / "b").mkdir()
+    with open(tmp_path / "run.pkl", "wb") as f:
+        pickle.dump((one_round, str(tmp_path), dying), f)
+    res = subprocess.run([sys.executable, "-c", _FORKED, str(tmp_path / "run.pkl")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    first, second, jax_loaded = ast.literal_eval(res.stdout.strip().splitlines()[-1])
+    assert not jax_loaded
+    names = ["task", "figure_2", "figure_3", "figure_4"]
+    assert first == {"done": names, "errors": {}}
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(
+        _drawing.FIGURE_FILES[n] for n in names)
+    assert second["done"] == [groups[0][0][0]]
+    assert "exited with status" in second["errors"][dying]

@@ -4,14 +4,63 @@ Reads one pickled request from stdin (``{"run": FinishedRun, "jobs": [(name, pat
 draws each figure with ``RUN_FIGURES`` and writes it atomically, and writes a pickled
 answer to stdout: ``{"done": [names], "errors": {name: traceback}}``. Exits quietly on
 an empty input (the run ended without figures). Imports Matplotlib, not JAX.
+
+With several figures and a second core, the worker forks once its request has come (its
+Matplotlib already imported, so the child starts at once) and the two processes draw
+half of the figures each (``_drawing.split``).
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import sys
+import threading
 
+from .._drawing import split
 from ._run import draw_jobs
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def draw_forked(run, jobs) -> dict:
+    """``draw_jobs`` of ``jobs``, split between this process and a forked child where
+    there are two jobs or more, two cores or more, ``os.fork`` and no other thread in
+    this process (the worker's case; a process with threads, JAX's, is not forked); the
+    answers merged."""
+    groups = split(list(jobs), 2) if len(jobs) > 1 and _cores() > 1 else [list(jobs)]
+    if len(groups) < 2 or not hasattr(os, "fork") or threading.active_count() > 1:
+        return draw_jobs(run, jobs)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: its half, its answer into the pipe, no cleanup of the parent's
+        code = 1
+        try:
+            os.close(r)
+            with os.fdopen(w, "wb") as out:
+                out.write(pickle.dumps(draw_jobs(run, groups[1])))
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(w)
+    mine = draw_jobs(run, groups[0])
+    with os.fdopen(r, "rb") as inp:
+        data = inp.read()
+    _, status = os.waitpid(pid, 0)
+    try:
+        theirs = pickle.loads(data)
+    except Exception:  # noqa: BLE001 - the child died before answering
+        theirs = {"done": [], "errors": {name: f"the drawing process exited with status "
+                                               f"{status} before drawing it"
+                                         for name, _ in groups[1]}}
+    order = {name: k for k, (name, _) in enumerate(jobs)}  # the answer in the jobs' order
+    return {"done": sorted(mine["done"] + theirs["done"], key=order.__getitem__),
+            "errors": {**mine["errors"], **theirs["errors"]}}
 
 
 def main() -> None:
@@ -23,7 +72,7 @@ def main() -> None:
     if not data:
         return
     request = pickle.loads(data)
-    answer.write(pickle.dumps(draw_jobs(request["run"], request["jobs"])))
+    answer.write(pickle.dumps(draw_forked(request["run"], request["jobs"])))
     answer.flush()
 
 
