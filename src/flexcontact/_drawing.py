@@ -8,7 +8,9 @@ summary meanwhile; the workers are started before the simulation, so that their 
 overlaps it (``flexcontact run`` starts them before it loads the scenario: ``prestart``).
 A worker gets the run as plain NumPy arrays and dicts (``RunData``, ``FinishedRun``),
 draws each of its figures (``flexcontact.plots.RUN_FIGURES``), writes it atomically,
-and answers with what it wrote and the traceback of any figure that failed.
+and answers with what it wrote and the traceback of any figure that failed. With
+several figures and a second core a worker forks once the run has come, and the two
+processes draw half of the figures each (``flexcontact.plots._worker.draw_forked``).
 
 This module imports neither JAX nor Matplotlib: both processes use it.
 """
