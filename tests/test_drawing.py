@@ -159,21 +159,21 @@ from pathlib import Path
 from flexcontact import _drawing
 from flexcontact.plots import _run, _worker
 run, out, dying = pickle.load(open(sys.argv[1], "rb"))
-_worker._cores = lambda: 2
 names = ["task", "figure_2", "figure_3", "figure_4"]
-first = _worker.draw_forked(run, _drawing.jobs_of(names, Path(out)))
+first = _worker.draw_forked(run, _drawing.split(_drawing.jobs_of(names, Path(out)), 2))
 if dying:
     _run.RUN_FIGURES[dying] = lambda run: os._exit(3)
-second = _worker.draw_forked(run, _drawing.jobs_of(["figure_2", "figure_3"], Path(out) / "b"))
+pair = _drawing.jobs_of(["figure_2", "figure_3"], Path(out) / "b")
+second = _worker.draw_forked(run, _drawing.split(pair, 2))
 print(repr((first, second, "jax" in sys.modules)))
 """
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="no os.fork")
 def test_the_worker_splits_its_figures_with_a_forked_child(one_round, tmp_path):
-    """``draw_forked`` (the worker's drawing on two cores, in a process without JAX, as
-    the worker): every figure drawn, named in the jobs' order; a child that dies has its
-    figures reported as not drawn."""
+    """``draw_forked`` (the worker's drawing of two groups, in a process without JAX, as
+    the worker): every figure drawn; a child that dies has its figures reported as not
+    drawn."""
     import ast
     import pickle
     import subprocess
@@ -190,7 +190,7 @@ def test_the_worker_splits_its_figures_with_a_forked_child(one_round, tmp_path):
     first, second, jax_loaded = ast.literal_eval(res.stdout.strip().splitlines()[-1])
     assert not jax_loaded
     names = ["task", "figure_2", "figure_3", "figure_4"]
-    assert first == {"done": names, "errors": {}}
+    assert sorted(first["done"]) == sorted(names) and first["errors"] == {}
     assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(
         _drawing.FIGURE_FILES[n] for n in names)
     assert second["done"] == [groups[0][0][0]]

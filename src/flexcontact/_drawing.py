@@ -156,7 +156,9 @@ class FigureWorker:
         if self._sender is not None:
             raise RuntimeError("a FigureWorker draws one run; start another")
         self._jobs = [(name, str(path)) for name, path in jobs]
-        payload = pickle.dumps({"run": run, "jobs": self._jobs}, protocol=5)
+        # two groups where there is a core for each: the worker forks to draw them at once
+        groups = split(self._jobs, 2) if _cores() > 1 else [self._jobs]
+        payload = pickle.dumps({"run": run, "groups": groups}, protocol=5)
         self._sender = threading.Thread(target=self._send, args=(payload,), daemon=True)
         self._sender.start()
 
@@ -182,7 +184,8 @@ class FigureWorker:
             raise RuntimeError(f"the figure worker exited with status {code} before "
                                f"drawing {[name for name, _ in self._jobs]} (its error "
                                f"output is above)") from None
-        return _result(result)
+        order = {name: k for k, (name, _) in enumerate(self._jobs)}  # as they were given
+        return sorted(_result(result), key=order.__getitem__)
 
     def close(self) -> None:
         """End the worker if it still runs (a figure it had not renamed into place is not
@@ -197,6 +200,14 @@ class FigureWorker:
                     pipe.close()
                 except OSError:
                     pass
+
+
+def _cores() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
 
 
 WORKERS = 2 if (os.cpu_count() or 1) >= 4 else 1

@@ -1,13 +1,14 @@
 """The figure worker: ``python -m flexcontact.plots._worker`` (see ``flexcontact._drawing``).
 
-Reads one pickled request from stdin (``{"run": FinishedRun, "jobs": [(name, path)]}``),
+Reads one pickled request from stdin (``{"run": FinishedRun, "groups": [[(name,
+path)], ...]}``),
 draws each figure with ``RUN_FIGURES`` and writes it atomically, and writes a pickled
 answer to stdout: ``{"done": [names], "errors": {name: traceback}}``. Exits quietly on
 an empty input (the run ended without figures). Imports Matplotlib, not JAX.
 
-With several figures and a second core, the worker forks once its request has come (its
-Matplotlib already imported, so the child starts at once) and the two processes draw
-half of the figures each (``_drawing.split``).
+Given two groups of figures (``flexcontact._drawing`` splits them where the machine has
+a second core), the worker forks once its request has come (its Matplotlib already
+imported, so the child starts at once) and each process draws one group.
 """
 
 from __future__ import annotations
@@ -17,24 +18,17 @@ import pickle
 import sys
 import threading
 
-from .._drawing import split
 from ._run import draw_jobs
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def draw_forked(run, jobs) -> dict:
-    """``draw_jobs`` of ``jobs``, split between this process and a forked child where
-    there are two jobs or more, two cores or more, ``os.fork`` and no other thread in
-    this process (the worker's case; a process with threads, JAX's, is not forked); the
-    answers merged."""
-    groups = split(list(jobs), 2) if len(jobs) > 1 and _cores() > 1 else [list(jobs)]
-    if len(groups) < 2 or not hasattr(os, "fork") or threading.active_count() > 1:
+def draw_forked(run, groups) -> dict:
+    """``draw_jobs`` of the jobs of ``groups`` (a list of lists of jobs): the first group
+    in this process and the second in a forked child, where there are two, ``os.fork``
+    and no other thread in this process (the worker's case; a process with threads,
+    JAX's, is not forked); else all here. The answers merged (the names drawn in the
+    order of the groups' jobs)."""
+    jobs = [job for group in groups for job in group]
+    if len(groups) != 2 or not hasattr(os, "fork") or threading.active_count() > 1:
         return draw_jobs(run, jobs)
     r, w = os.pipe()
     pid = os.fork()
@@ -58,7 +52,7 @@ def draw_forked(run, jobs) -> dict:
         theirs = {"done": [], "errors": {name: f"the drawing process exited with status "
                                                f"{status} before drawing it"
                                          for name, _ in groups[1]}}
-    order = {name: k for k, (name, _) in enumerate(jobs)}  # the answer in the jobs' order
+    order = {name: k for k, (name, _) in enumerate(jobs)}
     return {"done": sorted(mine["done"] + theirs["done"], key=order.__getitem__),
             "errors": {**mine["errors"], **theirs["errors"]}}
 
@@ -72,7 +66,7 @@ def main() -> None:
     if not data:
         return
     request = pickle.loads(data)
-    answer.write(pickle.dumps(draw_forked(request["run"], request["jobs"])))
+    answer.write(pickle.dumps(draw_forked(request["run"], request["groups"])))
     answer.flush()
 
 
