@@ -249,3 +249,32 @@ def test_narrow_integers_wrap_as_in_the_scalar_program():
         np.testing.assert_array_equal(np.asarray(g), np.asarray(w), err_msg=str(k))
     with pytest.raises(CBackendUnsupported, match="uint64"):
         lanes_function(lambda x: x + 1, np.ones(2, np.uint64))
+
+
+def test_a_compile_that_failed_is_not_tried_again(tmp_path, monkeypatch):
+    """A C compiler that fails (a script that counts its calls): the batch runs on XLA,
+    with the reason in its meta, and a second batch of the same structure does not call
+    the compiler again."""
+    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+
+    calls = tmp_path / "calls"
+    cc = tmp_path / "cc"
+    cc.write_text(f"#!/bin/sh\necho x >> {calls}\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("FLEXCONTACT_C_LANES", "0")
+    monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+    members = [fc.scenarios.load("bouncing-ball", e=e) for e in (0.2, 0.7)]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=200, save_every=2)
+    first = simulate_batch(systems, q0, v0, **kw)
+    assert first.meta["backend"] == "xla" and "C compiler failed" in first.meta["backend_note"]
+    n = len(calls.read_text().splitlines())
+    assert n >= 1
+    second = simulate_batch(systems, q0, v0, **kw)
+    assert second.meta["backend"] == "xla"
+    assert len(calls.read_text().splitlines()) == n
+    np.testing.assert_array_equal(np.asarray(first.q), np.asarray(second.q))

@@ -332,15 +332,21 @@ class CChunk:
         self.n_equations = len(src.splitlines())
         if before_build is not None:
             before_build()
-        self._quick, self._lib, self._ffi_name = quick, None, None
+        self._quick, self._lib, self._ffi_name, self._build_error = quick, None, None, None
 
     def ensure_built(self) -> None:
         """Compile (or load) the object, once: ``chunk_runner`` does it at once; a batch
         whose members run in vectors (``lanes``) does not need it."""
         if self._lib is not None:
             return
+        if self._build_error is not None:  # failed before: not compiled again
+            raise CBackendUnsupported(self._build_error)
         start = time.perf_counter()
-        self._lib, self._ffi_name = self._build(self._quick)
+        try:
+            self._lib, self._ffi_name = self._build(self._quick)
+        except CBackendUnsupported as exc:
+            self._build_error = str(exc)
+            raise
         self.timings["compile_s"] = time.perf_counter() - start
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
