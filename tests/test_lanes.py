@@ -100,41 +100,57 @@ def test_the_lane_setting_is_checked(monkeypatch):
     assert lanes() == 0
 
 
+_MEMBERS = {
+    "paper-8.1": ("K", "gamma1", ((2000.0, 10.0), (1500.0, 12.0), (2500.0, 8.0),
+                                  (1000.0, 10.0), (3000.0, 11.0))),
+    "flexible-joint-stop": ("K", "e", ((100.0, 0.0), (150.0, 0.5), (120.0, 0.2),
+                                       (90.0, 0.9), (200.0, 0.3))),
+}
+
+
+def _batch(name: str, n_steps: int):
+    """(systems, q0, v0, simulate_batch keywords) of 5 members of ``name``, one round,
+    each its own controller (the last group of four padded)."""
+    from flexcontact.integrate import stack_trees
+
+    a, b, values = _MEMBERS[name]
+    members = [fc.scenarios.load(name, rounds=1, **{a: x, b: y}) for x, y in values]
+    systems = stack_trees([m.system for m in members])
+    q0 = np.stack([np.asarray(m.q0) for m in members])
+    v0 = np.stack([np.asarray(m.v0) for m in members])
+    kw = dict(stepper=members[0].stepper, n_steps=n_steps, save_every=5, backend="c",
+              controllers=stack_trees([m.controller for m in members]),
+              batched_controller=True)
+    return systems, q0, v0, kw
+
+
+def _same_trajectory(got, want):
+    """Every saved array and every record of ``want``, bit for bit."""
+    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
+                "normal_velocity", "newton_iterations", "status", "u"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, key)),
+                                      np.asarray(getattr(want, key)), err_msg=key)
+    for key in want.records:
+        np.testing.assert_array_equal(np.asarray(got.records[key]),
+                                      np.asarray(want.records[key]), err_msg=key)
+
+
 @pytest.mark.parametrize("name", ["paper-8.1", "flexible-joint-stop"])
 def test_a_batch_in_member_vectors_is_the_batch_member_by_member(name, monkeypatch):
     """simulate_batch with members four by four in vectors (the default) against the
     same batch run member by member (FLEXCONTACT_C_LANES=0): every saved array and
     record the same bit for bit; 5 members, so the last group is padded."""
-    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+    from flexcontact.integrate import _cbackend, simulate_batch
 
-    if name == "paper-8.1":
-        members = [fc.scenarios.load(name, rounds=1, K=k, gamma1=g)
-                   for k, g in ((2000.0, 10.0), (1500.0, 12.0), (2500.0, 8.0),
-                                (1000.0, 10.0), (3000.0, 11.0))]
-    else:
-        members = [fc.scenarios.load(name, rounds=1, K=k, e=e)
-                   for k, e in ((100.0, 0.0), (150.0, 0.5), (120.0, 0.2), (90.0, 0.9),
-                                (200.0, 0.3))]
-    systems = stack_trees([m.system for m in members])
-    q0 = np.stack([np.asarray(m.q0) for m in members])
-    v0 = np.stack([np.asarray(m.v0) for m in members])
-    kw = dict(stepper=members[0].stepper, n_steps=4000, save_every=5, backend="c",
-              controllers=stack_trees([m.controller for m in members]),
-              batched_controller=True)
+    systems, q0, v0, kw = _batch(name, 4000)
     monkeypatch.setenv("FLEXCONTACT_C_LANES", "4")
     vec = simulate_batch(systems, q0, v0, **kw)
     assert any(r._lanes.get(4) is not None for r in _cbackend._CHUNKS.values())
     monkeypatch.setenv("FLEXCONTACT_C_LANES", "0")
     one = simulate_batch(systems, q0, v0, **kw)
     assert np.asarray(one.status).max() == 0
-    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
-                "normal_velocity", "newton_iterations", "status", "u"):
-        np.testing.assert_array_equal(np.asarray(getattr(vec, key)),
-                                      np.asarray(getattr(one, key)), err_msg=key)
     assert sorted(vec.records) == sorted(one.records)
-    for key in one.records:
-        np.testing.assert_array_equal(np.asarray(vec.records[key]),
-                                      np.asarray(one.records[key]), err_msg=key)
+    _same_trajectory(vec, one)
 
 
 def test_without_a_cxx_compiler_a_batch_runs_member_by_member(monkeypatch):
@@ -202,30 +218,16 @@ def test_a_batch_inside_jit_runs_in_member_vectors_through_jax_ffi(monkeypatch):
     """simulate_batch traced by a caller's jit: the vector object's jax.ffi handler (5
     members: a group of four and one padded) gives the member-by-member handler's
     trajectory bit for bit."""
-    from flexcontact.integrate import _cbackend, simulate_batch, stack_trees
+    from flexcontact.integrate import _cbackend, simulate_batch
 
-    members = [fc.scenarios.load("flexible-joint-stop", rounds=1, K=k, e=e)
-               for k, e in ((100.0, 0.0), (150.0, 0.5), (120.0, 0.2), (90.0, 0.9),
-                            (200.0, 0.3))]
-    systems = stack_trees([m.system for m in members])
-    q0 = np.stack([np.asarray(m.q0) for m in members])
-    v0 = np.stack([np.asarray(m.v0) for m in members])
-    kw = dict(stepper=members[0].stepper, n_steps=1500, save_every=5, backend="c",
-              controllers=stack_trees([m.controller for m in members]),
-              batched_controller=True)
+    systems, q0, v0, kw = _batch("flexible-joint-stop", 1500)
     out = {}
     for width in ("4", "0"):
         monkeypatch.setenv("FLEXCONTACT_C_LANES", width)
         out[width] = jax.jit(lambda q: simulate_batch(systems, q, v0, **kw))(jnp.asarray(q0))
     assert any(r._lanes.get(4) is not None and r._lanes[4].ffi_name
                for r in _cbackend._CHUNKS.values())
-    for key in ("t", "q", "v", "gaps", "impulses", "active", "kinetic_energy",
-                "normal_velocity", "newton_iterations", "status", "u"):
-        np.testing.assert_array_equal(np.asarray(getattr(out["4"], key)),
-                                      np.asarray(getattr(out["0"], key)), err_msg=key)
-    for key in out["0"].records:
-        np.testing.assert_array_equal(np.asarray(out["4"].records[key]),
-                                      np.asarray(out["0"].records[key]), err_msg=key)
+    _same_trajectory(out["4"], out["0"])
 
 
 def test_narrow_integers_wrap_as_in_the_scalar_program():

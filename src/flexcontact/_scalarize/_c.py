@@ -413,6 +413,22 @@ class _CEmitter(_Scalarizer):
             out.append(arr)
         return out
 
+    # hooks of the loops and branches (``_lanes.LaneEmitter`` masks its members)
+    def _loop_exit(self, pred: str):
+        """Leave the loop where its run-time predicate ``pred`` is false; the mask of
+        what its body runs for (None: all of it, the scalar program)."""
+        self.emit(f"if (!{pred}) break;")
+        return None
+
+    @contextlib.contextmanager
+    def _only(self, mask):
+        """The statements emitted inside are for ``mask`` only (None: for all)."""
+        yield
+
+    def _kept(self, value: str, old: str, mask) -> str:
+        """A loop's new carry ``value`` where ``mask`` holds, ``old`` elsewhere."""
+        return value
+
     def rule_while(self, eqn, ins, aval, cond_jaxpr, body_jaxpr, cond_nconsts, body_nconsts,
                    **_):
         cc, bc = ins[:cond_nconsts], ins[cond_nconsts:cond_nconsts + body_nconsts]
@@ -427,21 +443,24 @@ class _CEmitter(_Scalarizer):
         (pred,) = self.eval(cond_jaxpr.jaxpr, [self.split(c) for c in cond_jaxpr.consts],
                             [*cc, *carry])
         p = pred[()]
+        mask = None
         if _is_const(p):
             if not bool(p):
                 self.emit("break;")
         else:
-            self.emit(f"if (!{p.name}) break;")
+            mask = self._loop_exit(p.name)
         # loop-carried variables are rewritten: nothing computed from them may be shared
         self._memo = dict(outer)
-        outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
-                         [*bc, *carry])
+        with self._only(mask):
+            outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
+                             [*bc, *carry])
         staged = []
         for arr, new, a in zip(carry, outs, avals, strict=True):
             for idx in np.ndindex(*a.shape):
                 tmp = self.fresh(a.dtype, "n")
-                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = "
-                          f"{self.ref(np.asarray(new, dtype=object)[idx], a.dtype)};")
+                value = self._kept(self.ref(np.asarray(new, dtype=object)[idx], a.dtype),
+                                   arr[idx].name, mask)
+                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
                 staged.append((arr[idx], tmp))
         for var, tmp in staged:
             self.emit(f"{var.name} = {tmp.name};")

@@ -34,17 +34,23 @@ same order, with the same rounding: the results are the scalar object's bit for 
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
 
+import jax
 import numpy as np
 
 from .._errors import ConfigError
 from ._c import (
     _SIN_COS_KERNELS,
     CBackendUnsupported,
+    _cast,
     _CEmitter,
     _is_const,
     _literal,
+    build,
+    emit_function,
     trig,
 )
 
@@ -281,50 +287,26 @@ class LaneEmitter(_CEmitter):
         return (f"(({x}) != ({x}) ? fc_l(0) : (({x}) >= {hi} ? fc_l({top})"
                 f" : (({x}) <= {lo} ? fc_l({bottom}) : __builtin_convertvector({x}, vl))))")
 
-    def rule_while(self, eqn, ins, aval, cond_jaxpr, body_jaxpr, cond_nconsts, body_nconsts,
-                   **_):
-        cc, bc = ins[:cond_nconsts], ins[cond_nconsts:cond_nconsts + body_nconsts]
-        init = ins[cond_nconsts + body_nconsts:]
-        avals = [v.aval for v in eqn.outvars]
-        carry = self._declare(avals, "c", [lambda idx, x=x, a=a: self.ref(x[idx], a.dtype)
-                                           for x, a in zip(init, avals, strict=True)])
-        outer = self._memo
-        self._memo = dict(outer)
-        self.emit("for (;;) {")
-        self._indent += 1
-        (pred,) = self.eval(cond_jaxpr.jaxpr, [self.split(c) for c in cond_jaxpr.consts],
-                            [*cc, *carry])
-        p = pred[()]
-        if _is_const(p):
-            if not bool(p):
-                self.emit("break;")
-            mask = None
-        else:
-            # a member whose loop has ended, or that is not active here (another branch,
-            # an enclosing loop that has ended for it), keeps its carry
-            mask = self._masked(p.name)
-            self.emit(f"if (!fc_any({mask})) break;")
-        # loop-carried variables are rewritten: nothing computed from them may be shared
-        self._memo = dict(outer)
-        active, self._active = self._active, mask if mask is not None else self._active
-        outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
-                         [*bc, *carry])
-        self._active = active
-        staged = []
-        for arr, new, a in zip(carry, outs, avals, strict=True):
-            for idx in np.ndindex(*a.shape):
-                tmp = self.fresh(a.dtype, "n")
-                value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
-                if mask is not None:  # a member whose loop has ended keeps its carry
-                    value = f"({mask} ? {value} : {arr[idx].name})"
-                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
-                staged.append((arr[idx], tmp))
-        for var, tmp in staged:
-            self.emit(f"{var.name} = {tmp.name};")
-        self._indent -= 1
-        self.emit("}")
-        self._memo = outer
-        return carry
+    def _loop_exit(self, pred: str):
+        # a member whose loop has ended, or that is not active here (another branch, an
+        # enclosing loop that has ended for it), keeps its carry
+        mask = self._masked(pred)
+        self.emit(f"if (!fc_any({mask})) break;")
+        return mask
+
+    @contextlib.contextmanager
+    def _only(self, mask):
+        if mask is None:
+            yield
+            return
+        active, self._active = self._active, mask
+        try:
+            yield
+        finally:
+            self._active = active
+
+    def _kept(self, value: str, old: str, mask) -> str:
+        return value if mask is None else f"({mask} ? {value} : {old})"
 
     def rule_cond(self, eqn, ins, aval, branches, **_):
         """Each branch some member takes (the index clamped to the branches, as
@@ -349,9 +331,9 @@ class LaneEmitter(_CEmitter):
             self.emit(f"if (fc_any({mask})) {{")
             self._indent += 1
             self._memo = dict(outer)
-            active, self._active = self._active, mask
-            outs = self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
-            self._active = active
+            with self._only(mask):
+                outs = self.eval(branch.jaxpr, [self.split(c) for c in branch.consts],
+                                 ins[1:])
             for arr, new, a in zip(results, outs, avals, strict=True):
                 for idx in np.ndindex(*a.shape):
                     value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
@@ -367,12 +349,6 @@ def lanes_function(fn, *args, width: int = DEFAULT_LANES):
     emitter, as a Python function of batches: arrays shaped like ``args`` with a leading
     axis of members (any number: the last group is padded). For tests, against
     ``c_function`` member by member."""
-    import ctypes
-
-    import jax
-
-    from ._c import _cast, build, emit_function
-
     if width not in LANE_CHOICES or width == 0:
         raise ConfigError(f"width = {width!r}: expected one of {LANE_CHOICES[1:]}")
     src, n_in, n_out, out_tree, out_avals = emit_function(fn, args, emitter=LaneEmitter)
