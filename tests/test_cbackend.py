@@ -5,6 +5,8 @@ import ctypes
 import math
 import os
 import re
+import shutil
+import subprocess
 
 import jax
 import jax.numpy as jnp
@@ -389,6 +391,65 @@ def test_a_short_run_gets_a_quick_object_unless_a_fast_one_exists(monkeypatch, t
         assert fn(1.25) == 3.5
     if not os.environ.get("FLEXCONTACT_CFLAGS"):
         assert _c.QUICK_CFLAGS[0] == "-O1" and _c.CFLAGS[0] == "-O2"
+
+
+def _clang():
+    from flexcontact._scalarize import _c
+    return next((shutil.which(c) for c in _c._CLANGS if shutil.which(c)), None)
+
+
+@pytest.mark.skipif(_clang() is None, reason="no clang on the PATH")
+def test_quick_objects_of_clang_and_gcc_give_the_same_run(monkeypatch, tmp_path):
+    """The quick object is clang's where one is found (FLEXCONTACT_QUICK_CC picks
+    another); clang's and gcc's objects compute the same run bit for bit (the same IEEE
+    operations, no contraction)."""
+    from flexcontact._scalarize import _c
+    from flexcontact.integrate import _cbackend
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("no gcc on the PATH")
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.delenv("FLEXCONTACT_QUICK_CC", raising=False)
+    monkeypatch.delenv("FLEXCONTACT_CFLAGS", raising=False)
+    assert _c.quick_compiler() == _clang()
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    sc = fc.scenarios.load("flexible-arm-corner")
+    runs = {}
+    for cc in (_clang(), gcc):
+        monkeypatch.setenv("FLEXCONTACT_QUICK_CC", cc)
+        monkeypatch.setattr(_cbackend, "_CHUNKS", {})
+        runs[cc] = fc.simulate(sc, n_steps=1500, backend="c", progress=False)
+    assert len(list(tmp_path.glob("fc_*.so"))) == 2  # one quick object per compiler
+    a, b = runs.values()
+    assert np.any(a.impulses > 0)  # the run reaches the corner
+    for name in ("q", "v", "u", "impulses", "gaps", "newton_iterations", "status"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch, tmp_path):
+    """A FLEXCONTACT_QUICK_CC that is no program fails before anything is traced, naming
+    the setting; $CC, where set, builds the quick objects too; a compiler's version is
+    read once and then kept on disk."""
+    from flexcontact._scalarize import _c
+
+    sc = fc.scenarios.load("bouncing-ball")
+    monkeypatch.setenv("FLEXCONTACT_QUICK_CC", "no-such-compiler-here")
+    with pytest.raises(fc.ConfigError, match="FLEXCONTACT_QUICK_CC='no-such-compiler-here'"):
+        fc.simulate(sc, n_steps=10, backend="c")
+    monkeypatch.delenv("FLEXCONTACT_QUICK_CC")
+    monkeypatch.setenv("CC", _c.compiler())
+    assert _c.quick_compiler() == _c.compiler()
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    monkeypatch.setattr(_c, "_VERSIONS", {})
+    cc = _c.compiler()
+    want = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    assert _c.compiler_version(cc) == want and want
+    (memo,) = tmp_path.glob("cc_*.txt")
+    assert memo.read_text() == want
+    monkeypatch.setattr(_c, "_VERSIONS", {})
+    monkeypatch.setattr(_c.subprocess, "run", None)  # kept: the compiler is not started
+    assert _c.compiler_version(cc) == want
 
 
 def test_a_cond_on_a_run_time_value_runs_the_branch_taken():

@@ -730,6 +730,72 @@ def compiler() -> str | None:
     return None
 
 
+#: clang's names on the PATH tried for a quick object, the unversioned one first.
+_CLANGS = ("clang", *(f"clang-{v}" for v in range(22, 10, -1)))
+
+
+def quick_compiler() -> str | None:
+    """The C compiler of a quick object (``build(..., quick=True)``):
+    ``$FLEXCONTACT_QUICK_CC`` where set; else ``$CC`` where set; else clang where one is
+    on the PATH; else ``compiler()``.
+
+    clang compiles a large step about twice as fast as gcc at ``QUICK_CFLAGS``
+    (paper-8.1's quick object in two parts on 2 cores: 0.9-1.1 s against 2.2-2.4 s);
+    its steps are slower, which a short run does not feel. Both compile the same IEEE
+    operations (no FMA contraction, no fast-math), so the runs are the same bit for bit.
+
+    Raises:
+        ConfigError: ``$FLEXCONTACT_QUICK_CC`` names no program on the PATH.
+    """
+    raw = os.environ.get("FLEXCONTACT_QUICK_CC")
+    if raw:
+        found = shutil.which(raw)
+        if found is None:
+            raise ConfigError(f"FLEXCONTACT_QUICK_CC={raw!r} is not a program on the PATH "
+                              f"(the C compiler of quick objects; unset it for the default)")
+        return found
+    if os.environ.get("CC"):
+        return compiler()
+    for cand in _CLANGS:
+        found = shutil.which(cand)
+        if found:
+            return found
+    return compiler()
+
+
+_VERSIONS: dict = {}
+
+
+def compiler_version(cc: str) -> str:
+    """What ``cc --version`` prints: part of an object's cache key. Kept on disk by the
+    compiler's path, size and modification time, so that a warm process does not start
+    the compiler (clang's ``--version`` takes about 40 ms)."""
+    try:
+        st = os.stat(os.path.realpath(cc))
+        ident = f"{os.path.realpath(cc)}|{st.st_size}|{st.st_mtime_ns}"
+    except OSError:
+        ident = None
+    if ident is not None and ident in _VERSIONS:
+        return _VERSIONS[ident]
+    memo = None if ident is None else cache_dir() / (
+        "cc_" + hashlib.sha256(ident.encode()).hexdigest()[:24] + ".txt")
+    try:
+        version = memo.read_text() if memo is not None else None
+    except OSError:
+        version = None
+    if version is None:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+        if memo is not None:
+            with contextlib.suppress(OSError):
+                memo.parent.mkdir(parents=True, exist_ok=True)
+                tmp = memo.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_text(version)
+                os.replace(tmp, memo)  # atomic: a half-written version is never read
+    if ident is not None:
+        _VERSIONS[ident] = version
+    return version
+
+
 def cxx_compiler() -> str | None:
     """The C++ compiler of the member-vector objects (``_lanes``: ``$CXX``, else c++ /
     g++ / clang++ on the PATH), or None."""
@@ -772,23 +838,24 @@ def build(source: str, include: str | None = None, quick: bool = False,
         source: the C source.
         include: a folder of headers (``ffi_include_dir()`` for a ``jax.ffi`` handler).
         quick: for a short run: an object built with ``CFLAGS`` is loaded if there is
-            one, else one is built (or loaded) with ``QUICK_CFLAGS``.
+            one, else one is built (or loaded) with ``QUICK_CFLAGS`` by
+            ``quick_compiler()``.
         cxx: the source is C++ (``cxx_compiler``), built with ``CFLAGS``.
     """
     cc = cxx_compiler() if cxx else compiler()
     if cc is None:
         raise CBackendUnsupported("no C++ compiler found (set CXX, or install g++)" if cxx
                                   else "no C compiler found (set CC, or install gcc)")
-    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     extra = [] if include is None else ["-I", include]
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
     # the optimised object: its functions whole, in up to compile_jobs() units at once
     flags, parts, whole = [*CFLAGS, *extra], compile_jobs(), True
-    so = _object(source, cc, version, flags, headers)
+    so = _object(source, cc, compiler_version(cc), flags, headers)
     if quick and not so.exists():
+        cc = quick_compiler()
         flags, parts, whole = [*QUICK_CFLAGS, *extra], quick_parts(), False
-        so = _object(source, cc, version, flags + ([f"parts={parts}"] if parts > 1 else []),
-                     headers)
+        so = _object(source, cc, compiler_version(cc),
+                     flags + ([f"parts={parts}"] if parts > 1 else []), headers)
     d = so.parent
     try:
         d.mkdir(parents=True, exist_ok=True)

@@ -42,6 +42,7 @@ from .._scalarize._c import (
     emit_traced,
     ffi_include_dir,
     prelude,
+    quick_compiler,
     quick_parts,
     trace_function,
     trig,
@@ -555,8 +556,9 @@ def resolve_backend(backend: str | None) -> str:
     if backend == "auto":
         on_cpu = jax.default_backend() == "cpu"
         backend = "c" if on_cpu and compiler() is not None else "xla"
-    if backend == "c":  # a bad FLEXCONTACT_C_JOBS, _C_TRIG or _C_LANES fails before
-        quick_parts()    # anything is traced
+    if backend == "c":  # a bad FLEXCONTACT_C_JOBS, _QUICK_CC, _C_TRIG or _C_LANES
+        quick_parts()    # fails before anything is traced
+        quick_compiler()
         trig()
         lanes()
     return backend
