@@ -173,3 +173,41 @@ def test_the_signature_separates_static_fields_by_their_text():
     sigs = [_warm.signature(t) for t in trees]
     assert len(set(sigs)) == 4
     assert warm_key(trees[1]) == _warm._warm_key(trees[1]) != warm_key(trees[0])
+
+
+_LAPACK_CHILD = r"""
+import json, sys
+import jax.numpy as jnp
+import numpy as np
+import flexcontact as fc
+from flexcontact._warm import warm_jit
+from flexcontact.integrate import _simulate
+
+sc = fc.scenarios.load("flexible-joint-stop")  # the controller's path check
+init = _simulate._initial_quantities_jit(sc.system, jnp.asarray(sc.q0), jnp.asarray(sc.v0),
+                                         sc.controller)
+plain = "scipy.linalg" not in sys.modules
+
+def solve(a, b):
+    return jnp.linalg.solve(a, b)  # 10 x 10: LAPACK's getrf
+
+a = np.eye(10) * 3.0 + np.arange(100.0).reshape(10, 10) / 100.0
+b = np.arange(10.0)
+x = np.asarray(warm_jit(solve)(jnp.asarray(a), jnp.asarray(b)))
+print(json.dumps({"plain": plain, "rate": _simulate.control_rate(init["control_rate"]),
+                  "error": float(np.max(np.abs(x - np.linalg.solve(a, b))))}))
+"""
+
+
+def test_a_warm_process_lowers_programs_without_lapack_without_initialising_it(tmp_path):
+    """The initial quantities and the path check call no LAPACK kernel, so a process
+    that finds them exported does not initialise JAX's LAPACK kernels (which imports
+    scipy.linalg, about 0.4 s); a program that calls one still gets them. The loop rate,
+    its eigenvalues by NumPy, is the controller's own ``loop_rate``."""
+    first = _child(tmp_path, _LAPACK_CHILD)
+    second = _child(tmp_path, _LAPACK_CHILD)
+    assert second["plain"] is True
+    assert first["error"] < 1e-12 and second["error"] < 1e-12
+    sc = fc.scenarios.load("flexible-joint-stop")
+    want = float(sc.controller.loop_rate(jnp.asarray(sc.q0)))
+    assert second["rate"] == pytest.approx(want, rel=1e-12) and want > 0

@@ -9,6 +9,16 @@ from jax import Array
 
 from . import _x64  # noqa: F401
 
+
+def largest_generalized_eigenvalue(a, b, xp=jnp):
+    """The largest eigenvalue of ``a^-1 b`` for ``a`` symmetric positive definite and
+    ``b`` symmetric: that of ``L^-1 b L^-T`` with ``a = L L^T`` (``b`` symmetrised).
+    ``xp``: ``jax.numpy`` (jittable; LAPACK calls) or ``numpy``. -inf for 0 x 0."""
+    li = xp.linalg.inv(xp.linalg.cholesky(a))
+    lam = xp.linalg.eigvalsh(li @ (0.5 * (b + b.T)) @ li.T)
+    return xp.max(lam) if lam.size else -xp.inf
+
+
 #: Largest order solved by :func:`unrolled_solve` callers in this package.
 UNROLL_MAX_ORDER = 8
 

@@ -12,7 +12,11 @@ cache folder (``flexcontact._scalarize.cache_dir``):
   ``simulate``, the controller's path check, the tip path of the figures), as
   ``jax.export`` serializations (``warm_jit``): a new process deserializes the lowered
   program instead of tracing and lowering the Python function again, and XLA's
-  persistent cache gives the compiled code.
+  persistent cache gives the compiled code. JAX initialises its CPU LAPACK kernels for
+  every exported program it lowers, in case the program calls them, and that imports
+  ``scipy.linalg`` (0.35-0.4 s, most of a warm process's cost of these programs). A
+  program whose lowered module calls no LAPACK kernel is lowered without that
+  (``_lapack_skipped``); one that calls one initialises them as JAX does.
 
 Structures holding functions of the user's own (a ``LagrangianModel`` of user functions,
 lambdas, closures) have no key (``warm_key`` returns None): a function cannot be
@@ -28,6 +32,7 @@ import os
 import pickle
 import platform
 import tempfile
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -53,6 +58,61 @@ recorded keep the default."""
 _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexcontact-compile")
 #: flexcontact's own folder (the package whose source ``_package_hash`` reads).
 _PACKAGE_ROOT = Path(__file__).parent
+
+
+_SKIP = threading.local()
+
+
+def _install_lapack_guard() -> bool:
+    """Wrap JAX's initialisation of its CPU LAPACK kernels for exported programs
+    (``jax._src.export._export._ensure_backends_initialized``, called by the lowering of
+    every exported call) so that it is skipped inside ``_lapack_skipped``; elsewhere it
+    runs as before. False where this JAX has no such function (nothing is changed)."""
+    try:
+        from jax._src.export import _export
+    except ImportError:  # another JAX layout: every exported call initialises LAPACK
+        return False
+    original = getattr(_export, "_ensure_backends_initialized", None)
+    if original is None:
+        return False
+    if getattr(original, "_flexcontact_guard", False):
+        return True
+
+    def ensure_backends_initialized(platforms):
+        if getattr(_SKIP, "on", False):
+            return None
+        return original(platforms)
+
+    ensure_backends_initialized._flexcontact_guard = True
+    _export._ensure_backends_initialized = ensure_backends_initialized
+    return True
+
+
+_GUARDED = _install_lapack_guard()
+
+
+class _lapack_skipped:
+    """Within: this thread's lowerings of exported calls do not initialise LAPACK (for a
+    program whose module calls no LAPACK kernel: ``_calls_lapack``)."""
+
+    def __init__(self, skip: bool):
+        self._skip = skip
+
+    def __enter__(self):
+        self._was = getattr(_SKIP, "on", False)
+        _SKIP.on = self._skip
+
+    def __exit__(self, *exc):
+        _SKIP.on = self._was
+
+
+def _calls_lapack(exported) -> bool:
+    """Whether an exported program's module calls one of jaxlib's LAPACK kernels (their
+    custom-call targets are named ``lapack_...``); True where that cannot be read."""
+    try:
+        return "lapack" in exported.mlir_module()
+    except Exception:  # noqa: BLE001  (unreadable: initialise, as JAX would)
+        return True
 
 
 def warm_enabled() -> bool:
@@ -269,18 +329,19 @@ class warm_jit:
             if found is None:
                 found = self._export(key, treedef, static, leaves)
             if found is not False:  # the exported program, as one jit for this process
-                exported, out_def, out_static = found
+                exported, out_def, out_static, lapack = found
                 found = (jax.jit(exported.call,
                                  compiler_options=CHECK_OPTIONS if self._check else None),
-                         out_def, out_static)
+                         out_def, out_static, lapack)
             self._programs[key] = program = found
         if program is False:
             return plain
-        call, out_def, out_static = program
+        call, out_def, out_static, lapack = program
 
         def finish():
-            return eqx.combine(jax.tree_util.tree_unflatten(out_def, call(*leaves)),
-                               out_static)
+            with _lapack_skipped(not lapack):
+                out = call(*leaves)
+            return eqx.combine(jax.tree_util.tree_unflatten(out_def, out), out_static)
 
         return finish
 
@@ -292,14 +353,16 @@ class warm_jit:
         if entry is None or entry is False:
             return entry
         try:
-            blob, out_def, out_static = entry
-            return jax.export.deserialize(bytearray(blob)), out_def, out_static
+            blob, out_def, out_static, lapack = entry
+            return (jax.export.deserialize(bytearray(blob)), out_def, out_static,
+                    bool(lapack))
         except Exception:  # noqa: BLE001  (a damaged or foreign entry: exported again)
             return None
 
     def _export(self, key, treedef, static, leaves):
         """(exported program of the output's array leaves, their tree, the output's other
-        parts), saved under ``key``; False where that cannot be done."""
+        parts, whether it calls LAPACK), saved under ``key``; False where that cannot be
+        done."""
         fn = self._fn
         out_parts = []
 
@@ -312,7 +375,8 @@ class warm_jit:
 
         try:
             program = jax.export.export(jax.jit(flat))(*leaves)
-            entry = (bytes(program.serialize()), *out_parts)
+            lapack = _calls_lapack(program)
+            entry = (bytes(program.serialize()), *out_parts, lapack)
             out_def, out_static = out_parts
             # the output's structure must come back from the file as it is (the nodes of
             # an Equinox module do not: their sentinels are compared by identity)
@@ -323,4 +387,4 @@ class warm_jit:
         except Exception:  # noqa: BLE001  (not exportable here: plain filter_jit)
             return False
         save_entry(key, entry, ".export")
-        return (program, *out_parts)
+        return (program, *out_parts, lapack)

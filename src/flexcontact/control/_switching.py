@@ -12,13 +12,15 @@ of (16) depends on theta).
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
-from .._linalg import small_solve
+from .._linalg import largest_generalized_eigenvalue, small_solve
 from .._warm import warm_jit
 from ..integrate import STEP_STATUS, Controller
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
@@ -374,19 +376,26 @@ class SwitchingController(Controller):
         flexible-joint-stop finite up to h gamma1 / J = 1.2 and diverging from 1.5;
         three-link-floor (lambda_min(M(q)) = 0.0127) finite up to h gamma1 /
         lambda_min(M(q)) = 1.54, failing from 1.65."""
+        rates = [largest_generalized_eigenvalue(a, b) for a, b in self.loop_rate_terms(q)]
+        return functools.reduce(jnp.maximum, rates)
+
+    def loop_rate_terms(self, q):
+        """The pairs (A, B) whose largest eigenvalue of A^-1 B ``loop_rate`` takes the
+        largest of: (M(q), Gamma1) of the links and, for the flexible law, (J,
+        gamma1 I) of the motors (its largest eigenvalue gamma1 / lambda_min(J)).
+        Jittable, and without a LAPACK call: ``simulate`` computes the eigenvalues with
+        NumPy (``control_rate``), so that its compiled program of the initial quantities
+        needs no LAPACK kernels."""
         n = self.n
         x = jnp.asarray(q, jnp.float64)[:n]
         _, _, mq, _, _, pi = self.coords.transformed(x, jnp.zeros(n))
         g1 = jnp.asarray(self._gamma1(pi))
         g1 = g1 * jnp.eye(n) if g1.ndim == 0 else g1
-        # eig(M^-1 Gamma1) = eig(L^-1 Gamma1 L^-T) with M = L L^T (both symmetric)
-        chol = jnp.linalg.cholesky(mq)
-        li = jax.scipy.linalg.solve_triangular(chol, jnp.eye(n), lower=True)
-        link = jnp.max(jnp.linalg.eigvalsh(li @ g1 @ li.T))
-        if not self.flexible:
-            return link
-        jmin = jnp.min(jnp.linalg.eigvalsh(self.system.model.motor_inertia))
-        return jnp.maximum(link, self.gains.gamma1 / jmin)
+        pairs = [(mq, g1)]
+        if self.flexible:
+            motors = jnp.asarray(self.system.model.motor_inertia)
+            pairs.append((motors, self.gains.gamma1 * jnp.eye(motors.shape[0])))
+        return tuple(pairs)
 
     def sampling_rate(self, q) -> float:
         """``loop_rate(q)`` as a number (compiled once per controller structure)."""

@@ -20,6 +20,7 @@ from .._checks import (
     check_scalar,
     check_spd,
 )
+from .._linalg import largest_generalized_eigenvalue, small_solve
 from .._warm import warm_jit
 from ..model import ContactSystem
 from ._cbackend import QUICK_STEPS, CBackendUnsupported, chunk_runner, resolve_backend
@@ -41,14 +42,35 @@ def _initial_quantities(system, q0, v0, controller=None):
     # The free acceleration (no input, no contact) and the gaps' second derivative along
     # it: the gaps' Taylor expansion g + g' t + g'' t^2 / 2 estimates when a first contact
     # comes (``time_to_contact``).
-    acc = jnp.linalg.solve(mass, system.model.free_force(q0, v0))
+    acc = small_solve(mass, system.model.free_force(q0, v0))
     _, gap_acc = jax.jvp(lambda q, v: system.gap_jacobian(q) @ v, (q0, v0), (v0, acc))
     return dict(mass=mass, gap=system.gap(q0),
                 normal_velocity=system.gap_jacobian(q0) @ v0, normal_acceleration=gap_acc,
                 ke=system.model.kinetic_energy(q0, v0),
                 stiffness=jax.hessian(system.model.potential_energy)(q0),
-                control_rate=(controller.loop_rate(q0) if hasattr(controller, "loop_rate")
-                              else jnp.asarray(jnp.nan)))
+                control_rate=_control_rate_terms(controller, q0))
+
+
+def _control_rate_terms(controller, q0):
+    """What ``control_rate`` takes: the controller's ``loop_rate_terms(q0)`` (pairs of
+    matrices, no LAPACK call in the program), else its ``loop_rate(q0)``, else NaN."""
+    if hasattr(controller, "loop_rate_terms"):
+        return controller.loop_rate_terms(q0)
+    if hasattr(controller, "loop_rate"):
+        return controller.loop_rate(q0)
+    return jnp.asarray(jnp.nan)
+
+
+def control_rate(terms) -> float:
+    """The controller's loop rate at the initial state (1/s; NaN where it has none) from
+    ``_control_rate_terms``: the rate itself, or the largest eigenvalue of A^-1 B over its
+    pairs (A, B), by NumPy."""
+    if isinstance(terms, (tuple, list)):
+        rates = [float(largest_generalized_eigenvalue(np.asarray(a, float),
+                                                      np.asarray(b, float), np))
+                 for a, b in terms]
+        return max(rates) if rates else math.nan
+    return float(terms)
 
 
 #: ``simulate`` warns when h exceeds this fraction of the time to the first contact.
@@ -84,15 +106,11 @@ def fastest_mode(mass, stiffness) -> float:
     """omega_max (rad/s) of the linearized free system M x'' + H x = 0 at a state:
     the square root of the largest generalized eigenvalue of (H, M), H the Hessian of
     the potential energy (joint springs, gravity), M the inertia (0 if none is > 0)."""
-    mass = np.asarray(mass, dtype=float)
-    hess = np.asarray(stiffness, dtype=float)
     try:
-        low = np.linalg.cholesky(mass)
+        top = float(largest_generalized_eigenvalue(np.asarray(mass, dtype=float),
+                                                   np.asarray(stiffness, dtype=float), np))
     except np.linalg.LinAlgError:
         return 0.0
-    inv = np.linalg.inv(low)
-    lam = np.linalg.eigvalsh(inv @ (0.5 * (hess + hess.T)) @ inv.T)
-    top = float(np.max(lam)) if lam.size else 0.0
     return math.sqrt(top) if top > 0 and math.isfinite(top) else 0.0
 
 
@@ -124,7 +142,7 @@ def _warn_coarse_contact(system, init, h: float) -> None:
 def _warn_coarse_control(controller, init, h: float) -> None:
     """Warn when h exceeds 1 / the controller's fastest loop rate at the initial state
     (its ``loop_rate(q0)``, 1/s, where it has one): the input is held over each step."""
-    rate = float(init["control_rate"])
+    rate = control_rate(init["control_rate"])
     # strictly beyond the limit (flexible-joint-stop's defaults sit at 1.0, stable to 1.2)
     if math.isfinite(rate) and rate * h > COARSE_STEP * (1.0 + 1e-9):
         warnings.warn(

@@ -52,6 +52,13 @@ class TorquePulse(Controller):
             return self.inner.loop_rate(q)
         return jnp.asarray(jnp.nan)
 
+    def loop_rate_terms(self, q):
+        """The inner controller's ``loop_rate_terms`` where it has them, else its
+        ``loop_rate`` (``simulate`` takes either)."""
+        if hasattr(self.inner, "loop_rate_terms"):
+            return self.inner.loop_rate_terms(q)
+        return self.loop_rate(q)
+
     def __call__(self, t, q, v, state, contact):
         """``(u + du, state, record)``: the inner controller's output with du = ``torque``
         on [t_on, t_on + duration) while its ``phase`` record is 0 (free motion; always

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import check_int, check_positive
+from .._linalg import small_solve
 from ..control import (
     Circle,
     ConstantPath,
@@ -52,7 +53,7 @@ def _on_path_start(ctrl: SwitchingController, guess):
     x0 = coords.to_links(q_nc, jnp.asarray(guess, jnp.float64))
     xd0 = coords.pi(x0) @ q_nc1
     model = ctrl.system.model
-    th0 = x0 + jnp.linalg.solve(model.stiffness, model.rigid.gravity_force(x0))
+    th0 = x0 + small_solve(model.stiffness, model.rigid.gravity_force(x0))
     return (np.asarray(jnp.concatenate([x0, th0])), np.asarray(jnp.concatenate([xd0, xd0])))
 
 
