@@ -450,6 +450,13 @@ def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch
     monkeypatch.setattr(_c, "_VERSIONS", {})
     monkeypatch.setattr(_c.subprocess, "run", None)  # kept: the compiler is not started
     assert _c.compiler_version(cc) == want
+    monkeypatch.undo()
+    # FLEXCONTACT_CFLAGS set (the benchmarks): no quick object, whatever the compilers
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    monkeypatch.setenv("FLEXCONTACT_CFLAGS", "-O2 -march=native")
+    monkeypatch.delenv("CC", raising=False)
+    source = "double fc_one(double x) { return x + 1.0; }\n"
+    assert _c.build(source, quick=True)._name == _c.build(source)._name
 
 
 def test_a_cond_on_a_run_time_value_runs_the_branch_taken():

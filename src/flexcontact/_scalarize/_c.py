@@ -843,6 +843,7 @@ def build(source: str, include: str | None = None, quick: bool = False,
         cxx: the source is C++ (``cxx_compiler``), built with ``CFLAGS``.
     """
     cc = cxx_compiler() if cxx else compiler()
+    quick = quick and not os.environ.get("FLEXCONTACT_CFLAGS")  # set: no quick objects
     if cc is None:
         raise CBackendUnsupported("no C++ compiler found (set CXX, or install g++)" if cxx
                                   else "no C compiler found (set CC, or install gcc)")
