@@ -461,8 +461,9 @@ def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch
 
 def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
     """lax.cond / lax.switch whose index is known only at run time: C emits the branches
-    as an if / else chain, the XLA target a switch of scalarized branches; both agree
-    with jit for every branch, the index clamped as lax.switch clamps it."""
+    as an if / else chain, the XLA target computes every branch and selects each output
+    (no conditional of hundreds of 0-d buffers); both agree with jit for every branch,
+    the index clamped as lax.switch clamps it."""
     def two(x):
         return jax.lax.cond(x[0] > 0.0, lambda v: (jnp.sin(v) * 2.0, v[0] + 1.0),
                             lambda v: (v * v, jnp.asarray(-1.0)), x)
@@ -476,6 +477,10 @@ def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
         _agree(three, np.int32(k), np.array([0.3, 1.2]))
     src = c_function(two, np.array([0.5, -1.0])).source
     assert "} else {" in src
+    xla = jax.make_jaxpr(lambda k, x: scalarized_call(three, k, x))(np.int32(1),
+                                                                    np.array([0.3, 1.2]))
+    names = {e.primitive.name for e in xla.jaxpr.eqns}
+    assert "cond" not in names and "select_n" in names
 
 
 def _trig_object():

@@ -21,9 +21,11 @@ Contract.
   transpose, rev, slice, concatenate, stack, split, pad with interior and negative
   padding, iota), dynamic_slice and window-less scatter with indices known at
   emission (C: also at run time, by selects), lax.cond whose index is known.
-- Kept as control flow: lax.cond / lax.switch on a run-time index (C: an if / else
-  chain, only the branch taken is computed; the XLA target: lax.switch of the
-  scalarized branches), the index clamped to the branches as lax.switch does.
+- lax.cond / lax.switch on a run-time index: C keeps it as control flow (an if / else
+  chain, only the branch taken is computed); the XLA target computes every branch and
+  selects each output scalar (a conditional of scalarized branches passes each scalar
+  as a buffer of its own: 4-6 times slower on paper-8.1's closed loop); the index
+  clamped to the branches as lax.switch does.
 - Folded: operations whose operands are all constants (by NumPy's IEEE arithmetic, or by
   JAX), x + 0, x * 1, x / 1, select_n with a constant predicate or equal cases, and **x * 0 = 0
   and 0 / x = 0 for any x** (floating point): a NaN or inf that reaches a product or a

@@ -506,19 +506,29 @@ class _Scalarizer:
         if _is_const(index):
             branch = branches[int(np.clip(index, 0, len(branches) - 1))]
             return self.eval(branch.jaxpr, [self.split(c) for c in branch.consts], ins[1:])
-        # a run-time index: lax.switch over the branches, each scalarized
-        in_avals = [v.aval for v in eqn.invars[1:]]
-        out_avals = [v.aval for v in eqn.outvars]
-
-        def scalarized(branch):
-            def run(*operands):
-                ev = _Scalarizer()
-                outs = ev.eval(branch.jaxpr, [ev.split(c) for c in branch.consts],
-                               [ev.split(o) for o in operands])
-                return [ev.join(o, a) for o, a in zip(outs, out_avals, strict=True)]
-            return run
-
-        operands = [self.join(x, a) for x, a in zip(ins[1:], in_avals, strict=True)]
-        outs = lax.switch(jnp.asarray(index, jnp.int32), [scalarized(b) for b in branches],
-                          *operands)
-        return [self.split(o) for o in outs]
+        # A run-time index: every branch is computed in the scalar program and each output
+        # scalar selected by the index, clamped to the branches as lax.switch clamps it.
+        # (A lax.switch of scalarized branches passes each of its hundreds of scalars as
+        # a buffer of its own: paper-8.1's closed loop ran 4-6 times slower through XLA.)
+        idx_dtype = eqn.invars[0].aval.dtype
+        if len(branches) > 2 or np.dtype(idx_dtype) != np.bool_:
+            i32 = np.dtype(np.int32)
+            index = self.op(lax.convert_element_type_p, [index],
+                            {"new_dtype": i32, "weak_type": False, "sharding": None},
+                            [idx_dtype], i32) if np.dtype(idx_dtype) != i32 else index
+            index = self.op(lax.max_p, [index, np.int32(0)], {}, [i32, i32], i32)
+            index = self.op(lax.min_p, [index, np.int32(len(branches) - 1)], {},
+                            [i32, i32], i32)
+            idx_dtype = i32
+        outs = [self.eval(b.jaxpr, [self.split(c) for c in b.consts], ins[1:])
+                for b in branches]
+        picked = []
+        for j, v in enumerate(eqn.outvars):
+            dtype = v.aval.dtype
+            cases = [np.reshape(np.asarray(o[j], dtype=object), -1) for o in outs]
+            flat = np.empty(cases[0].shape[0], dtype=object)
+            for k in range(flat.shape[0]):
+                flat[k] = self.op(lax.select_n_p, [index, *[c[k] for c in cases]], {},
+                                  [idx_dtype, *[dtype] * len(cases)], dtype)
+            picked.append(flat.reshape(v.aval.shape))
+        return picked
