@@ -43,6 +43,11 @@ import numpy as np
 
 from ._scalarize import cache_dir
 
+try:  # JAX's export module (its LAPACK set-up for exported calls: _install_lapack_guard)
+    from jax._src.export import _export
+except ImportError:
+    _export = None
+
 __all__ = ["load_entry", "save_entry", "signature", "warm_enabled", "warm_jit", "warm_key"]
 
 _SOURCE_HASH: list = []
@@ -68,9 +73,7 @@ def _install_lapack_guard() -> bool:
     (``jax._src.export._export._ensure_backends_initialized``, called by the lowering of
     every exported call) so that it is skipped inside ``_lapack_skipped``; elsewhere it
     runs as before. False where this JAX has no such function (nothing is changed)."""
-    try:
-        from jax._src.export import _export
-    except ImportError:  # another JAX layout: every exported call initialises LAPACK
+    if _export is None:  # another JAX layout: every exported call initialises LAPACK
         return False
     original = getattr(_export, "_ensure_backends_initialized", None)
     if original is None:
