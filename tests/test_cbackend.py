@@ -7,6 +7,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -427,6 +428,32 @@ def test_quick_objects_of_clang_and_gcc_give_the_same_run(monkeypatch, tmp_path)
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+def test_a_failing_clang_leaves_the_quick_object_to_the_c_compiler(monkeypatch, tmp_path):
+    """A clang found on the PATH that fails here: the C compiler builds the quick object;
+    the same clang named by FLEXCONTACT_QUICK_CC: the failure is reported."""
+    from flexcontact._scalarize import _c
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    broken = bin_dir / "clang"
+    broken.write_text("#!/bin/sh\necho 'clang: this build is broken' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    cc = _c.compiler()
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.delenv("FLEXCONTACT_QUICK_CC", raising=False)
+    monkeypatch.delenv("FLEXCONTACT_CFLAGS", raising=False)
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path / "cache"))
+    assert _c.quick_compiler() == str(broken) and _c.compiler() == cc
+    lib = _c.build("double fc_two(double x) { return x + 2.0; }\n", quick=True)
+    fn = lib.fc_two
+    fn.restype, fn.argtypes = ctypes.c_double, [ctypes.c_double]
+    assert fn(1.5) == 3.5
+    monkeypatch.setenv("FLEXCONTACT_QUICK_CC", str(broken))
+    with pytest.raises(CBackendUnsupported, match="this build is broken"):
+        _c.build("double fc_three(double x) { return x + 3.0; }\n", quick=True)
+
+
 def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch, tmp_path):
     """A FLEXCONTACT_QUICK_CC that is no program fails before anything is traced, naming
     the setting; $CC, where set, builds the quick objects too; a compiler's version is
@@ -447,6 +474,21 @@ def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch
     assert _c.compiler_version(cc) == want and want
     (memo,) = tmp_path.glob("cc_*.txt")
     assert memo.read_text() == want
+    monkeypatch.setattr(_c, "_VERSIONS", {})
+    # two names of one program are kept apart; a wrapper's version is never kept
+    (tmp_path / "bin").mkdir()
+    other = tmp_path / "bin" / "cc-other-name"
+    other.symlink_to(cc)
+
+    def printed(path):
+        return subprocess.run([path, "--version"], capture_output=True, text=True).stdout
+
+    assert _c.compiler_version(str(other)) == printed(str(other))  # (gcc prints its name)
+    assert len(list(tmp_path.glob("cc_*.txt"))) == 2
+    wrapper = tmp_path / "bin" / "ccache"
+    shutil.copy(os.path.realpath(cc), wrapper)
+    assert _c.compiler_version(str(wrapper)) == printed(str(wrapper))
+    assert len(list(tmp_path.glob("cc_*.txt"))) == 2
     monkeypatch.setattr(_c, "_VERSIONS", {})
     monkeypatch.setattr(_c.subprocess, "run", None)  # kept: the compiler is not started
     assert _c.compiler_version(cc) == want
@@ -481,6 +523,28 @@ def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
                                                                     np.array([0.3, 1.2]))
     names = {e.primitive.name for e in xla.jaxpr.eqns}
     assert "cond" not in names and "select_n" in names
+    # a loop in a branch not taken runs no iteration (this one would not end): in a
+    # child process, so that a regression fails the test instead of hanging it
+    child = subprocess.run([sys.executable, "-c", _LOOP_IN_A_BRANCH], capture_output=True,
+                           text=True, timeout=300)
+    assert child.returncode == 0, child.stderr[-2000:]
+    assert child.stdout.split() == ["-1.0", "12.0", "-1.0", "12.0"]
+
+
+_LOOP_IN_A_BRANCH = """
+import jax
+from jax import lax
+import flexcontact
+from flexcontact._scalarize import scalarized_call
+
+def f(x):
+    return lax.cond(x > 0, lambda x: lax.while_loop(lambda c: c < 10.0, lambda c: c + x, 0.0),
+                    lambda x: x, x)
+
+for fn in (f, lambda x: scalarized_call(f, x)):
+    for x in (-1.0, 3.0):
+        print(float(jax.jit(fn)(x)))
+"""
 
 
 def _trig_object():

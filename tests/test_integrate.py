@@ -512,3 +512,19 @@ def test_simulate_batch_inside_jit():
     for name in ARRAY_FIELDS + ("u",):
         np.testing.assert_array_equal(np.asarray(getattr(traced, name)),
                                       getattr(concrete, name), err_msg=name)
+
+
+def test_the_control_rate_from_pairs_is_nan_where_a_mass_is_not_positive_definite():
+    """The loop rate's pairs (A, B): the largest eigenvalue of A^-1 B over them, NaN
+    (no warning) where an A is not positive definite or a rate is NaN, in any order."""
+    from flexcontact.integrate._simulate import control_rate
+
+    spd, gain = np.array([[2.0, 0.5], [0.5, 1.0]]), np.diag([3.0, 1.0])
+    want = float(np.max(np.linalg.eigvals(np.linalg.solve(spd, gain)).real))
+    assert control_rate(((spd, gain),)) == pytest.approx(want, rel=1e-12)
+    assert control_rate(((spd, gain), (np.eye(1), np.array([[7.0]])))) == pytest.approx(7.0)
+    singular = np.array([[1.0, 2.0], [2.0, 1.0]])
+    for pairs in (((singular, gain),), ((spd, gain), (singular, gain)),
+                  ((singular, gain), (spd, gain))):
+        assert np.isnan(control_rate(pairs))
+    assert np.isnan(control_rate(np.float64("nan"))) and control_rate(4.0) == 4.0

@@ -183,9 +183,13 @@ import flexcontact as fc
 from flexcontact._warm import warm_jit
 from flexcontact.integrate import _simulate
 
+from flexcontact import _warm
+
+warm = _simulate._initial_quantities_jit
+inner, traced = warm._fn, []
+warm._fn = lambda *args: traced.append(1) or inner(*args)
 sc = fc.scenarios.load("flexible-joint-stop")  # the controller's path check
-init = _simulate._initial_quantities_jit(sc.system, jnp.asarray(sc.q0), jnp.asarray(sc.v0),
-                                         sc.controller)
+init = warm(sc.system, jnp.asarray(sc.q0), jnp.asarray(sc.v0), sc.controller)
 plain = "scipy.linalg" not in sys.modules
 
 def solve(a, b):
@@ -195,7 +199,8 @@ a = np.eye(10) * 3.0 + np.arange(100.0).reshape(10, 10) / 100.0
 b = np.arange(10.0)
 x = np.asarray(warm_jit(solve)(jnp.asarray(a), jnp.asarray(b)))
 print(json.dumps({"plain": plain, "rate": _simulate.control_rate(init["control_rate"]),
-                  "error": float(np.max(np.abs(x - np.linalg.solve(a, b))))}))
+                  "error": float(np.max(np.abs(x - np.linalg.solve(a, b)))),
+                  "traced": len(traced), "guarded": _warm._GUARDED}))
 """
 
 
@@ -206,7 +211,8 @@ def test_a_warm_process_lowers_programs_without_lapack_without_initialising_it(t
     its eigenvalues by NumPy, is the controller's own ``loop_rate``."""
     first = _child(tmp_path, _LAPACK_CHILD)
     second = _child(tmp_path, _LAPACK_CHILD)
-    assert second["plain"] is True
+    assert first["traced"] == 1 and second["traced"] == 0  # exported, then loaded
+    assert second["guarded"] is True and second["plain"] is True
     assert first["error"] < 1e-12 and second["error"] < 1e-12
     sc = fc.scenarios.load("flexible-joint-stop")
     want = float(sc.controller.loop_rate(jnp.asarray(sc.q0)))

@@ -47,6 +47,10 @@ try:  # JAX's export module (its LAPACK set-up for exported calls: _install_lapa
     from jax._src.export import _export
 except ImportError:
     _export = None
+try:  # jaxlib's CPU LAPACK kernels (their custom-call names: _lapack_targets)
+    from jaxlib.cpu import _lapack
+except ImportError:
+    _lapack = None
 
 __all__ = ["load_entry", "save_entry", "signature", "warm_enabled", "warm_jit", "warm_key"]
 
@@ -109,13 +113,24 @@ class _lapack_skipped:
         _SKIP.on = self._was
 
 
-def _calls_lapack(exported) -> bool:
-    """Whether an exported program's module calls one of jaxlib's LAPACK kernels (their
-    custom-call targets are named ``lapack_...``); True where that cannot be read."""
+def _lapack_targets() -> tuple:
+    """The custom-call targets of jaxlib's CPU LAPACK kernels (those the set-up
+    registers), and "lapack" for any other of their names."""
     try:
-        return "lapack" in exported.mlir_module()
+        names = tuple(_lapack.registrations())
+    except Exception:  # noqa: BLE001  (another jaxlib: the name test alone)
+        names = ()
+    return (*names, "lapack")
+
+
+def _calls_lapack(exported) -> bool:
+    """Whether an exported program's module calls one of jaxlib's LAPACK kernels
+    (``_lapack_targets``); True where that cannot be read."""
+    try:
+        text = exported.mlir_module()
     except Exception:  # noqa: BLE001  (unreadable: initialise, as JAX would)
         return True
+    return any(name in text for name in _lapack_targets())
 
 
 def warm_enabled() -> bool:

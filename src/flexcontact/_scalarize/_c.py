@@ -764,16 +764,23 @@ def quick_compiler() -> str | None:
 
 
 _VERSIONS: dict = {}
+#: Programs that run another compiler (its version is not theirs): never memoized.
+_WRAPPERS = ("ccache", "sccache", "distcc", "icecc")
 
 
 def compiler_version(cc: str) -> str:
     """What ``cc --version`` prints: part of an object's cache key. Kept on disk by the
-    compiler's path, size and modification time, so that a warm process does not start
-    the compiler (clang's ``--version`` takes about 40 ms)."""
+    compiler's name, the program it resolves to and that program's size and
+    modification time, so that a warm process does not start the compiler (clang's
+    ``--version`` takes about 40 ms); asked every time of a compiler wrapper
+    (``_WRAPPERS``), whose own file does not change with the compiler it runs."""
+    real = os.path.realpath(cc)
     try:
-        st = os.stat(os.path.realpath(cc))
-        ident = f"{os.path.realpath(cc)}|{st.st_size}|{st.st_mtime_ns}"
+        st = os.stat(real)
+        ident = f"{cc}|{real}|{st.st_size}|{st.st_mtime_ns}"
     except OSError:
+        ident = None
+    if os.path.basename(real) in _WRAPPERS:
         ident = None
     if ident is not None and ident in _VERSIONS:
         return _VERSIONS[ident]
@@ -788,8 +795,9 @@ def compiler_version(cc: str) -> str:
         if memo is not None:
             with contextlib.suppress(OSError):
                 memo.parent.mkdir(parents=True, exist_ok=True)
-                tmp = memo.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(version)
+                fd, tmp = tempfile.mkstemp(dir=memo.parent, prefix=".tmp-", suffix=".txt")
+                with os.fdopen(fd, "w") as f:
+                    f.write(version)
                 os.replace(tmp, memo)  # atomic: a half-written version is never read
     if ident is not None:
         _VERSIONS[ident] = version
@@ -851,12 +859,28 @@ def build(source: str, include: str | None = None, quick: bool = False,
     headers = "" if include is None else f"{include}|{jax.lib.__version__}"
     # the optimised object: its functions whole, in up to compile_jobs() units at once
     flags, parts, whole = [*CFLAGS, *extra], compile_jobs(), True
-    so = _object(source, cc, compiler_version(cc), flags, headers)
+    version = compiler_version(cc)
+    so = _object(source, cc, version, flags, headers)
     if quick and not so.exists():
-        cc = quick_compiler()
-        flags, parts, whole = [*QUICK_CFLAGS, *extra], quick_parts(), False
-        so = _object(source, cc, compiler_version(cc),
-                     flags + ([f"parts={parts}"] if parts > 1 else []), headers)
+        chosen = quick_compiler()
+        flags, parts = [*QUICK_CFLAGS, *extra], quick_parts()
+        tags = [f"parts={parts}"] if parts > 1 else []
+        try:
+            return _built(source, chosen, flags, parts, False, cxx,
+                          _object(source, chosen, compiler_version(chosen), flags + tags,
+                                  headers))
+        except CBackendUnsupported:
+            if chosen == cc or os.environ.get("FLEXCONTACT_QUICK_CC"):
+                raise
+            # a clang found on the PATH that fails here: the C compiler builds it
+            return _built(source, cc, flags, parts, False, cxx,
+                          _object(source, cc, version, flags + tags, headers))
+    return _built(source, cc, flags, parts, whole, cxx, so)
+
+
+def _built(source: str, cc: str, flags: list, parts: int, whole: bool, cxx: bool,
+           so: Path) -> ctypes.CDLL:
+    """The object ``so``, loaded; compiled first where it does not exist yet."""
     d = so.parent
     try:
         d.mkdir(parents=True, exist_ok=True)

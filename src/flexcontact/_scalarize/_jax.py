@@ -485,11 +485,16 @@ class _Scalarizer:
         init = ins[cond_nconsts + body_nconsts:]
         carry_avals = [v.aval for v in eqn.outvars]
 
+        guards = list(getattr(self, "_guards", ()))  # inside branches not always taken
+
         def cond(carry):
             ev = _Scalarizer()
             (out,) = ev.eval(cond_jaxpr.jaxpr, [ev.split(c) for c in cond_jaxpr.consts],
                              [*cc, *(ev.split(c) for c in carry)])
-            return ev.join(out, cond_jaxpr.jaxpr.outvars[0].aval)
+            pred = ev.join(out, cond_jaxpr.jaxpr.outvars[0].aval)
+            for g in guards:  # a loop of a branch not taken runs no iteration
+                pred = jnp.logical_and(jnp.asarray(g, bool), pred)
+            return pred
 
         def body(carry):
             ev = _Scalarizer()
@@ -510,18 +515,27 @@ class _Scalarizer:
         # scalar selected by the index, clamped to the branches as lax.switch clamps it.
         # (A lax.switch of scalarized branches passes each of its hundreds of scalars as
         # a buffer of its own: paper-8.1's closed loop ran 4-6 times slower through XLA.)
-        idx_dtype = eqn.invars[0].aval.dtype
-        if len(branches) > 2 or np.dtype(idx_dtype) != np.bool_:
-            i32 = np.dtype(np.int32)
+        # A while loop inside a branch runs only where that branch is taken (its
+        # predicate is and-ed with the branch's), so a loop the branch's guard was meant
+        # to keep from running (one that would not end) runs no iteration.
+        i32 = np.dtype(np.int32)
+        idx_dtype = np.dtype(eqn.invars[0].aval.dtype)
+        if idx_dtype != i32:
             index = self.op(lax.convert_element_type_p, [index],
                             {"new_dtype": i32, "weak_type": False, "sharding": None},
-                            [idx_dtype], i32) if np.dtype(idx_dtype) != i32 else index
-            index = self.op(lax.max_p, [index, np.int32(0)], {}, [i32, i32], i32)
-            index = self.op(lax.min_p, [index, np.int32(len(branches) - 1)], {},
-                            [i32, i32], i32)
-            idx_dtype = i32
-        outs = [self.eval(b.jaxpr, [self.split(c) for c in b.consts], ins[1:])
-                for b in branches]
+                            [idx_dtype], i32)
+        index = self.op(lax.max_p, [index, np.int32(0)], {}, [i32, i32], i32)
+        index = self.op(lax.min_p, [index, np.int32(len(branches) - 1)], {}, [i32, i32], i32)
+        if not hasattr(self, "_guards"):
+            self._guards = []
+        outs = []
+        for k, b in enumerate(branches):
+            self._guards.append(self.op(lax.eq_p, [index, np.int32(k)], {}, [i32, i32],
+                                        np.dtype(np.bool_)))
+            try:
+                outs.append(self.eval(b.jaxpr, [self.split(c) for c in b.consts], ins[1:]))
+            finally:
+                self._guards.pop()
         picked = []
         for j, v in enumerate(eqn.outvars):
             dtype = v.aval.dtype
@@ -529,6 +543,6 @@ class _Scalarizer:
             flat = np.empty(cases[0].shape[0], dtype=object)
             for k in range(flat.shape[0]):
                 flat[k] = self.op(lax.select_n_p, [index, *[c[k] for c in cases]], {},
-                                  [idx_dtype, *[dtype] * len(cases)], dtype)
+                                  [i32, *[dtype] * len(cases)], dtype)
             picked.append(flat.reshape(v.aval.shape))
         return picked

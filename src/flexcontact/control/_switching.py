@@ -701,8 +701,8 @@ class SwitchingController(Controller):
 
         Whether the phase ends needs q_nc and its rate only; the state of the next phase
         (its segments, their derivatives, the cubic (22)) is computed in the branch of a
-        ``lax.cond`` taken when it does (the C backend and a single XLA run skip it at
-        the other steps; under ``vmap`` both branches are computed and selected)."""
+        ``lax.cond`` taken when it does (the C backend skips it at the other steps; the
+        XLA target of the scalarizer and ``vmap`` compute both branches and select)."""
         t_ = jnp.asarray(t, jnp.float64)
         qnc, qnc1 = time_derivatives(self.q_nc, t_, 1)
         fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)

@@ -64,12 +64,17 @@ def _control_rate_terms(controller, q0):
 def control_rate(terms) -> float:
     """The controller's loop rate at the initial state (1/s; NaN where it has none) from
     ``_control_rate_terms``: the rate itself, or the largest eigenvalue of A^-1 B over its
-    pairs (A, B), by NumPy."""
+    pairs (A, B), by NumPy; NaN where an A is not positive definite (a singular
+    configuration: no warning then, as with ``loop_rate``'s NaN) or a rate is NaN."""
     if isinstance(terms, (tuple, list)):
-        rates = [float(largest_generalized_eigenvalue(np.asarray(a, float),
-                                                      np.asarray(b, float), np))
-                 for a, b in terms]
-        return max(rates) if rates else math.nan
+        rates = []
+        for a, b in terms:
+            try:
+                rates.append(float(largest_generalized_eigenvalue(
+                    np.asarray(a, float), np.asarray(b, float), np)))
+            except np.linalg.LinAlgError:
+                rates.append(math.nan)
+        return float(np.max(rates)) if rates else math.nan  # NaN wins, as jnp.maximum
     return float(terms)
 
 
