@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._scalarize import cache_dir
+from ._threads import switched
 
 try:  # JAX's export module (its LAPACK set-up for exported calls: _install_lapack_guard)
     from jax._src.export import _export
@@ -98,21 +99,13 @@ def _install_lapack_guard() -> bool:
 _GUARDED = _install_lapack_guard()
 
 
-class _lapack_skipped:
-    """Within: this thread's lowerings of exported calls do not initialise LAPACK (for a
-    program whose module calls no LAPACK kernel: ``_calls_lapack``)."""
-
-    def __init__(self, skip: bool):
-        self._skip = skip
-
-    def __enter__(self):
-        self._was = getattr(_SKIP, "on", False)
-        _SKIP.on = self._skip
-
-    def __exit__(self, *exc):
-        _SKIP.on = self._was
+def _lapack_skipped(skip: bool):
+    """Within (``skip``): this thread's lowerings of exported calls do not initialise
+    LAPACK (for a program whose module calls no LAPACK kernel: ``_calls_lapack``)."""
+    return switched(_SKIP, "on", skip)
 
 
+@functools.cache
 def _lapack_targets() -> tuple:
     """The custom-call targets of jaxlib's CPU LAPACK kernels (those the set-up
     registers), and "lapack" for any other of their names."""

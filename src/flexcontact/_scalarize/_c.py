@@ -734,6 +734,22 @@ def compiler() -> str | None:
 _CLANGS = ("clang", *(f"clang-{v}" for v in range(22, 10, -1)))
 
 
+def quick_compiler_setting() -> str | None:
+    """The program ``$FLEXCONTACT_QUICK_CC`` names (None where it is not set).
+
+    Raises:
+        ConfigError: it names no program on the PATH.
+    """
+    raw = os.environ.get("FLEXCONTACT_QUICK_CC")
+    if not raw:
+        return None
+    found = shutil.which(raw)
+    if found is None:
+        raise ConfigError(f"FLEXCONTACT_QUICK_CC={raw!r} is not a program on the PATH "
+                          f"(the C compiler of quick objects; unset it for the default)")
+    return found
+
+
 def quick_compiler() -> str | None:
     """The C compiler of a quick object (``build(..., quick=True)``):
     ``$FLEXCONTACT_QUICK_CC`` where set; else ``$CC`` where set; else clang where one is
@@ -747,12 +763,8 @@ def quick_compiler() -> str | None:
     Raises:
         ConfigError: ``$FLEXCONTACT_QUICK_CC`` names no program on the PATH.
     """
-    raw = os.environ.get("FLEXCONTACT_QUICK_CC")
-    if raw:
-        found = shutil.which(raw)
-        if found is None:
-            raise ConfigError(f"FLEXCONTACT_QUICK_CC={raw!r} is not a program on the PATH "
-                              f"(the C compiler of quick objects; unset it for the default)")
+    found = quick_compiler_setting()
+    if found is not None:
         return found
     if os.environ.get("CC"):
         return compiler()
@@ -862,19 +874,19 @@ def build(source: str, include: str | None = None, quick: bool = False,
     version = compiler_version(cc)
     so = _object(source, cc, version, flags, headers)
     if quick and not so.exists():
-        chosen = quick_compiler()
         flags, parts = [*QUICK_CFLAGS, *extra], quick_parts()
         tags = [f"parts={parts}"] if parts > 1 else []
-        try:
-            return _built(source, chosen, flags, parts, False, cxx,
-                          _object(source, chosen, compiler_version(chosen), flags + tags,
-                                  headers))
-        except CBackendUnsupported:
-            if chosen == cc or os.environ.get("FLEXCONTACT_QUICK_CC"):
-                raise
-            # a clang found on the PATH that fails here: the C compiler builds it
-            return _built(source, cc, flags, parts, False, cxx,
-                          _object(source, cc, version, flags + tags, headers))
+        # a clang found on the PATH that fails here leaves it to the C compiler
+        chosen = quick_compiler()
+        tried = [chosen] if chosen == cc or quick_compiler_setting() else [chosen, cc]
+        for k, qcc in enumerate(tried):
+            try:
+                return _built(source, qcc, flags, parts, False, cxx,
+                              _object(source, qcc, compiler_version(qcc), flags + tags,
+                                      headers))
+            except CBackendUnsupported:
+                if k == len(tried) - 1:
+                    raise
     return _built(source, cc, flags, parts, whole, cxx, so)
 
 

@@ -3,7 +3,6 @@ every scalar operation bound again (see the package docstring for the contract).
 
 from __future__ import annotations
 
-import contextlib
 import threading
 
 import jax
@@ -12,6 +11,7 @@ import numpy as np
 from jax import lax
 from jax.extend import core as jcore
 
+from .._threads import switched
 from ._version import supported_jax
 
 #: Skip the scalarization when the traced step has more array elements than this, summed
@@ -118,17 +118,11 @@ def scalarized_call(fn, *args):
 _STATE = threading.local()
 
 
-@contextlib.contextmanager
 def direct_emission():
     """Within this context ``scalarized_call`` and ``_scalarized`` leave functions as
     they are: the trace keeps the array program, for a target (the C emitter) that
     scalarizes the whole trace itself. Tracing is then several times faster."""
-    old = getattr(_STATE, "direct", False)
-    _STATE.direct = True
-    try:
-        yield
-    finally:
-        _STATE.direct = old
+    return switched(_STATE, "direct", True)
 
 
 def _scalarized(fn, *args):

@@ -42,7 +42,7 @@ from .._scalarize._c import (
     emit_traced,
     ffi_include_dir,
     prelude,
-    quick_compiler,
+    quick_compiler_setting,
     quick_parts,
     trace_function,
     trig,
@@ -249,18 +249,9 @@ class _LaneObject:
     def _build(self, layout: dict):
         """The loaded object, with its ``jax.ffi`` handler where jaxlib's FFI header
         compiles here, and the name of its registered target (None: ctypes only)."""
-        include = ffi_include_dir()
-        if include is not None:
-            source = self.source + _LANE_FFI_DRIVER.format(**layout)
-            try:
-                lib = build(source, include, cxx=True)
-            except CBackendUnsupported:  # the header does not compile here: ctypes only
-                include = None
-            else:
-                self.source = source
-        if include is None:
-            return build(self.source, cxx=True), None
-        return lib, _register(self.source, lib)
+        self.source, lib, target = _build_with_ffi(
+            self.source, _LANE_FFI_DRIVER.format(**layout), cxx=True)
+        return lib, target
 
     def run_group(self, params: np.ndarray, cbuf: np.ndarray, n_windows: int,
                   save_every: int, saved: np.ndarray, first: int = 0) -> None:
@@ -357,19 +348,10 @@ class CChunk:
     def _build(self, quick: bool):
         """The loaded object, with the ``jax.ffi`` handler where jaxlib's FFI header
         compiles here, and the name of its registered target (None: ctypes only)."""
-        include = ffi_include_dir()
-        if include is not None:
-            ffi_source = self.source + _FFI_DRIVER.format(
-                n_par=self._n_par, n_carry=self._n_carry, n_row=self._row)
-            try:
-                lib = build(ffi_source, include, quick=quick)
-            except CBackendUnsupported:  # the header does not compile here: ctypes only
-                include = None
-            else:
-                self.source = ffi_source
-        if include is None:
-            return build(self.source, quick=quick), None
-        return lib, _register(self.source, lib)
+        self.source, lib, target = _build_with_ffi(
+            self.source, _FFI_DRIVER.format(n_par=self._n_par, n_carry=self._n_carry,
+                                            n_row=self._row), quick=quick)
+        return lib, target
 
     def _sources(self, key, windowed: bool):
         """The C sources of the step and of the state quantities (gap velocities, kinetic
@@ -538,6 +520,21 @@ class CChunk:
                     normal_velocity=nv, ke=ke, **ends)
 
 
+def _build_with_ffi(source: str, ffi_driver: str, **options):
+    """(the source built, its loaded object, the name of its registered ``jax.ffi``
+    target): ``source`` with ``ffi_driver`` where jaxlib's FFI header compiles here,
+    else ``source`` alone (ctypes only, target None). ``options``: of ``build``."""
+    include = ffi_include_dir()
+    if include is not None:
+        try:
+            lib = build(source + ffi_driver, include, **options)
+        except CBackendUnsupported:  # the header does not compile here: ctypes only
+            pass
+        else:
+            return source + ffi_driver, lib, _register(source + ffi_driver, lib)
+    return source, build(source, **options), None
+
+
 # ----- choosing and caching ---------------------------------------------------------------
 BACKENDS = ("auto", "xla", "c")
 ENV_BACKEND = "FLEXCONTACT_BACKEND"
@@ -558,7 +555,7 @@ def resolve_backend(backend: str | None) -> str:
         backend = "c" if on_cpu and compiler() is not None else "xla"
     if backend == "c":  # a bad FLEXCONTACT_C_JOBS, _QUICK_CC, _C_TRIG or _C_LANES
         quick_parts()    # fails before anything is traced
-        quick_compiler()
+        quick_compiler_setting()
         trig()
         lanes()
     return backend
