@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._scalarize import cache_dir
+from ._source import package_hash
 from ._threads import switched
 
 try:  # JAX's export module (its LAPACK set-up for exported calls: _install_lapack_guard)
@@ -55,7 +56,6 @@ except ImportError:
 
 __all__ = ["load_entry", "save_entry", "signature", "warm_enabled", "warm_jit", "warm_key"]
 
-_SOURCE_HASH: list = []
 CHECK_OPTIONS = {"xla_backend_optimization_level": 0}
 """XLA's options for a ``warm_jit(fn, check=True)`` program, one whose outputs only decide
 a check (the controller's path check): it runs once per run (milliseconds), so LLVM's
@@ -66,8 +66,6 @@ recorded keep the default."""
 
 #: The thread of ``warm_jit.start`` (one: the compiles it overlaps are of one run).
 _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexcontact-compile")
-#: flexcontact's own folder (the package whose source ``_package_hash`` reads).
-_PACKAGE_ROOT = Path(__file__).parent
 
 
 _SKIP = threading.local()
@@ -130,18 +128,6 @@ def warm_enabled() -> bool:
     """False where ``FLEXCONTACT_WARM`` or ``FLEXCONTACT_C_WARM`` is "0"."""
     return all(os.environ.get(name, "1") != "0"
                for name in ("FLEXCONTACT_WARM", "FLEXCONTACT_C_WARM"))
-
-
-def _package_hash() -> str:
-    """A hash of flexcontact's own source (any change of the code is a new key)."""
-    if not _SOURCE_HASH:
-        h = hashlib.sha256()
-        root = _PACKAGE_ROOT
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
-        _SOURCE_HASH.append(h.hexdigest())
-    return _SOURCE_HASH[0]
 
 
 def _stable(leaf) -> str | None:
@@ -246,7 +232,7 @@ def _warm_key(tree) -> str | None:
     if None in defs:
         return None
     shapes = ";".join(f"{np.shape(x)}:{jnp.result_type(x)}" for x in leaves)
-    text = "\0".join([_package_hash(), jax.__version__, np.__version__,
+    text = "\0".join([package_hash(), jax.__version__, np.__version__,
                       platform.python_version(), *defs, shapes, *parts])
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 

@@ -11,6 +11,11 @@ read when it is; where it is, its flag is set.
 import os
 import sys
 
+ENVIRON = dict(os.environ)
+"""The environment as this process found it, before flexcontact (here) or JAX (at its
+import) set variables of their own: what chooses the resident server
+(``flexcontact._server.environment_key``)."""
+
 
 def _enable() -> None:
     jax = sys.modules.get("jax")

@@ -10,6 +10,7 @@ import json
 import sys
 from pathlib import Path
 
+import rich
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -30,6 +31,17 @@ console = Console(soft_wrap=True, emoji=False)
 """Rich console of the commands' results (stdout)."""
 err_console = Console(stderr=True, soft_wrap=True, emoji=False)
 """Rich console of warnings and progress (stderr)."""
+
+
+def new_consoles(width: int | None = None) -> None:
+    """New ``console``, ``err_console`` and Rich's own console (that of the progress bars)
+    for the streams ``sys.stdout`` and ``sys.stderr`` are now, ``width`` columns wide
+    (None: as Rich finds it): the server (``flexcontact._server``) calls this for each
+    command, whose output goes to its client's terminal."""
+    global console, err_console
+    console = Console(soft_wrap=True, emoji=False, width=width)
+    err_console = Console(stderr=True, soft_wrap=True, emoji=False, width=width)
+    rich.reconfigure(width=width)
 
 
 @app.callback()
@@ -120,6 +132,48 @@ def reproduce(
     console.print(f"[green]wrote[/] {_path(target / 'report.html')}: {v['reproduced']} "
                   f"reproduced, {v['differs']} differ, {v['not-run']} not run"
                   + (" (quick)" if manifest.get("quick") else ""))
+
+
+@app.command()
+def server(
+    action: str = typer.Argument(..., help="start, stop or status"),
+    idle: float = typer.Option(None, "--idle", help="start: seconds without a command after "
+                                                    "which the server ends (default 900)"),
+):
+    """A resident process that runs `flexcontact run` commands of this environment at once.
+
+    A later `flexcontact run` in the same environment is run by the server (no imports).
+
+    Same environment: the same flexcontact, Python and environment variables.
+
+    The server ends after --idle seconds without a command. See docs/performance.md.
+    """
+    from . import _server
+
+    if action not in ("start", "stop", "status"):
+        _fail(f"server: unknown action {action!r}; allowed: start, stop, status")
+    if idle is not None and (action != "start" or not idle > 0):
+        _fail(f"--idle must be a positive number of seconds, for start; got {idle!r} "
+              f"for {action}")
+    if action == "start":
+        try:
+            answer = _server.start(_server.IDLE_S if idle is None else idle)
+        except (RuntimeError, OSError) as exc:
+            _fail(str(exc))
+        verb = "already running" if answer.get("already") else "started"
+        console.print(f"flexcontact server {verb}: pid {answer['pid']}, idle limit "
+                      f"{answer['idle_s']:g} s, socket {_path(answer['socket'])}")
+        return
+    answer = _server.stop() if action == "stop" else _server.status()
+    if answer is None:
+        console.print("no flexcontact server runs in this environment")
+        if action == "status":
+            raise typer.Exit(code=1)
+        return
+    what = "stopping" if action == "stop" else ("busy" if answer["busy"] else "idle")
+    console.print(f"flexcontact server pid {answer['pid']}: {what}, {answer['served']} "
+                  f"command(s) served, idle limit {answer['idle_s']:g} s, socket "
+                  f"{_path(answer['socket'])}")
 
 
 def _list_scenarios() -> None:
