@@ -537,12 +537,19 @@ class SwitchingController(Controller):
         # percussion over a step, P / h, is an impulse spike at an impact step.
         touching = contact.active | (contact.gap <= 0.0)
 
-        def contact_force(xx, xxd, tth):
+        def dynamics(xx, xxd, tth):
+            # what the contact force and the link acceleration are made of: W, the
+            # constraints' velocity term, M and the force on the links (traced once, and
+            # differentiated along the motion once)
             w, fdot = constraint_terms(self.system, xx, xxd)
             force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
-            return state_contact_force(rigid.mass_matrix(xx), w, fdot, force, touching)
+            return w, fdot, rigid.mass_matrix(xx), force
 
-        lam_now = contact_force(x, xdot, th)
+        def contact_force(w, fdot, mass, force):
+            return state_contact_force(mass, w, fdot, force, touching)
+
+        dyn = dynamics(x, xdot, th)
+        lam_now = contact_force(*dyn)
         mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
         order = 4 if self.flexible else 2
         # q_d and q_d* share one Taylor pass (their q_nc(t) and clipped times)
@@ -556,21 +563,21 @@ class SwitchingController(Controller):
             return self._rigid_controller_terms(q, v, cs, parts, ref, star, t_)
 
         fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
-        def link_acc(xx, xxd, tth, lam):
-            w, _ = constraint_terms(self.system, xx, xxd)
-            return small_solve(rigid.mass_matrix(xx),
-                               kmat @ (tth - xx) + rigid.free_force(xx, xxd) + w @ lam)
+        def link_acc(w, mass, force, lam):
+            return small_solve(mass, force + w @ lam)
 
         # X'' from the state, the touching constraints' force from the acceleration-level
         # LCP. The jerk: on a persistent contact (constrained phases) with that force
         # differentiated along the motion too (the jerk is then tangent to the closed
         # constraint); while impacts go on, with the force held (its rate is meaningless
         # for a contact that is still approaching).
-        acc = link_acc(x, xdot, th, lam_now)
-        _, lam_rate = jax.jvp(contact_force, (x, xdot, th), (xdot, acc, thdot))
+        w, _, mass, force = dyn
+        acc = link_acc(w, mass, force, lam_now)
+        _, d_dyn = jax.jvp(dynamics, (x, xdot, th), (xdot, acc, thdot))
+        _, lam_rate = jax.jvp(contact_force, dyn, d_dyn)
         persistent = (mode == MODE.CONSTRAINED) | (mode == MODE.RELEASE)
-        _, jerk = jax.jvp(link_acc, (x, xdot, th, lam_now),
-                          (xdot, acc, thdot, jnp.where(persistent, lam_rate, 0.0)))
+        _, jerk = jax.jvp(link_acc, (w, mass, force, lam_now),
+                          (d_dyn[0], d_dyn[2], d_dyn[3], jnp.where(persistent, lam_rate, 0.0)))
         primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
         d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
         # theta'' is not known yet (it depends on U): its coefficient is set to zero and
