@@ -4,17 +4,22 @@ process of their own."""
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
-from flexcontact._server import environment_key, socket_path, status
+from flexcontact import _server
+from flexcontact._server import environment_key, socket_path
 
 pytestmark = pytest.mark.skipif(not hasattr(socket, "AF_UNIX"), reason="no Unix sockets")
 
@@ -24,6 +29,16 @@ RUN = ["run", "flexible-joint-stop", "--set", "rounds=1", "--no-progress"]
 def _client(env, *args, cwd=None, **kw):
     return subprocess.run([sys.executable, "-m", "flexcontact", *args], capture_output=True,
                           text=True, timeout=600, env=env, cwd=cwd, **kw)
+
+
+def status(env):
+    """The server's status as a client in ``env`` sees it (a process of its own: the key
+    holds the interpreter's path and flags, which pytest's differ from)."""
+    res = subprocess.run([sys.executable, "-c", "import json; from flexcontact._server "
+                          "import status; print(json.dumps(status()))"],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
 
 
 def _served(env) -> int:
@@ -42,15 +57,28 @@ def _not_busy(env, timeout=120.0) -> None:
 
 
 @pytest.fixture
-def env(tmp_path):
+def runtime():
+    """A short folder for the sockets (a Unix socket's path is at most about 100 bytes)."""
+    folder = Path(tempfile.mkdtemp(prefix="fcs-"))
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture
+def env(runtime):
     # A server of this test's own: the socket's folder (XDG_RUNTIME_DIR) is part of the
     # environment that names the server. No warm start (the first command traces for a
     # few seconds: time for a Ctrl-C to land); the C objects come from the user's cache.
-    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path / "rt"), FLEXCONTACT_WARM="0")
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), FLEXCONTACT_WARM="0")
     env.pop("FLEXCONTACT_SERVER", None)
-    (tmp_path / "rt").mkdir(mode=0o700)
     yield env
     _client(env, "server", "stop")
+
+
+def _socket_of(env) -> Path:
+    res = subprocess.run([sys.executable, "-c", "from flexcontact._server import socket_path; "
+                          "print(socket_path())"], capture_output=True, text=True, env=env)
+    return Path(res.stdout.strip())
 
 
 def _h5(path):
@@ -62,7 +90,7 @@ def _h5(path):
     return out
 
 
-def test_server_runs_the_commands_of_its_environment(env, tmp_path):
+def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     res = _client(env, "server", "status")
     assert res.returncode == 1 and "no flexcontact server" in res.stdout
     res = _client(env, "server", "start", "--idle", "300")
@@ -71,15 +99,23 @@ def test_server_runs_the_commands_of_its_environment(env, tmp_path):
     res = _client(env, "server", "status")
     assert res.returncode == 0 and ": idle, 0 command(s) served" in res.stdout
 
-    # Ctrl-C in the client interrupts the command in the server, which goes on serving
+    # Ctrl-C in the client interrupts the command in the server (as in a process of its
+    # own: Typer's status 130, nothing written), which goes on serving; the client
+    # returns once the command has ended
     work = tmp_path / "work"
     work.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "flexcontact", *RUN, "--out", "rel/x"],
-                            cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(1.0)
+                            cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 60
+    while not status(env)["busy"] and time.monotonic() < deadline:  # the command started
+        time.sleep(0.05)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 130
-    _not_busy(env)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert not status(env)["busy"]
+    assert not (work / "rel" / "x" / "trajectory.h5").exists()
     assert _served(env) == 1
 
     # a relative --out is the client's folder; output, files and figures as in a process
@@ -95,6 +131,7 @@ def test_server_runs_the_commands_of_its_environment(env, tmp_path):
         return [x for x in text.splitlines() if not x.startswith("simulated through")]
 
     assert lines(served.stdout.replace("rel/a", "rel/b")) == lines(alone.stdout)
+    assert served.stderr == alone.stderr
     assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
     assert (a / "task.png").stat().st_size > 10_000
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
@@ -117,10 +154,12 @@ def test_server_runs_the_commands_of_its_environment(env, tmp_path):
 
     res = _client(env, "server", "stop")
     assert res.returncode == 0 and "stopping" in res.stdout
+    sock = _socket_of(env)
+    assert sock.parent == runtime / "flexcontact"
     deadline = time.monotonic() + 30
-    while list((tmp_path / "rt" / "flexcontact").glob("*.sock")) and time.monotonic() < deadline:
+    while sock.exists() and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not list((tmp_path / "rt" / "flexcontact").glob("*.sock"))
+    assert not sock.exists()
     assert "no flexcontact server" in _client(env, "server", "status").stdout
 
 
@@ -140,3 +179,68 @@ def test_environment_key_ignores_the_terminal_session_only():
     assert environment_key({**base, "XDG_CACHE_HOME": "/d"}) != key
     assert socket_path(base).name == f"fc-{key}.sock"
     assert str(socket_path(base).parent) == "/c/flexcontact/server"
+
+
+class _NoCli:
+    """The server's command line, for requests that never reach it."""
+
+
+def _ask_raw(path, payload: bytes, fds=()):
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+        sock.settimeout(10)
+        sock.connect(str(path))
+        if fds:
+            socket.send_fds(sock, [payload], list(fds))
+        else:
+            sock.sendall(payload)
+        return _server._recv(sock)
+
+
+def test_the_listener_refuses_bad_requests_and_goes_on(tmp_path):
+    from flexcontact import _drawing
+    from flexcontact._server_process import _Server
+
+    path = tmp_path / "s.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.bind(str(path))
+    sock.listen(4)
+    server = _Server(path, 60.0, _NoCli(), _drawing)
+    threading.Thread(target=server.listen, args=(sock,), daemon=True).start()
+    frame = _server._frame
+    request = {"op": "run", "argv": ["run", "bouncing-ball"], "cwd": str(tmp_path)}
+    try:
+        with open(os.devnull) as null:
+            fds = [null.fileno()] * 3
+            for bad in (b"{not json", b"[1]", b'{"op": "format"}'):
+                kind, text = _ask_raw(path, frame(b"q", bad))
+                assert kind == b"e", (bad, kind, text)
+            kind, text = _ask_raw(path, frame(b"q", json.dumps({**request, "cwd": "rel"})
+                                               .encode()), fds)
+            assert kind == b"e" and b"cwd must be an absolute path" in text
+            kind, text = _ask_raw(path, frame(b"q", json.dumps(request).encode()))
+            assert kind == b"e" and b"stdin, stdout and stderr" in text
+            kind, text = _ask_raw(path, frame(b"q", json.dumps(
+                {**request, "argv": ["sweep", "x"]}).encode()), fds)
+            assert kind == b"e" and b"starting with 'run'" in text
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:  # gone at once
+                s.connect(str(path))
+            server.busy = True  # a command runs: the next one is told to run on its own
+            assert _ask_raw(path, frame(b"q", json.dumps(request).encode()), fds)[0] == b"b"
+            assert server.requests.empty()
+            kind, text = _ask_raw(path, frame(b"q", b'{"op": "status"}'))
+        assert kind == b"s" and json.loads(text)["busy"] is True
+        assert os.stat(str(path)) and server.served == 0
+    finally:
+        sock.close()
+
+
+def test_a_stale_socket_is_no_server(env, tmp_path):
+    path = _socket_of(env)
+    path.parent.mkdir(mode=0o700)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.bind(str(path))  # a socket file that nobody listens on (a server killed -9)
+    assert status(env) is None
+    res = _client(env, "run", "bouncing-ball", "--out", str(tmp_path / "o"), "--set",
+                  "t_final=0.1", "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "o" / "summary.json").exists()

@@ -1,6 +1,5 @@
-"""``python -m flexcontact``: the ``flexcontact`` console script (``flexcontact._server.main``:
-a ``run`` goes to this environment's server where one runs)."""
+"""``python -m flexcontact``: the ``flexcontact`` console script (``flexcontact._entry``)."""
 
-from ._server import main
+from ._entry import main
 
 main()

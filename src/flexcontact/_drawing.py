@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["FIGURE_FILES", "WORKERS", "FigurePool", "FigureWorker", "FinishedRun",
-           "InProcessDrawer", "RunData", "jobs_of", "new_drawer", "prestart", "split", "take"]
+           "InProcessDrawer", "RunData", "discard_prestarted", "jobs_of", "new_drawer",
+           "prestart", "split", "take"]
 
 FIGURE_FILES: dict[str, str] = {"task": "task.png", "figure_2": "figure2.png",
                                 "figure_3": "figure3.png", "figure_4": "figure4.png"}
@@ -274,6 +275,14 @@ def prestart() -> None:
     """Start the workers of the next ``take`` now (``flexcontact run`` does this first)."""
     while len(_PRESTARTED) < WORKERS:
         _PRESTARTED.append(new_drawer())
+
+
+def discard_prestarted() -> None:
+    """End the workers ``prestart`` started that no ``take`` used (a command that failed
+    before its figures): the resident server does this after each command, so that the
+    next one starts its own, in its own folder and with its own streams."""
+    while _PRESTARTED:
+        _PRESTARTED.pop().close()
 
 
 def take(n_figures: int) -> FigurePool:

@@ -3,53 +3,55 @@
 A new process spends most of a warm ``flexcontact run`` importing JAX, Equinox and
 flexcontact (about 1.7 s of 4 on a 2-core machine) and loading its compiled programs.
 ``flexcontact server start`` starts a process that has done so and stays; a later
-``flexcontact run`` (the console script's ``main``, which imports neither JAX nor Typer)
-hands it its arguments, prints what the command prints there and exits with its status.
-The server keeps what a process keeps between two ``simulate`` calls (traced programs,
-loaded C objects), so that a run of a structure it has seen starts at once.
+``flexcontact run`` (the console script, ``flexcontact._entry``, which imports neither
+JAX nor Typer) hands the command to it and exits with its status. The server keeps what
+a process keeps between two ``simulate`` calls (traced programs, loaded C objects), so
+that a run of a structure it has run before starts at once.
 
 - **Found only by a client in the same environment.** The socket's name is a hash of
-  flexcontact's source, the Python executable and version, the user, the umask and the
-  environment variables (all of them but those of the terminal session, ``VOLATILE``):
-  another setting (``FLEXCONTACT_CFLAGS``, ``XDG_CACHE_HOME``, an edit of the code, a
-  second virtual environment) finds no server, and the command runs in its own process as
-  without one. ``FLEXCONTACT_SERVER=0`` never uses one.
-- **Sent:** the arguments, the working folder, whether stdout and stderr are terminals and
-  the terminal's width. The command runs in that folder with the server's environment,
-  which is the client's (above); its output reaches the client's stdout and stderr as it
-  is written (progress bars included), its exit status is the client's.
+  flexcontact's files, the install (the ``sys.path`` folders' modification times: an
+  upgrade of a dependency is another install), the Python executable, version, flags and
+  ``-W`` / ``-X`` options, the user, the umask and the environment variables as the
+  process found them (``_x64.ENVIRON``), but those of the terminal session (``VOLATILE``)
+  and those that flexcontact and JAX set for themselves (``SET_BY_IMPORTS``). Another
+  setting (``FLEXCONTACT_CFLAGS``, ``XDG_CACHE_HOME``, an edit of the code) finds no
+  server, and the command runs in its own process as without one.
+  ``FLEXCONTACT_SERVER=0`` never uses one.
+- **The command runs as in the client's process.** The client passes its standard input,
+  output and error (the file descriptors themselves), its working folder and its values of
+  the ``VOLATILE`` variables; the server runs the command on them, so that what it writes
+  (progress bars, warnings, the C compiler's and the figure workers' messages) goes to the
+  client's terminal as from a process of its own, and the client exits with its status.
 - **One command at a time.** A command that comes while another runs is answered "busy"
   and runs in its own process. Ctrl-C in the client interrupts the command in the server
-  (``KeyboardInterrupt``, as in a process of its own); the server goes on.
+  (``KeyboardInterrupt``, as in a process of its own) and the client waits until it has
+  ended; a second Ctrl-C leaves at once.
 - **Ends** after ``idle`` seconds without a command (``IDLE_S`` by default), on
-  ``flexcontact server stop``, or on SIGTERM; its log is beside its socket
-  (``server_dir``).
+  ``flexcontact server stop`` or on SIGTERM (after the command it runs); its log is
+  beside its socket (``server_dir``).
+- **Only its user.** The socket is in a folder only its user may enter (the client checks
+  it), the socket file is the user's only, and both ends check the other's user id where
+  the platform tells it (``SO_PEERCRED``). One server per socket: it holds a lock file for
+  its life.
 
 Only ``run`` goes to the server (sweeps and the reproduction start worker processes and
-run for minutes: nothing to gain). The socket is a Unix socket in a folder only its user
-may enter; there is no server where the platform has none (then every command runs in its
-own process).
+run for minutes: nothing to gain). State that a process keeps for its life is kept across
+commands (a C compile that failed is not tried again, a warning about the JAX version is
+shown once). There is no server where the platform has no Unix sockets or cannot pass
+file descriptors (then every command runs in its own process).
 """
 
 from __future__ import annotations
 
-import _thread
 import contextlib
 import hashlib
-import io
 import json
 import os
-import queue
-import signal
 import socket
+import stat
 import struct
-import subprocess
 import sys
-import tempfile
-import threading
 import time
-import traceback
-import warnings
 from pathlib import Path
 
 from ._source import PACKAGE_ROOT, package_hash
@@ -64,16 +66,27 @@ VOLATILE = frozenset({
     "SSH_CLIENT", "SSH_CONNECTION", "SSH_TTY", "SSH_AUTH_SOCK", "TMUX", "TMUX_PANE", "STY",
     "WINDOWID", "TERM_SESSION_ID", "ITERM_SESSION_ID", "KITTY_WINDOW_ID", "XDG_SESSION_ID",
     "PS1", "PS2", "PROMPT_COMMAND", "HISTFILE", "HISTSIZE", "HISTCONTROL"})
-"""Environment variables that do not choose the server (they name a terminal session, a
-shell's state or the terminal's size, which the client sends with each command)."""
+"""Environment variables that do not choose the server: they name a terminal session, a
+shell's state or the terminal's size. The client sends its values with each command,
+which runs with them."""
+
+SET_BY_IMPORTS = frozenset({
+    "JAX_ENABLE_X64", "TF_CPP_MIN_LOG_LEVEL", "TPU_SKIP_MDS_QUERY", "GRPC_VERBOSITY",
+    "TPU_ML_PLATFORM", "TPU_ML_PLATFORM_VERSION", "ENABLE_RUNTIME_UPTIME_TELEMETRY",
+    "TENSORSTORE_CURL_LOW_SPEED_TIME_SECONDS", "TENSORSTORE_CURL_LOW_SPEED_LIMIT_BYTES"})
+"""Variables that importing flexcontact (64-bit floats, forced whatever the value) or JAX
+(its logging and accelerator defaults, set where absent) puts into the environment: a
+child of a process that imported them has them, its parent's shell does not."""
 
 _FRAME = struct.Struct(">cI")  # kind, length
 _MAX_REQUEST = 1 << 20
+_SOCKET_PATH_MAX = 100  # bytes; Unix sockets allow 107 on Linux, 103 on macOS
 
 
 def available() -> bool:
-    """Whether this platform has Unix sockets (else there is never a server)."""
-    return hasattr(socket, "AF_UNIX")
+    """Whether this platform has Unix sockets that pass file descriptors (else there is
+    never a server)."""
+    return hasattr(socket, "AF_UNIX") and hasattr(socket, "send_fds")
 
 
 def _umask() -> int:
@@ -82,14 +95,27 @@ def _umask() -> int:
     return mask
 
 
+def _install_stamp() -> list:
+    """The folders Python imports from (but the first: the script's or the working
+    folder) with their modification times: installing or upgrading a package changes the
+    entries of its folder."""
+    stamp = []
+    for entry in sys.path[1:]:
+        try:
+            stamp.append([entry, os.stat(entry).st_mtime_ns])
+        except OSError:
+            continue
+    return stamp
+
+
 def environment_key(env=None) -> str:
     """The hash that names the server of an environment (see the module's docstring);
-    ``env`` defaults to this process's environment as it started (``_x64.ENVIRON``:
-    importing JAX sets variables of its own)."""
+    ``env`` defaults to this process's environment as it started (``_x64.ENVIRON``)."""
     env = ENVIRON if env is None else env
-    kept = sorted((k, v) for k, v in env.items() if k not in VOLATILE)
-    text = json.dumps([package_hash(), sys.executable, sys.version, os.getuid(), _umask(),
-                       kept])
+    kept = sorted((k, v) for k, v in env.items() if k not in VOLATILE | SET_BY_IMPORTS)
+    text = json.dumps([package_hash(), _install_stamp(), sys.executable, sys.version,
+                       list(sys.flags), sys.warnoptions, sorted(sys._xoptions.items()),
+                       os.getuid(), _umask(), kept], default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -104,7 +130,9 @@ def server_dir(env=None) -> Path:
     else:
         cache = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         folder = Path(cache) / "flexcontact" / "server"
-    if len(str(folder)) > 70:  # the socket's name adds 30 characters; the limit is 107
+    if len(os.fsencode(str(folder))) > _SOCKET_PATH_MAX - 30:  # "/fc-<24 hex>.sock"
+        import tempfile  # noqa: PLC0415  (rare; the client imports little)
+
         folder = Path(tempfile.gettempdir()) / f"flexcontact-{os.getuid()}"
     return folder
 
@@ -114,25 +142,53 @@ def socket_path(env=None) -> Path:
     return server_dir(env) / f"fc-{environment_key(env)}.sock"
 
 
+def _private(folder: Path) -> bool:
+    """Whether ``folder`` is a folder (not a link) of this user's that others may not
+    enter."""
+    try:
+        st = os.lstat(folder)
+    except OSError:
+        return False
+    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o077
+
+
 def _private_dir(folder: Path) -> None:
-    """Create ``folder`` for this user only; refuse one that another user owns or that
-    others may enter."""
+    """Create ``folder`` for this user only; OSError for one that another user owns, a
+    link, or one that others may enter."""
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-    st = folder.stat()
-    if st.st_uid != os.getuid() or st.st_mode & 0o077:
-        raise OSError(f"the server folder {folder} must belong to this user and be closed to "
-                      f"others (mode {st.st_mode & 0o777:o})")
+    if not _private(folder):
+        st = os.lstat(folder)
+        raise OSError(f"the server folder {folder} must be a folder of this user's, closed "
+                      f"to others (owner {st.st_uid}, mode {st.st_mode & 0o777:o})")
+
+
+def _peer_is_us(sock) -> bool:
+    """Whether the other end of ``sock`` runs as this user (True where the platform does
+    not say: the folder's mode is then the only guard)."""
+    option = getattr(socket, "SO_PEERCRED", None)
+    if option is None:
+        return True
+    try:
+        _, uid, _ = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, option,
+                                                        struct.calcsize("3i")))
+    except OSError:
+        return False
+    return uid == os.getuid()
 
 
 # ----- frames: one byte of kind, four of length, the payload ---------------------------
 
+def _frame(kind: bytes, payload: bytes = b"") -> bytes:
+    return _FRAME.pack(kind, len(payload)) + payload
+
+
 def _send(sock, kind: bytes, payload: bytes = b"") -> None:
-    sock.sendall(_FRAME.pack(kind, len(payload)) + payload)
+    sock.sendall(_frame(kind, payload))
 
 
-def _recv_exact(sock, n: int) -> bytes | None:
-    chunks, left = [], n
-    while left:
+def _recv_exact(sock, n: int, head: bytes = b"") -> bytes | None:
+    chunks, left = [head], n - len(head)
+    while left > 0:
         chunk = sock.recv(left)
         if not chunk:
             return None
@@ -149,29 +205,59 @@ def _recv(sock, limit: int | None = None):
         return None
     kind, length = _FRAME.unpack(head)
     if limit is not None and length > limit:
-        raise OSError(f"a request of {length} bytes (at most {limit})")
+        raise OSError(f"a frame of {length} bytes (at most {limit})")
     payload = _recv_exact(sock, length) if length else b""
     return None if payload is None else (kind, payload)
+
+
+def _read_request(conn) -> tuple[object, list[int]]:
+    """(the request, the file descriptors that came with it) of a client's first frame."""
+    data, fds, _, _ = socket.recv_fds(conn, _FRAME.size + 4096, 3)
+    try:
+        head = _recv_exact(conn, _FRAME.size, data[:_FRAME.size])
+        if head is None:
+            raise OSError("the client closed before its request")
+        kind, length = _FRAME.unpack(head)
+        if kind != b"q" or length > _MAX_REQUEST:
+            raise OSError(f"not a request (kind {kind!r}, {length} bytes)")
+        payload = _recv_exact(conn, length, data[_FRAME.size:_FRAME.size + length])
+        if payload is None:
+            raise OSError("the client closed during its request")
+        return json.loads(payload), fds
+    except BaseException:
+        _close_all(fds)
+        raise
+
+
+def _close_all(fds) -> None:
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 def _ask(op: str, path: Path, timeout: float = 5.0) -> dict | None:
     """The answer of the server at ``path`` to ``op`` ("status", "stop"), or None where
     none listens."""
-    if not available() or not path.exists():
+    if not available() or not _private(path.parent) or not path.exists():
         return None
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
             sock.settimeout(timeout)
             sock.connect(str(path))
+            if not _peer_is_us(sock):
+                return None
             _send(sock, b"q", json.dumps({"op": op}).encode())
-            frame = _recv(sock)
+            frame = _recv(sock, _MAX_REQUEST)
     except OSError:
         return None
-    return None if frame is None else json.loads(frame[1])
+    if frame is None or frame[0] != b"s":
+        return None
+    return json.loads(frame[1])
 
 
 def status(env=None) -> dict | None:
-    """The running server's pid, start time, idle limit and commands served, or None."""
+    """The running server's pid, socket, start time, idle limit, commands served, whether
+    it is busy or stopping; None where none runs in this environment."""
     return _ask("status", socket_path(env))
 
 
@@ -183,34 +269,39 @@ def stop(env=None) -> dict | None:
 def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
     """Start the server of this environment (or find it running) and return its status.
 
-    The server is ``python -m flexcontact._server`` in a session of its own, its output in
-    a log beside the socket. Raises ``RuntimeError`` (with the log's end) where it does not
-    answer within ``timeout`` seconds."""
+    The server is ``python -m flexcontact._server_process`` with this interpreter's flags, in a
+    session of its own, its output in a log beside the socket. Raises ``RuntimeError``
+    (with the log's end) where it does not answer within ``timeout`` seconds."""
+    import subprocess  # noqa: PLC0415  (the client imports little)
+
     if not available():
-        raise RuntimeError("this platform has no Unix sockets: no server can run here")
+        raise RuntimeError("this platform cannot pass file descriptors over Unix sockets: "
+                           "no server can run here")
     running = status()
     if running is not None:
         return {**running, "already": True}
     path = socket_path()
     _private_dir(path.parent)
     log = path.with_suffix(".log")
-    # the package this process runs, first on the server's path
-    env = dict(ENVIRON)
+    env = dict(ENVIRON)  # the package this process runs, first on the server's path
     env["PYTHONPATH"] = os.pathsep.join(
         [str(PACKAGE_ROOT.parent)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    flags = getattr(subprocess, "_args_from_interpreter_flags", list)()
     with open(log, "ab") as log_file:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "flexcontact._server", "--socket", str(path),
+            [sys.executable, *flags, "-m", "flexcontact._server_process", "--socket", str(path),
              "--idle", repr(float(idle))],
             stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file, env=env,
-            cwd=str(PACKAGE_ROOT.parent), start_new_session=True)
-    deadline = time.monotonic() + timeout
+            cwd=str(path.parent), start_new_session=True)
+    deadline, ended = time.monotonic() + timeout, None
     while time.monotonic() < deadline:
         answer = status()
-        if answer is not None:
+        if answer is not None:  # this one, or another started at the same time
             return answer
         if proc.poll() is not None:
-            break
+            ended = time.monotonic() if ended is None else ended
+            if time.monotonic() - ended > 2.0:
+                break
         time.sleep(0.1)
     tail = log.read_text(errors="replace")[-2000:] if log.exists() else ""
     if proc.poll() is None:
@@ -221,20 +312,13 @@ def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
 
 # ----- the client: the console script ----------------------------------------------------
 
-def _columns() -> int | None:
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            return os.get_terminal_size(stream.fileno()).columns
-        except (OSError, ValueError, AttributeError):
-            continue
-    return None
-
-
-def _isatty(stream) -> bool:
+def _standard_fds() -> list[int] | None:
     try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
+        for fd in (0, 1, 2):
+            os.fstat(fd)
+    except OSError:
+        return None
+    return [0, 1, 2]
 
 
 def run_in_server(argv: list[str]) -> int | None:
@@ -243,283 +327,50 @@ def run_in_server(argv: list[str]) -> int | None:
     the command itself)."""
     if os.environ.get("FLEXCONTACT_SERVER", "1") == "0" or not available():
         return None
-    path = socket_path()
-    if not path.exists():
+    path, fds = socket_path(), _standard_fds()
+    if fds is None or not _private(path.parent) or not path.exists():
         return None
+    request = {"op": "run", "argv": list(argv), "cwd": os.getcwd(),
+               "env": {k: v for k, v in os.environ.items() if k in VOLATILE}}
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         sock.settimeout(10.0)
         sock.connect(str(path))
-        request = {"op": "run", "argv": list(argv), "cwd": os.getcwd(),
-                   "tty": [_isatty(sys.stdout), _isatty(sys.stderr)], "columns": _columns()}
-        _send(sock, b"q", json.dumps(request).encode())
-        first = _recv(sock)
+        if not _peer_is_us(sock):
+            return None
+        socket.send_fds(sock, [_frame(b"q", json.dumps(request).encode())], fds)
+        first = _recv(sock, _MAX_REQUEST)
         if first is None or first[0] != b"a":  # busy, or gone
-            sock.close()
             return None
         sock.settimeout(None)
-    except OSError:
-        sock.close()
-        return None
-    return _relay(sock)
-
-
-def _relay(sock) -> int:
-    """Print the server's output frames; its exit status (1 if it went away, 130 on
-    Ctrl-C, which interrupts the command there)."""
-    outs = {b"o": sys.stdout, b"e": sys.stderr}
-    try:
-        while True:
-            frame = _recv(sock)
-            if frame is None:
-                print("error: the flexcontact server ended during the command (its log is "
-                      f"in {server_dir()})", file=sys.stderr, flush=True)
-                return 1
-            kind, payload = frame
-            if kind == b"x":
-                return int(payload)
-            stream = outs.get(kind)
-            if stream is not None:
-                stream.buffer.write(payload) if hasattr(stream, "buffer") else \
-                    stream.write(payload.decode(errors="replace"))
-                stream.flush()
+        return _wait(sock)
     except KeyboardInterrupt:
-        return 130  # closing the socket interrupts the command in the server
+        return 130  # before the command started
+    except OSError:
+        return None
     finally:
         sock.close()
 
 
-def main() -> None:
-    """The ``flexcontact`` console script: ``run`` goes to the server of this environment
-    where one runs (``flexcontact server start``), everything else to ``flexcontact.cli``."""
-    argv = sys.argv[1:]
-    if argv[:1] == ["run"]:
-        code = run_in_server(argv)
-        if code is not None:
-            sys.exit(code)
-    from .cli import main as cli_main  # JAX and Typer: only where the command runs here
-
-    cli_main()
-
-
-# ----- the server ------------------------------------------------------------------------
-
-class _Channel(io.TextIOBase):
-    """A text stream whose writes go to the client as frames of one kind."""
-
-    def __init__(self, sock, kind: bytes, tty: bool, lock: threading.Lock):
-        self._sock, self._kind, self._tty, self._lock = sock, kind, tty, lock
-        self.broken = False
-
-    def writable(self) -> bool:
-        return True
-
-    def isatty(self) -> bool:
-        return self._tty
-
-    def write(self, text: str) -> int:
-        if text and not self.broken:
-            try:
-                with self._lock:
-                    _send(self._sock, self._kind, text.encode())
-            except OSError:
-                self.broken = True  # the client is gone; the command goes on to its end
-        return len(text)
-
-    @property
-    def encoding(self) -> str:
-        return "utf-8"
-
-
-class _Server:
-    """The state of a server: its requests, the command that runs, what it served."""
-
-    def __init__(self, path: Path, idle: float, cli):
-        self.path, self.idle, self.cli = path, idle, cli
-        self.started = time.time()
-        self.served = 0
-        self.busy = False
-        self.stopping = False
-        self.requests: queue.Queue = queue.Queue()
-        self.lock = threading.Lock()
-        self.running = None  # the connection of the command that runs
-
-    def status(self) -> dict:
-        return {"pid": os.getpid(), "socket": str(self.path), "started": self.started,
-                "idle_s": self.idle, "served": self.served, "busy": self.busy}
-
-    # the listening thread: answers status and stop, hands commands to the main thread
-    def listen(self, sock) -> None:
-        while not self.stopping:
-            try:
-                conn, _ = sock.accept()
-            except OSError:
-                return
-            try:
-                conn.settimeout(10.0)
-                frame = _recv(conn, _MAX_REQUEST)
-                request = json.loads(frame[1]) if frame and frame[0] == b"q" else {}
-            except (OSError, ValueError):
-                conn.close()
-                continue
-            op = request.get("op")
-            try:
-                if op == "status":
-                    _send(conn, b"s", json.dumps(self.status()).encode())
-                elif op == "stop":
-                    self.stopping = True
-                    _send(conn, b"s", json.dumps(self.status()).encode())
-                    self.requests.put(None)
-                elif op == "run":
-                    with self.lock:
-                        take = not self.busy and not self.stopping
-                        self.busy = self.busy or take
-                    if take:
-                        conn.settimeout(None)
-                        _send(conn, b"a")
-                        self.requests.put((conn, request))
-                        continue
-                    _send(conn, b"b")
-            except OSError:
-                pass
-            conn.close()
-
-    def watch(self, conn) -> None:
-        """Interrupt the command where its client goes away (Ctrl-C)."""
+def _wait(sock) -> int:
+    """The command's exit status; 1 where the server went away. A Ctrl-C is sent on (the
+    command then ends as it does on a Ctrl-C of its own); a second one leaves at once."""
+    interrupted = False
+    while True:
         try:
-            while conn.recv(1):
-                pass
+            frame = _recv(sock, _MAX_REQUEST)
+        except KeyboardInterrupt:
+            if interrupted:
+                return 130
+            interrupted = True
+            with contextlib.suppress(OSError):
+                _send(sock, b"i")
+            continue
         except OSError:
-            pass
-        with self.lock:
-            if self.running is conn:
-                self.running = None
-                _thread.interrupt_main()
-
-    def serve(self) -> None:
-        last = time.monotonic()
-        while not self.stopping:
-            try:
-                item = self.requests.get(timeout=max(0.1, self.idle - (time.monotonic() - last)))
-            except queue.Empty:
-                if time.monotonic() - last >= self.idle:
-                    return
-                continue
-            except KeyboardInterrupt:  # a late interrupt of a command that had ended
-                continue
-            if item is None:
-                return
-            conn, request = item
-            try:
-                code = self.run(conn, request)
-                try:
-                    _send(conn, b"x", str(code).encode())
-                except OSError:
-                    pass
-            except KeyboardInterrupt:
-                pass
-            finally:
-                with self.lock:
-                    self.running = None
-                    self.busy = False
-                conn.close()
-                self.served += 1
-                self.prestart()
-                last = time.monotonic()
-
-    def prestart(self) -> None:
-        """Figure workers for the next command, started now (their Matplotlib imported
-        while the server waits)."""
-        try:
-            self.cli._drawing.prestart()
-        except Exception:  # noqa: BLE001  (the command starts its own then)
-            traceback.print_exc()
-
-    def run(self, conn, request) -> int:
-        """Run one command of a client in its folder, its output sent as it comes; its
-        exit status."""
-        cli = self.cli
-        tty_out, tty_err = (bool(x) for x in request.get("tty", (False, False)))
-        wlock = threading.Lock()
-        out = _Channel(conn, b"o", tty_out, wlock)
-        err = _Channel(conn, b"e", tty_err, wlock)
-        with self.lock:
-            self.running = conn
-        threading.Thread(target=self.watch, args=(conn,), daemon=True).start()
-        cwd = os.getcwd()
-        try:
-            os.chdir(request["cwd"])
-            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
-                    warnings.catch_warnings():
-                # each command shows its warnings, as in a new process (a filter change
-                # clears the modules' records of the warnings already shown)
-                warnings.simplefilter("default", append=True)
-                width = request.get("columns")
-                cli.new_consoles(width=width)
-                try:
-                    cli.app(args=list(request["argv"]), prog_name="flexcontact",
-                            standalone_mode=True)
-                    return 0
-                except SystemExit as exc:
-                    return _exit_code(exc.code)
-                except KeyboardInterrupt:
-                    print("interrupted", file=sys.stderr)
-                    return 130
-                except Exception:  # noqa: BLE001  (printed as a process of its own would)
-                    traceback.print_exc()
-                    return 1
-        except OSError as exc:
-            err.write(f"error: {exc}\n")
+            frame = None
+        if frame is None:
+            print("error: the flexcontact server ended during the command (its log is in "
+                  f"{server_dir()})", file=sys.stderr, flush=True)
             return 1
-        finally:
-            os.chdir(cwd)
-
-
-def _exit_code(code) -> int:
-    if code is None:
-        return 0
-    if isinstance(code, int):
-        return code
-    print(code, file=sys.stderr)
-    return 1
-
-
-def _serve(path: Path, idle: float) -> None:
-    from . import cli  # noqa: PLC0415  (JAX, Equinox, the scenarios: before listening)
-
-    server = _Server(path, idle, cli)
-    _private_dir(path.parent)
-    if _ask("status", path) is not None:
-        print(f"a server already listens at {path}", flush=True)
-        return
-    with contextlib.suppress(FileNotFoundError):
-        path.unlink()  # a socket left by a server that died
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.bind(str(path))
-    sock.listen(8)
-    inode = path.stat().st_ino
-    signal.signal(signal.SIGTERM, lambda *_: server.requests.put(None))
-    print(f"flexcontact server {os.getpid()} listening at {path} (idle limit {idle:g} s)",
-          flush=True)
-    server.prestart()
-    threading.Thread(target=server.listen, args=(sock,), daemon=True).start()
-    try:
-        server.serve()
-    finally:
-        server.stopping = True
-        with contextlib.suppress(OSError):
-            if path.stat().st_ino == inode:
-                path.unlink()
-        sock.close()
-        print(f"flexcontact server {os.getpid()} ended after {server.served} command(s)",
-              flush=True)
-
-
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m flexcontact._server")
-    parser.add_argument("--socket", required=True)
-    parser.add_argument("--idle", type=float, default=IDLE_S)
-    args = parser.parse_args()
-    _serve(Path(args.socket), args.idle)
+        if frame[0] == b"x":
+            return int(frame[1])

@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from . import _drawing, scenarios
+from . import _drawing, _server, scenarios
 from ._checks import ConfigError, check_output_dir, check_output_file
 from .analysis import summary_lines
 from .compilation_cache import enable
@@ -37,7 +37,7 @@ def new_consoles(width: int | None = None) -> None:
     """New ``console``, ``err_console`` and Rich's own console (that of the progress bars)
     for the streams ``sys.stdout`` and ``sys.stderr`` are now, ``width`` columns wide
     (None: as Rich finds it): the server (``flexcontact._server``) calls this for each
-    command, whose output goes to its client's terminal."""
+    command, which runs on its client's streams."""
     global console, err_console
     console = Console(soft_wrap=True, emoji=False, width=width)
     err_console = Console(stderr=True, soft_wrap=True, emoji=False, width=width)
@@ -148,8 +148,6 @@ def server(
 
     The server ends after --idle seconds without a command. See docs/performance.md.
     """
-    from . import _server
-
     if action not in ("start", "stop", "status"):
         _fail(f"server: unknown action {action!r}; allowed: start, stop, status")
     if idle is not None and (action != "start" or not idle > 0):
@@ -170,7 +168,8 @@ def server(
         if action == "status":
             raise typer.Exit(code=1)
         return
-    what = "stopping" if action == "stop" else ("busy" if answer["busy"] else "idle")
+    what = "stopping" if action == "stop" or answer.get("stopping") else \
+        ("busy" if answer["busy"] else "idle")
     console.print(f"flexcontact server pid {answer['pid']}: {what}, {answer['served']} "
                   f"command(s) served, idle limit {answer['idle_s']:g} s, socket "
                   f"{_path(answer['socket'])}")

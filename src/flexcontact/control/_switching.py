@@ -524,11 +524,19 @@ class SwitchingController(Controller):
                    q=qq, q_tilde=e, q_tilde_dot=e1, theta_tilde=nan, theta_tilde_dot=nan)
         return u, v_val, rec
 
+    def _link_dynamics(self, x, xdot, theta):
+        """What the contact force and the link acceleration are made of: (W, the
+        constraints' velocity term, M, the force on the links K (theta - X) + F(X, X'));
+        ``_terms`` traces it once, and differentiates it along the motion once."""
+        rigid = self.system.model.rigid
+        w, fdot = constraint_terms(self.system, x, xdot)
+        force = self.system.model.stiffness @ (theta - x) + rigid.free_force(x, xdot)
+        return w, fdot, rigid.mass_matrix(x), force
+
     def _terms(self, t, q, v, cs: SupervisorState, contact):
         """Everything of (19)-(21) at one instant: returns (u, V, record pieces)."""
         g = self.gains
         model = self.system.model
-        rigid = model.rigid
         n = self.n
         x, xdot, th, thdot = q[:n], v[:n], q[n:], v[n:]
         kmat, jmat = model.stiffness, model.motor_inertia
@@ -537,18 +545,10 @@ class SwitchingController(Controller):
         # percussion over a step, P / h, is an impulse spike at an impact step.
         touching = contact.active | (contact.gap <= 0.0)
 
-        def dynamics(xx, xxd, tth):
-            # what the contact force and the link acceleration are made of: W, the
-            # constraints' velocity term, M and the force on the links (traced once, and
-            # differentiated along the motion once)
-            w, fdot = constraint_terms(self.system, xx, xxd)
-            force = kmat @ (tth - xx) + rigid.free_force(xx, xxd)
-            return w, fdot, rigid.mass_matrix(xx), force
-
         def contact_force(w, fdot, mass, force):
             return state_contact_force(mass, w, fdot, force, touching)
 
-        dyn = dynamics(x, xdot, th)
+        dyn = self._link_dynamics(x, xdot, th)
         lam_now = contact_force(*dyn)
         mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
         order = 4 if self.flexible else 2
@@ -573,7 +573,7 @@ class SwitchingController(Controller):
         # for a contact that is still approaching).
         w, _, mass, force = dyn
         acc = link_acc(w, mass, force, lam_now)
-        _, d_dyn = jax.jvp(dynamics, (x, xdot, th), (xdot, acc, thdot))
+        _, d_dyn = jax.jvp(self._link_dynamics, (x, xdot, th), (xdot, acc, thdot))
         _, lam_rate = jax.jvp(contact_force, dyn, d_dyn)
         persistent = (mode == MODE.CONSTRAINED) | (mode == MODE.RELEASE)
         _, jerk = jax.jvp(link_acc, (w, mass, force, lam_now),
