@@ -23,7 +23,9 @@ from flexcontact._server import environment_key, socket_path
 
 pytestmark = pytest.mark.skipif(not hasattr(socket, "AF_UNIX"), reason="no Unix sockets")
 
-RUN = ["run", "flexible-joint-stop", "--set", "rounds=1", "--no-progress"]
+# h = 1.2 ms: a warning on stderr (the controller's loop rate), which the served run must
+# show as a process of its own does
+RUN = ["run", "flexible-joint-stop", "--set", "rounds=1", "--set", "h=0.0012", "--no-progress"]
 
 
 def _client(env, *args, cwd=None, **kw):
@@ -131,6 +133,7 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
         return [x for x in text.splitlines() if not x.startswith("simulated through")]
 
     assert lines(served.stdout.replace("rel/a", "rel/b")) == lines(alone.stdout)
+    assert "is coarse for the controller" in served.stderr
     assert served.stderr == alone.stderr
     assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
     assert (a / "task.png").stat().st_size > 10_000
@@ -147,10 +150,29 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     assert bad.returncode == 2 and "error:" in bad.stderr and "no-such-scenario" in bad.stderr
     assert _served(env) == 3
 
+    # a client killed during its command (its terminal closed): the command is stopped,
+    # the server goes on; a request whose folder does not exist fails alone
+    proc = subprocess.Popen([sys.executable, "-m", "flexcontact", *RUN[:-1], "--out", "rel/y"],
+                            cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not status(env)["busy"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait(timeout=30)
+    _not_busy(env)
+    assert _served(env) == 4
+    request = {"op": "run", "argv": ["run", "--list"], "cwd": str(work / "gone")}
+    with open(os.devnull) as null:
+        kind, _ = _ask_raw(_socket_of(env), _server._frame(b"q", json.dumps(request).encode()),
+                           [null.fileno()] * 3)
+    assert kind == b"a"
+    _not_busy(env)
+    assert _served(env) == 5
+
     # another environment finds no server (the command runs in its own process)
     other = _client({**env, "FLEXCONTACT_TEST_OTHER": "1"}, "run", "--list")
     assert other.returncode == 0 and "bouncing-ball" in other.stdout
-    assert _served(env) == 3
+    assert _served(env) == 5
 
     res = _client(env, "server", "stop")
     assert res.returncode == 0 and "stopping" in res.stdout

@@ -70,13 +70,16 @@ VOLATILE = frozenset({
 shell's state or the terminal's size. The client sends its values with each command,
 which runs with them."""
 
-SET_BY_IMPORTS = frozenset({
-    "JAX_ENABLE_X64", "TF_CPP_MIN_LOG_LEVEL", "TPU_SKIP_MDS_QUERY", "GRPC_VERBOSITY",
-    "TPU_ML_PLATFORM", "TPU_ML_PLATFORM_VERSION", "ENABLE_RUNTIME_UPTIME_TELEMETRY",
-    "TENSORSTORE_CURL_LOW_SPEED_TIME_SECONDS", "TENSORSTORE_CURL_LOW_SPEED_LIMIT_BYTES"})
-"""Variables that importing flexcontact (64-bit floats, forced whatever the value) or JAX
-(its logging and accelerator defaults, set where absent) puts into the environment: a
-child of a process that imported them has them, its parent's shell does not."""
+SET_BY_IMPORTS = {
+    "JAX_ENABLE_X64": None, "TF_CPP_MIN_LOG_LEVEL": "1", "TPU_SKIP_MDS_QUERY": "1",
+    "GRPC_VERBOSITY": "ERROR", "TPU_ML_PLATFORM": "JAX", "TPU_ML_PLATFORM_VERSION": None,
+    "ENABLE_RUNTIME_UPTIME_TELEMETRY": "1", "TENSORSTORE_CURL_LOW_SPEED_TIME_SECONDS": "60",
+    "TENSORSTORE_CURL_LOW_SPEED_LIMIT_BYTES": "256"}
+"""Variables that importing flexcontact (64-bit floats, forced whatever the value: None)
+or JAX (its logging and accelerator defaults, set where absent) puts into the
+environment, with the value it sets: a child of a process that imported them has them,
+its parent's shell does not. That value counts as no value in the key; another one (a
+user's ``TF_CPP_MIN_LOG_LEVEL=0``) counts."""
 
 _FRAME = struct.Struct(">cI")  # kind, length
 _MAX_REQUEST = 1 << 20
@@ -112,7 +115,8 @@ def environment_key(env=None) -> str:
     """The hash that names the server of an environment (see the module's docstring);
     ``env`` defaults to this process's environment as it started (``_x64.ENVIRON``)."""
     env = ENVIRON if env is None else env
-    kept = sorted((k, v) for k, v in env.items() if k not in VOLATILE | SET_BY_IMPORTS)
+    kept = sorted((k, v) for k, v in env.items() if k not in VOLATILE and not (
+        k in SET_BY_IMPORTS and SET_BY_IMPORTS[k] in (None, v)))
     text = json.dumps([package_hash(), _install_stamp(), sys.executable, sys.version,
                        list(sys.flags), sys.warnoptions, sorted(sys._xoptions.items()),
                        os.getuid(), _umask(), kept], default=str)
@@ -130,7 +134,7 @@ def server_dir(env=None) -> Path:
     else:
         cache = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         folder = Path(cache) / "flexcontact" / "server"
-    if len(os.fsencode(str(folder))) > _SOCKET_PATH_MAX - 30:  # "/fc-<24 hex>.sock"
+    if len(os.fsencode(str(folder))) > _SOCKET_PATH_MAX - 33:  # "/fc-<24 hex>.sock"
         import tempfile  # noqa: PLC0415  (rare; the client imports little)
 
         folder = Path(tempfile.gettempdir()) / f"flexcontact-{os.getuid()}"
@@ -269,8 +273,9 @@ def stop(env=None) -> dict | None:
 def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
     """Start the server of this environment (or find it running) and return its status.
 
-    The server is ``python -m flexcontact._server_process`` with this interpreter's flags, in a
-    session of its own, its output in a log beside the socket. Raises ``RuntimeError``
+    The server is ``flexcontact._server_process.main`` in a Python with this
+    interpreter's flags and environment, in a session of its own, its output in a log
+    beside the socket. Raises ``RuntimeError``
     (with the log's end) where it does not answer within ``timeout`` seconds."""
     import subprocess  # noqa: PLC0415  (the client imports little)
 
@@ -283,15 +288,17 @@ def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
     path = socket_path()
     _private_dir(path.parent)
     log = path.with_suffix(".log")
-    env = dict(ENVIRON)  # the package this process runs, first on the server's path
-    env["PYTHONPATH"] = os.pathsep.join(
-        [str(PACKAGE_ROOT.parent)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     flags = getattr(subprocess, "_args_from_interpreter_flags", list)()
+    # the package this process runs, first on the server's path (its environment is this
+    # process's as it started)
+    root = str(PACKAGE_ROOT.parent)
+    boot = (f"import sys; sys.path.insert(0, {root!r}) if {root!r} not in sys.path "
+            "else None; from flexcontact._server_process import main; main()")
     with open(log, "ab") as log_file:
         proc = subprocess.Popen(
-            [sys.executable, *flags, "-m", "flexcontact._server_process", "--socket", str(path),
+            [sys.executable, *flags, "-c", boot, "--socket", str(path),
              "--idle", repr(float(idle))],
-            stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file, env=env,
+            stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file, env=dict(ENVIRON),
             cwd=str(path.parent), start_new_session=True)
     deadline, ended = time.monotonic() + timeout, None
     while time.monotonic() < deadline:
@@ -330,7 +337,11 @@ def run_in_server(argv: list[str]) -> int | None:
     path, fds = socket_path(), _standard_fds()
     if fds is None or not _private(path.parent) or not path.exists():
         return None
-    request = {"op": "run", "argv": list(argv), "cwd": os.getcwd(),
+    try:
+        cwd = os.getcwd()
+    except OSError:  # a working folder that was removed: the command runs here
+        return None
+    request = {"op": "run", "argv": list(argv), "cwd": cwd,
                "env": {k: v for k, v in os.environ.items() if k in VOLATILE}}
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:

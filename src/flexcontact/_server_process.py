@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import _thread
 import contextlib
 import json
 import os
@@ -31,30 +30,28 @@ from ._server import (
 )
 
 
+def _os_string(text: str) -> bool:
+    """Whether ``text`` can be a path or an environment value here (no NUL, encodable)."""
+    try:
+        return "\0" not in text and bool(os.fsencode(text) or True)
+    except UnicodeError:
+        return False
+
+
 def _run_problem(request, fds) -> str | None:
     """What is wrong with a ``run`` request (None: nothing)."""
     argv, cwd, env = request.get("argv"), request.get("cwd"), request.get("env", {})
     if not (isinstance(argv, list) and argv[:1] == ["run"]
             and all(isinstance(a, str) for a in argv)):
         return "argv must be a list of strings starting with 'run'"
-    if not (isinstance(cwd, str) and os.path.isabs(cwd)):
+    if not (isinstance(cwd, str) and os.path.isabs(cwd) and _os_string(cwd)):
         return "cwd must be an absolute path"
     if not (isinstance(env, dict) and all(k in VOLATILE and isinstance(v, str)
-                                          for k, v in env.items())):
+                                          and _os_string(v) for k, v in env.items())):
         return f"env must map some of {sorted(VOLATILE)} to strings"
     if len(fds) != 3:
         return "a run request comes with the client's stdin, stdout and stderr"
     return None
-
-
-def _uninterrupted(fn, *args):
-    """``fn(*args)``, again where a late Ctrl-C of a command that had ended lands in it
-    (``fn`` can run twice)."""
-    while True:
-        try:
-            return fn(*args)
-        except KeyboardInterrupt:
-            continue
 
 
 class _Server:
@@ -71,6 +68,7 @@ class _Server:
         self.requests: queue.SimpleQueue = queue.SimpleQueue()  # put() is reentrant
         self.lock = threading.Lock()
         self.running = None  # the connection of the command that runs
+        self.interruptible = False  # a SIGINT is a KeyboardInterrupt (in a command only)
 
     def status(self) -> dict:
         return {"pid": os.getpid(), "socket": str(self.path), "started": self.started,
@@ -138,7 +136,9 @@ class _Server:
                 conn.close()
 
     def watch(self, conn) -> None:
-        """Interrupt the command on the client's Ctrl-C, or where the client goes away."""
+        """Interrupt the command on the client's Ctrl-C, or where the client goes away: a
+        SIGINT to the main thread (it wakes a blocking call, as a Ctrl-C does), which
+        ``on_sigint`` turns into ``KeyboardInterrupt`` while the command runs."""
         while True:
             try:
                 frame = _recv(conn, 16)
@@ -149,82 +149,92 @@ class _Server:
         with self.lock:
             if self.running is conn:
                 self.running = None
-                _thread.interrupt_main()
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    def on_sigint(self, signum, frame) -> None:
+        """The server's SIGINT handler: ``KeyboardInterrupt`` in a command only (one that
+        comes after its command has ended is dropped)."""
+        if self.interruptible:
+            self.interruptible = False  # one per command
+            raise KeyboardInterrupt
 
     # ---- the main thread: the commands
     def serve(self) -> None:
+        """Run the commands as they come; return on stop or after ``idle`` s without
+        one (never with a command accepted and not yet run)."""
         last = time.monotonic()
-        while not self.stopping:
-            try:
-                item = self.requests.get(timeout=max(0.1, self.idle - (time.monotonic() - last)))
-            except queue.Empty:
-                if time.monotonic() - last >= self.idle:
+        while True:
+            with self.lock:
+                if self.stopping and not self.busy:
                     return
-                continue
-            except KeyboardInterrupt:  # a late interrupt of a command that had ended
+            wait = 0.2 if self.stopping else max(0.1, self.idle - (time.monotonic() - last))
+            try:
+                item = self.requests.get(timeout=wait)
+            except queue.Empty:
+                with self.lock:
+                    if not self.busy and time.monotonic() - last >= self.idle:
+                        self.stopping = True
                 continue
             if item is not None:
-                _uninterrupted(self.handle, item, {})
+                self.handle(*item)
                 last = time.monotonic()
 
-    def handle(self, item, state: dict) -> None:
-        """Run a command and answer its client, once (``state`` says how far it got, where
-        a late Ctrl-C makes this run again)."""
-        conn, request, fds = item
-        if not state.get("started"):
-            state["started"] = True
-            try:
-                state["code"] = self.run(conn, request, fds)
-            except KeyboardInterrupt:
-                state["code"] = 130
-        state.setdefault("code", 130)
-        self.finish(conn, state)
-
-    def finish(self, conn, state: dict) -> None:
-        """Count the command, send its status, free the server (once, however often a
-        late interrupt makes this run again)."""
-        with self.lock:
-            self.running = None
-        if not state.get("counted"):
-            self.served += 1
-            state["counted"] = True
-        if not state.get("sent"):
-            state["sent"] = True
-            with contextlib.suppress(OSError):
-                _send(conn, b"x", str(state["code"]).encode())
-            conn.close()
+    def handle(self, conn, request, fds) -> None:
+        """Run a command, count it, send its status and free the server."""
+        code = self.run(conn, request, fds)
+        self.served += 1
+        with contextlib.suppress(OSError):
+            _send(conn, b"x", str(code).encode())
+        conn.close()
         with self.lock:
             self.busy = False
 
     def run(self, conn, request, fds) -> int:
         """Run one command of a client on its standard streams, in its folder, with its
-        session's variables; its exit status."""
+        session's variables; its exit status. Whatever happens to the command (its
+        client's terminal closed, its folder gone), the server goes on."""
         with self.lock:
             self.running = conn
         threading.Thread(target=self.watch, args=(conn,), daemon=True).start()
         saved: dict = {}
         try:
-            self.enter(request, fds, saved)
-            with warnings.catch_warnings():
-                # each command shows its warnings, as in a new process (a filter change
-                # clears the modules' records of the warnings already shown)
-                warnings.simplefilter("default", append=True)
-                self.cli.new_consoles()
-                try:
-                    self.cli.app(args=list(request["argv"]), prog_name="flexcontact",
-                                 standalone_mode=True)
-                    return 0
-                except SystemExit as exc:
-                    return _exit_code(exc.code)
-                except Exception:  # noqa: BLE001  (printed as a process of its own would)
-                    traceback.print_exc()
-                    return 1
+            try:
+                self.interruptible = True
+                return self.command(request, fds, saved)
+            finally:
+                self.interruptible = False
+        except KeyboardInterrupt:  # outside Typer's own handling of it
+            return 130
+        except BaseException as exc:  # noqa: BLE001  (e.g. its terminal is gone)
+            with contextlib.suppress(Exception):
+                print(f"command {request.get('argv')!r} failed: {exc!r}", file=self.log)
+            return exc.code if isinstance(exc, SystemExit) and isinstance(exc.code, int) \
+                else 1
         finally:
             with self.lock:
                 self.running = None
-            _uninterrupted(self.leave, saved)
+            self.leave(saved)
             _close_all(fds)
             fds.clear()
+
+    def command(self, request, fds, saved) -> int:
+        """``enter``, then the command line on the request's arguments; its status."""
+        self.enter(request, fds, saved)
+        with warnings.catch_warnings():
+            # each command shows its warnings, as in a new process (a filter change
+            # clears the modules' records of the warnings already shown)
+            warnings.simplefilter("default", append=True)
+            self.cli.new_consoles()
+            try:
+                self.cli.app(args=list(request["argv"]), prog_name="flexcontact",
+                             standalone_mode=True)
+                return 0
+            except SystemExit as exc:
+                return _exit_code(exc.code)
+            except Exception:  # noqa: BLE001  (printed as a process of its own would)
+                with contextlib.suppress(Exception):
+                    traceback.print_exc()
+                return 1
 
     def enter(self, request, fds: list, saved: dict) -> None:
         """Put the client's streams on 0, 1, 2 and its folder and variables in place,
@@ -232,6 +242,7 @@ class _Server:
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
+        saved["streams"] = (sys.stdout, sys.stderr)
         saved["env"] = {k: os.environ.get(k) for k in VOLATILE}
         saved["fds"] = [os.dup(i) for i in range(3)]
         for i, fd in enumerate(fds):
@@ -251,17 +262,21 @@ class _Server:
             raise SystemExit(1) from None
 
     def leave(self, saved: dict) -> None:
-        """Undo ``enter`` (and end the figure workers a failed command left started)."""
+        """Undo what ``enter`` did (and end the figure workers that a failed command left
+        started); every step on its own, so that one that fails does not keep the
+        others from the server's state."""
         with contextlib.suppress(Exception):
             self.drawing.discard_prestarted()
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
-        if saved.get("fds"):
-            for i, fd in enumerate(saved["fds"]):
+        if "streams" in saved:  # Typer wraps them after a broken pipe
+            sys.stdout, sys.stderr = saved["streams"]
+        fds, saved["fds"] = saved.get("fds", []), []
+        for i, fd in enumerate(fds):
+            with contextlib.suppress(OSError):
                 os.dup2(fd, i)
-            _close_all(saved["fds"])
-            saved["fds"] = []
+        _close_all(fds)
         with contextlib.suppress(Exception):
             sys.stdout.reconfigure(line_buffering=False)
         for k, v in saved.get("env", {}).items():
@@ -269,7 +284,8 @@ class _Server:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-        os.chdir(self.home)
+        with contextlib.suppress(OSError):
+            os.chdir(self.home)
 
 
 def _exit_code(code) -> int:
@@ -306,9 +322,9 @@ def _serve(path: Path, idle: float) -> None:
         os.umask(mask)
     sock.listen(16)
     os.chdir(server.home)
-    # Ctrl-C reaches a command through interrupt_main, which needs Python's own handler
-    # (a server started from a script may have SIGINT ignored)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # Ctrl-C reaches a command as a SIGINT from the watching thread (a server started
+    # from a script may have it ignored: the handler is set here)
+    signal.signal(signal.SIGINT, server.on_sigint)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"flexcontact server {os.getpid()} listening at {path} (idle limit {idle:g} s)",
           file=log)
@@ -325,11 +341,17 @@ def _serve(path: Path, idle: float) -> None:
         os.close(lock)
 
 
-if __name__ == "__main__":
-    import argparse
+def main(argv=None) -> None:
+    """``--socket PATH [--idle S]``: run a server at PATH (``flexcontact._server.start``
+    starts it)."""
+    import argparse  # noqa: PLC0415  (only where a server starts)
 
-    parser = argparse.ArgumentParser(prog="python -m flexcontact._server_process")
+    parser = argparse.ArgumentParser(prog="flexcontact server")
     parser.add_argument("--socket", required=True)
     parser.add_argument("--idle", type=float, default=IDLE_S)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     _serve(Path(args.socket), args.idle)
+
+
+if __name__ == "__main__":
+    main()
