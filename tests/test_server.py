@@ -112,7 +112,7 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     deadline = time.monotonic() + 60
     while not status(env)["busy"] and time.monotonic() < deadline:  # the command started
         time.sleep(0.05)
-    time.sleep(0.5)
+    time.sleep(0.2)  # in the path check or the step's trace (seconds without warm starts)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
