@@ -156,8 +156,7 @@ class FigureWorker:
         thread feeds the pipe while the worker may still be importing Matplotlib)."""
         if self._sender is not None:
             raise RuntimeError("a FigureWorker draws one run; start another")
-        # absolute: a worker started earlier (a server's) may have another working folder
-        self._jobs = [(name, os.path.abspath(path)) for name, path in jobs]
+        self._jobs = [(name, str(path)) for name, path in jobs]
         # two groups where there is a core for each: the worker forks to draw them at once
         groups = split(self._jobs, 2) if _cores() > 1 else [self._jobs]
         payload = pickle.dumps({"run": run, "groups": groups}, protocol=5)

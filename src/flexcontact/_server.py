@@ -239,17 +239,31 @@ def _close_all(fds) -> None:
             os.close(fd)
 
 
+def _connect(path: Path, timeout: float):
+    """A socket connected to a server of this user's at ``path``, or None (no server
+    there, another user's, or a folder others may enter). OSError on the way is None."""
+    if not available() or not _private(path.parent) or not path.exists():
+        return None
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.settimeout(timeout)
+        sock.connect(str(path))
+        if _peer_is_us(sock):
+            return sock
+    except OSError:
+        pass
+    sock.close()
+    return None
+
+
 def _ask(op: str, path: Path, timeout: float = 5.0) -> dict | None:
     """The answer of the server at ``path`` to ``op`` ("status", "stop"), or None where
     none listens."""
-    if not available() or not _private(path.parent) or not path.exists():
+    sock = _connect(path, timeout)
+    if sock is None:
         return None
     try:
-        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
-            sock.settimeout(timeout)
-            sock.connect(str(path))
-            if not _peer_is_us(sock):
-                return None
+        with sock:
             _send(sock, b"q", json.dumps({"op": op}).encode())
             frame = _recv(sock, _MAX_REQUEST)
     except OSError:
@@ -275,17 +289,17 @@ def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
 
     The server is ``flexcontact._server_process.main`` in a Python with this
     interpreter's flags and environment, in a session of its own, its output in a log
-    beside the socket. Raises ``RuntimeError``
-    (with the log's end) where it does not answer within ``timeout`` seconds."""
+    beside the socket. Raises ``RuntimeError`` (with the log's end) where it does not
+    answer within ``timeout`` seconds."""
     import subprocess  # noqa: PLC0415  (the client imports little)
 
     if not available():
         raise RuntimeError("this platform cannot pass file descriptors over Unix sockets: "
                            "no server can run here")
-    running = status()
+    path = socket_path()
+    running = _ask("status", path)
     if running is not None:
         return {**running, "already": True}
-    path = socket_path()
     _private_dir(path.parent)
     log = path.with_suffix(".log")
     flags = getattr(subprocess, "_args_from_interpreter_flags", list)()
@@ -302,7 +316,7 @@ def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
             cwd=str(path.parent), start_new_session=True)
     deadline, ended = time.monotonic() + timeout, None
     while time.monotonic() < deadline:
-        answer = status()
+        answer = _ask("status", path)
         if answer is not None:  # this one, or another started at the same time
             return answer
         if proc.poll() is not None:
@@ -334,8 +348,9 @@ def run_in_server(argv: list[str]) -> int | None:
     the command itself)."""
     if os.environ.get("FLEXCONTACT_SERVER", "1") == "0" or not available():
         return None
-    path, fds = socket_path(), _standard_fds()
-    if fds is None or not _private(path.parent) or not path.exists():
+    folder, fds = server_dir(), _standard_fds()
+    # no server at all (the usual case): no hash of the package to compute
+    if fds is None or not _private(folder) or not any(folder.glob("fc-*.sock")):
         return None
     try:
         cwd = os.getcwd()
@@ -343,12 +358,10 @@ def run_in_server(argv: list[str]) -> int | None:
         return None
     request = {"op": "run", "argv": list(argv), "cwd": cwd,
                "env": {k: v for k, v in os.environ.items() if k in VOLATILE}}
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock = _connect(socket_path(), 10.0)
+    if sock is None:
+        return None
     try:
-        sock.settimeout(10.0)
-        sock.connect(str(path))
-        if not _peer_is_us(sock):
-            return None
         socket.send_fds(sock, [_frame(b"q", json.dumps(request).encode())], fds)
         first = _recv(sock, _MAX_REQUEST)
         if first is None or first[0] != b"a":  # busy, or gone

@@ -1,7 +1,6 @@
-"""The resident server's process (``python -m flexcontact._server_process``, started by
-``flexcontact server start``): it imports flexcontact's command line once and runs the
-``run`` commands of its clients on their own streams, one at a time (the contract is
-``flexcontact._server``'s docstring)."""
+"""The resident server's process (``main``, started by ``flexcontact server start``): it
+imports flexcontact's command line once and runs the ``run`` commands of its clients on
+their own streams, one at a time (the contract is ``flexcontact._server``'s docstring)."""
 
 from __future__ import annotations
 
@@ -32,10 +31,13 @@ from ._server import (
 
 def _os_string(text: str) -> bool:
     """Whether ``text`` can be a path or an environment value here (no NUL, encodable)."""
+    if "\0" in text:
+        return False
     try:
-        return "\0" not in text and bool(os.fsencode(text) or True)
+        os.fsencode(text)
     except UnicodeError:
         return False
+    return True
 
 
 def _run_problem(request, fds) -> str | None:

@@ -33,15 +33,15 @@ err_console = Console(stderr=True, soft_wrap=True, emoji=False)
 """Rich console of warnings and progress (stderr)."""
 
 
-def new_consoles(width: int | None = None) -> None:
-    """New ``console``, ``err_console`` and Rich's own console (that of the progress bars)
-    for the streams ``sys.stdout`` and ``sys.stderr`` are now, ``width`` columns wide
-    (None: as Rich finds it): the server (``flexcontact._server``) calls this for each
-    command, which runs on its client's streams."""
+def new_consoles() -> None:
+    """New ``console``, ``err_console`` and Rich's own console (that of the progress bars),
+    which find the terminal (its width, its colours) anew: the resident server
+    (``flexcontact._server_process``) calls this for each command, which runs on its
+    client's streams."""
     global console, err_console
-    console = Console(soft_wrap=True, emoji=False, width=width)
-    err_console = Console(stderr=True, soft_wrap=True, emoji=False, width=width)
-    rich.reconfigure(width=width)
+    console = Console(soft_wrap=True, emoji=False)
+    err_console = Console(stderr=True, soft_wrap=True, emoji=False)
+    rich.reconfigure()
 
 
 @app.callback()
