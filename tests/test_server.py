@@ -266,3 +266,33 @@ def test_a_stale_socket_is_no_server(env, tmp_path):
                   "t_final=0.1", "--no-progress")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "o" / "summary.json").exists()
+
+
+def test_an_interrupt_waits_for_the_end_of_an_import(tmp_path, monkeypatch):
+    # A Ctrl-C that lands while a command imports a module is delivered once the import
+    # has ended: an interrupted import would leave the module half-initialised in the
+    # server (its next import fails). A real SIGINT, raised in the module's body.
+    from flexcontact import _drawing
+    from flexcontact._server_process import _Server
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers are set in the main thread only")
+    (tmp_path / "fc_slow_module.py").write_text(
+        "import signal, time\n"
+        "signal.raise_signal(signal.SIGINT)\n"
+        "time.sleep(0.15)  # the interrupt is sent again every 20 ms meanwhile\n"
+        "COMPLETE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    server = _Server(tmp_path / "s.sock", 60.0, _NoCli(), _drawing)
+    previous = signal.signal(signal.SIGINT, server.on_sigint)
+    try:
+        server.interruptible = True
+        with pytest.raises(KeyboardInterrupt):
+            import fc_slow_module
+            assert fc_slow_module.COMPLETE
+            time.sleep(5)  # interrupted here, after the import
+        assert sys.modules["fc_slow_module"].COMPLETE
+        assert not server.interruptible  # one interrupt per command
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        sys.modules.pop("fc_slow_module", None)

@@ -40,6 +40,15 @@ def _os_string(text: str) -> bool:
     return True
 
 
+def _importing(frame) -> bool:
+    """Whether ``frame`` or a frame that called it is Python's import machinery."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib._bootstrap"):
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _run_problem(request, fds) -> str | None:
     """What is wrong with a ``run`` request (None: nothing)."""
     argv, cwd, env = request.get("argv"), request.get("cwd"), request.get("env", {})
@@ -155,10 +164,23 @@ class _Server:
 
     def on_sigint(self, signum, frame) -> None:
         """The server's SIGINT handler: ``KeyboardInterrupt`` in a command only (one that
-        comes after its command has ended is dropped)."""
-        if self.interruptible:
-            self.interruptible = False  # one per command
-            raise KeyboardInterrupt
+        comes after its command has ended is dropped), and never inside an import: a
+        module whose import is interrupted stays half-initialised in the process (a
+        second import of it fails, e.g. a dialect of jaxlib's already registered), so the
+        interrupt is sent again 20 ms later, until the command is out of the import."""
+        if not self.interruptible:
+            return
+        if _importing(frame):
+            threading.Timer(0.02, self.resend, args=(self.served,)).start()
+            return
+        self.interruptible = False  # one per command
+        raise KeyboardInterrupt
+
+    def resend(self, served: int) -> None:
+        """A deferred interrupt (``on_sigint``) again, if its command (the one after
+        ``served`` commands) still runs."""
+        if self.interruptible and self.served == served:
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
 
     # ---- the main thread: the commands
     def serve(self) -> None:
