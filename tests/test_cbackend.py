@@ -243,6 +243,32 @@ def test_save_every_and_chunks_give_the_same_run():
     assert b.u.shape == (201, 2) and np.array_equal(b.u, a.u[::3])
 
 
+def test_a_run_in_chunks_writes_every_field_in_place_as_the_xla_path_saves_it():
+    # The C writes each saved field into an array of its own, chunk after chunk: the
+    # same shapes, dtypes and values as the XLA path's (which saves rows and prepends the
+    # initial point), every array contiguous, nothing left unwritten (NaN-free where the
+    # XLA run is).
+    sc = fc.scenarios.load("paper-8.1")
+    kw = dict(n_steps=600, save_every=3, chunk=7, progress=False)
+    c = fc.simulate(sc, backend="c", **kw)
+    x = fc.simulate(sc, backend="xla", **kw)
+    assert c.meta["backend"] == "c" and x.meta["backend"] == "xla"
+    fields = ("t", "q", "v", "impulses", "gaps", "normal_velocity", "active",
+              "kinetic_energy", "newton_iterations", "status", "u")
+    pairs = [(getattr(c, f), getattr(x, f), f) for f in fields] + \
+        [(c.records[k], x.records[k], k) for k in x.records]
+    assert set(c.records) == set(x.records)
+    for a, b, name in pairs:
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape and a.dtype == b.dtype, name
+        assert a.flags.c_contiguous, name
+        if b.dtype.kind == "f":
+            assert np.array_equal(np.isnan(a), np.isnan(b)), name
+            np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
 @pytest.mark.parametrize("name, batched_controller", [("bouncing-ball", False),
                                                        ("paper-8.1", True)])
 def test_batches_agree_with_the_xla_path(name, batched_controller):

@@ -53,16 +53,20 @@ from ._loop import _one_step
 from ._stepper import STEP_STATUS
 
 # ----- the simulation chunk -------------------------------------------------------------
+#: ``fc_run``: ``n_windows`` windows of ``save_every`` steps from ``carry`` (updated), each
+#: window's row of ``n_row`` saved values into ``saved``: row w at ``saved + w * n_row``
+#: where ``cols`` is NULL, else value j of row w at ``saved[cols[j] + w * cols[n_row + j]]``
+#: (each field into an array of its own, ``CChunk.run_fields``).
 _DRIVER = """
 int fc_run(const double *restrict params, double *restrict carry, int64_t n_windows,
-           int64_t save_every, double *restrict saved)
+           int64_t save_every, double *restrict saved, const int64_t *restrict cols)
 {{
-  double in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}];
+  double in[{n_in}], out[{n_out}], acc[{n_acc}], st_in[{n_par} + 2 * {n_q}], buf[{n_row}];
   memcpy(in, params, sizeof(double) * {n_par});
   memcpy(st_in, params, sizeof(double) * {n_par});
   memcpy(in + {n_par}, carry, sizeof(double) * {n_carry});
   for (int64_t w = 0; w < n_windows; ++w) {{
-    double *row = saved + w * {n_row};
+    double *row = cols ? buf : saved + w * {n_row};
     for (int64_t s = 0; s < save_every; ++s) {{
       if (s == 0) {{
         fc_step(in, out);
@@ -84,6 +88,8 @@ int fc_run(const double *restrict params, double *restrict carry, int64_t n_wind
     memcpy(st_in + {n_par}, in + {n_par} + {o_q}, sizeof(double) * {n_q});
     memcpy(st_in + {n_par} + {n_q}, in + {n_par} + {o_v}, sizeof(double) * {n_q});
     fc_state(st_in, end + 2 * {n_q} + {n_g});
+    if (cols)
+      for (int j = 0; j < {n_row}; ++j) saved[cols[j] + w * cols[{n_row} + j]] = buf[j];
   }}
   memcpy(carry, in + {n_par}, sizeof(double) * {n_carry});
   return 0;
@@ -175,7 +181,7 @@ _FFI_DRIVER = _FFI_HEAD.replace("{linkage}", "") + """
   for (int64_t b = 0; b < n_batch; ++b) {{
     memcpy(co + b * {n_carry}, c + b * {n_carry}, sizeof(double) * {n_carry});
     fc_run(p + b * {n_par}, co + b * {n_carry}, n_windows, save_every,
-           rows + b * n_windows * {n_row});
+           rows + b * n_windows * {n_row}, NULL);
   }}
   return NULL;
 }}
@@ -343,7 +349,8 @@ class CChunk:
         self._run = self._lib.fc_run
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
-                              ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(ctypes.c_double)]
+                              ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(ctypes.c_double),
+                              ctypes.POINTER(ctypes.c_int64)]
 
     def _build(self, quick: bool):
         """The loaded object, with the ``jax.ffi`` handler where jaxlib's FFI header
@@ -429,12 +436,6 @@ class CChunk:
     def parameters_of(self, system, stepper, controller, t0, k_end) -> np.ndarray:
         return flat_leaves((system, stepper, controller, t0, k_end))
 
-    def run(self, params: np.ndarray, carry, n_windows: int, save_every: int):
-        """(new carry, saved dict) after ``n_windows`` windows of ``save_every`` steps."""
-        cbuf = self.carry_buffer(carry)
-        saved = self.run_buffers(params, cbuf, n_windows, save_every)
-        return self.carry_from_buffer(cbuf), self.unpack(saved)
-
     def carry_buffer(self, carry) -> np.ndarray:
         return flat_leaves(carry)
 
@@ -461,7 +462,7 @@ class CChunk:
         assert saved.flags.c_contiguous and saved.shape == (n_windows, self._row)
         dp = ctypes.POINTER(ctypes.c_double)
         self._run(pbuf.ctypes.data_as(dp), cbuf.ctypes.data_as(dp), n_windows, save_every,
-                  saved.ctypes.data_as(dp))
+                  saved.ctypes.data_as(dp), None)
         return saved
 
     def run_traced(self, params, carry_buf, n_windows: int, save_every: int,
@@ -481,43 +482,98 @@ class CChunk:
         call = jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")
         return call(params, carry_buf, jnp.asarray(save_every, jnp.int64))
 
+    def _segments(self) -> list:
+        """(offset in the row, shape, dtype, shift) of each saved field, in row order: the
+        input and the records' leaves (shift 0: window w's values at its start), then the
+        impulses, the active flags, the Newton iterations, the status (accumulated over
+        the window), q, v, the gaps, the gap velocities and the kinetic energy (at its
+        end: shift 1, the row after the initial point's)."""
+        segs = [(int(o), tuple(a.shape), a.dtype, 0) for o, a in self._first[1]]
+        pos = self._n_first
+        ends = [self._carry_fields[name][1] for name in ("q", "v", "gap")]
+        for a in [*self._acc_avals, *ends, _Aval((self._n_state - 1,), np.float64),
+                  _Aval((), np.float64)]:
+            segs.append((pos, tuple(a.shape), a.dtype, 1))
+            pos += math.prod(a.shape)
+        assert pos == self._row
+        return segs
+
+    def _named(self, arrays: list, xp) -> dict:
+        """The saved dict of the XLA path from one array per ``_segments`` entry (the
+        window's rows, leading axes kept), the integer and boolean fields cast."""
+        n_first = len(self._first[1])
+        firsts = [_cast(x, a.dtype) for x, (_, a) in zip(arrays[:n_first], self._first[1],
+                                                           strict=True)]
+        u, rec = jax.tree_util.tree_unflatten(
+            jax.tree_util.tree_structure(self._first[0]), firsts)
+        imp, act, it, st, q, v, gap, nv, ke = arrays[n_first:]
+        # as on the XLA path: a finite state whose energy, gap or gap velocity overflows
+        finite = xp.isfinite(ke) & xp.all(xp.isfinite(gap), axis=-1) & \
+            xp.all(xp.isfinite(nv), axis=-1)
+        status = st.astype(xp.int32)
+        status = xp.where((status == STEP_STATUS.OK) & ~finite, int(STEP_STATUS.NONFINITE),
+                          status).astype(xp.int32)
+        return dict(u=u, rec=rec, impulse=imp, active=act != 0,
+                    iterations=it.astype(xp.int32), status=status, normal_velocity=nv,
+                    ke=ke, q=_cast(q, self._carry_fields["q"][1].dtype),
+                    v=_cast(v, self._carry_fields["v"][1].dtype),
+                    gap=_cast(gap, self._carry_fields["gap"][1].dtype))
+
     def unpack(self, saved, final_point: bool = False) -> dict:
         """The saved dict of the XLA path from raw rows (shape ``batch + (n_windows, row)``;
         NumPy, or traced JAX arrays from ``run_traced``). ``final_point``: the last row
         is one more window of one frozen step (k = n_steps), whose input and records
         only are taken (as ``simulate``'s last window)."""
         xp = jnp if isinstance(saved, jax.core.Tracer) else np
-        first_t, slots = self._first
-        lead = saved.shape[:-1]
-        firsts = [_cast(saved[..., o:o + math.prod(a.shape)].reshape((*lead, *a.shape)),
-                        a.dtype) for o, a in slots]
-        if final_point:
-            saved = saved[..., :-1, :]
-        lead = saved.shape[:-1]
-        u, rec = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(first_t), firsts)
-        accs, pos = [], self._n_first
-        for a in self._acc_avals:
-            size = math.prod(a.shape)
-            accs.append(saved[..., pos:pos + size].reshape((*lead, *a.shape)))
-            pos += size
-        imp, act, it, st = accs
-        ends = {}
-        for name in ("q", "v", "gap"):
-            a = self._carry_fields[name][1]
-            size = math.prod(a.shape)
-            ends[name] = _cast(saved[..., pos:pos + size].reshape((*lead, *a.shape)), a.dtype)
-            pos += size
-        nv = saved[..., pos:pos + self._n_state - 1]
-        ke = saved[..., pos + self._n_state - 1]
-        status = st.astype(xp.int32)
-        # as on the XLA path: a finite state whose energy, gap or gap velocity overflows
-        finite = xp.isfinite(ke) & xp.all(xp.isfinite(ends["gap"]), axis=-1) & \
-            xp.all(xp.isfinite(nv), axis=-1)
-        status = xp.where((status == STEP_STATUS.OK) & ~finite, int(STEP_STATUS.NONFINITE),
-                          status).astype(xp.int32)
-        return dict(u=u, rec=rec, impulse=imp, active=act != 0,
-                    iterations=it.astype(xp.int32), status=status,
-                    normal_velocity=nv, ke=ke, **ends)
+        ends = saved[..., :-1, :] if final_point else saved
+        arrays = []
+        for o, shape, _, shift in self._segments():
+            rows = saved if shift == 0 else ends
+            arrays.append(rows[..., o:o + math.prod(shape)].reshape(
+                (*rows.shape[:-1], *shape)))
+        return self._named(arrays, xp)
+
+    def run_fields(self, params: np.ndarray, carry, n_windows: int, save_every: int,
+                   chunk: int, start: dict, advance=None) -> dict:
+        """``n_windows`` windows of one run, ``chunk`` windows per C call (``advance(steps)``
+        after each): the saved dict of the XLA path with the initial point prepended,
+        each field written by the C into an array of its own (no copy of the rows
+        after the run). ``start``: the values at the initial point (``q``, ``v``,
+        ``gap``, ``normal_velocity``, ``ke``; the impulses, flags, iterations and status
+        there are 0). The input and records have ``n_windows`` rows, the others
+        ``n_windows`` too (the initial point, then the end of every window but the
+        last: the last window gives the input and records at the run's end)."""
+        self.ensure_built()
+        segs = self._segments()
+        sizes = [math.prod(shape) for _, shape, _, _ in segs]
+        offsets = np.cumsum([0] + [size * (n_windows + shift) for size, (*_, shift) in
+                                   zip(sizes, segs, strict=True)])
+        buf = np.empty(int(offsets[-1]))
+        base = np.empty(self._row, np.int64)
+        stride = np.empty(self._row, np.int64)
+        for (o, _, _, shift), size, off in zip(segs, sizes, offsets, strict=False):
+            base[o:o + size] = off + shift * size + np.arange(size)
+            stride[o:o + size] = size
+        arrays = [buf[off:off + size * (n_windows + shift)].reshape((n_windows + shift,
+                                                                      *shape))
+                  for (_, shape, _, shift), size, off in zip(segs, sizes, offsets,
+                                                             strict=False)]
+        firsts = [np.zeros(()), np.zeros(()), 0.0, 0.0, start["q"], start["v"],
+                  start["gap"], start["normal_velocity"], start["ke"]]
+        for a, value in zip(arrays[len(self._first[1]):], firsts, strict=True):
+            a[0] = value
+        pbuf = np.ascontiguousarray(params, dtype=np.float64)
+        cbuf = self.carry_buffer(carry)
+        dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int64)
+        for w0 in range(0, n_windows, chunk):
+            n = min(chunk, n_windows - w0)
+            cols = np.concatenate([base + w0 * stride, stride])
+            self._run(pbuf.ctypes.data_as(dp), cbuf.ctypes.data_as(dp), n, save_every,
+                      buf.ctypes.data_as(dp), cols.ctypes.data_as(ip))
+            if advance is not None:
+                advance(n * save_every)
+        return self._named([a if shift == 0 else a[:n_windows] for a, (*_, shift) in
+                            zip(arrays, segs, strict=True)], np)
 
 
 def _build_with_ffi(source: str, ffi_driver: str, **options):

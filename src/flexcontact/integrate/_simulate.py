@@ -27,7 +27,7 @@ from ._cbackend import QUICK_STEPS, CBackendUnsupported, chunk_runner, resolve_b
 from ._controller import Controller, ZeroInput
 from ._loop import _init_jit, _run_chunk_jit
 from ._stepper import MoreauJean
-from ._trajectory import Trajectory, assemble_trajectory
+from ._trajectory import Trajectory, prepended_points, trajectory_of_points
 
 MAX_STEPS = 100_000_000
 """Longest run simulate() and simulate_batch() accept, in steps (1e8: about 80 GB of saved
@@ -326,19 +326,25 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     t0a = jnp.asarray(t0, dtype=jnp.float64)
     k_end = jnp.asarray(n_steps, dtype=jnp.int64)
     carry = _init_jit(system, stepper, controller, t0a, q0, v0)
-    run_chunk, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk,
-                                    save_every, backend, requested, check_initial)
+    run, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, save_every,
+                              backend, requested, check_initial)
     init = check_initial()
     # (here, so that they name the caller's line)
     _warn_coarse_step(init, float(stepper.h))
     _warn_coarse_contact(system, init, float(stepper.h))
     _warn_coarse_control(controller, init, float(stepper.h))
-    saved, u_all, records = _run_windows(run_chunk, carry, windows, chunk, save_every,
-                                         n_steps, progress)
-    saved = {k: v[:n_saved] for k, v in saved.items()}
-    return assemble_trajectory(
-        t0, float(stepper.h), save_every, q0, v0, init["gap"], init["normal_velocity"],
-        init["ke"], saved, u_all, records, {**(meta or {}), **used})
+    start = dict(q=np.asarray(q0), v=np.asarray(v0), gap=np.asarray(init["gap"]),
+                 normal_velocity=np.asarray(init["normal_velocity"]),
+                 ke=np.asarray(init["ke"]))
+    bar = _progress_bar(progress, n_steps)
+    try:
+        points, u_all, records = run(carry, windows, chunk, start,
+                                     None if bar is None else bar.advance)
+    finally:
+        if bar is not None:
+            bar.close()
+    return trajectory_of_points(t0, float(stepper.h), save_every, points, u_all, records,
+                                {**(meta or {}), **used})
 
 
 def _resolve_target(target, q0, v0, stepper, controller, t_final, n_steps, meta):
@@ -364,11 +370,13 @@ def _resolve_target(target, q0, v0, stepper, controller, t_final, n_steps, meta)
     return system, q0, v0, stepper, controller, t_final, meta
 
 
-def _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk: int,
-                  save_every: int, backend: str, requested, before_build=None):
-    """``run_chunk(carry) -> (carry, saved)`` on the backend that applies, and what was
-    used (``backend``, ``backend_note``); ``before_build()`` is called before a C object
-    is compiled."""
+def _chunk_runner(system, stepper, controller, t0a, carry, k_end, save_every: int,
+                  backend: str, requested, before_build=None):
+    """``run(carry, windows, chunk, start, advance) -> (points, u, records)`` on the backend
+    that applies (``windows`` windows of ``save_every`` steps, ``chunk`` windows per
+    call, ``advance(steps)`` after each; the points of ``trajectory_of_points`` from the
+    initial values ``start``), and what was used (``backend``, ``backend_note``);
+    ``before_build()`` is called before a C object is compiled."""
     used = {"backend": "xla"}
     if backend == "c":
         try:
@@ -382,34 +390,37 @@ def _chunk_runner(system, stepper, controller, t0a, carry, k_end, chunk: int,
             used["backend"] = "c"
             params = runner.parameters_of(system, stepper, controller, t0a, k_end)
 
-            def run_c(c):
-                return runner.run(params, c, chunk, save_every)
+            def run_c(c, windows, chunk, start, advance):
+                saved = runner.run_fields(params, c, windows, save_every, chunk, start,
+                                          advance)
+                return saved, saved.pop("u"), saved.pop("rec")
 
             return run_c, used
 
-    def run_xla(c):
+    def run_chunk(c, chunk):
         c, saved = _run_chunk_jit(system, stepper, controller, t0a, c, chunk, save_every,
                                   k_end)
         return c, jax.tree_util.tree_map(np.asarray, saved)
 
+    def run_xla(c, windows, chunk, start, advance):
+        saved, u_all, records = _run_windows(run_chunk, c, windows, chunk, save_every,
+                                             advance)
+        saved = {k: v[:windows - 1] for k, v in saved.items()}
+        return prepended_points(start["q"], start["v"], start["gap"],
+                                start["normal_velocity"], start["ke"], saved), u_all, records
+
     return run_xla, used
 
 
-def _run_windows(run_chunk, carry, windows: int, chunk: int, save_every: int, n_steps: int,
-                 progress: bool):
-    """Run every chunk (with the progress bar); the saved windows (``windows`` rows each),
-    the input and the records."""
+def _run_windows(run_chunk, carry, windows: int, chunk: int, save_every: int, advance):
+    """Run every chunk (``advance(steps)`` after each); the saved windows (``windows`` rows
+    each), the input and the records."""
     pieces = []
-    bar = _progress_bar(progress, n_steps)
-    try:
-        for _ in range(math.ceil(windows / chunk)):
-            carry, saved = run_chunk(carry)
-            pieces.append(saved)
-            if bar is not None:
-                bar.advance(min(chunk * save_every, n_steps))
-    finally:
-        if bar is not None:
-            bar.close()
+    for _ in range(math.ceil(windows / chunk)):
+        carry, saved = run_chunk(carry, chunk)
+        pieces.append(saved)
+        if advance is not None:
+            advance(chunk * save_every)
     saved = {k: _concat([p[k] for p in pieces], windows) for k in pieces[0] if k != "rec"}
     records = jax.tree_util.tree_map(lambda *xs: _concat(xs, windows),
                                      *[p["rec"] for p in pieces])
@@ -431,10 +442,11 @@ class _Bar:
                            TimeRemainingColumn(), transient=False)
         self._p.start()
         self._task = self._p.add_task("sim", total=total)
-        self._total = total
+        self._total, self._done = total, 0
 
-    def advance(self, n):
-        self._p.advance(self._task, n)
+    def advance(self, n):  # (the last window's frozen steps beyond the end not counted)
+        self._done = min(self._done + n, self._total)
+        self._p.update(self._task, completed=self._done)
 
     def close(self):
         self._p.update(self._task, completed=self._total)

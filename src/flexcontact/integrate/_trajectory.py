@@ -292,33 +292,54 @@ def assemble_trajectory(t0, h, save_every, q0, v0, gap0, normal_velocity0, ke0, 
     With every step saved, points whose penetration exceeds ``penetration_bound`` get
     ``STEP_STATUS.PENETRATION``.
     """
-    xp = jnp if _tracing((q0, v0, gap0, normal_velocity0, ke0, saved, u, records)) else np
+    points = prepended_points(q0, v0, gap0, normal_velocity0, ke0, saved)
+    return trajectory_of_points(t0, h, save_every, points, u, records, meta)
+
+
+def prepended_points(q0, v0, gap0, normal_velocity0, ke0, saved) -> dict:
+    """The points of ``trajectory_of_points``: the initial point (impulses, flags,
+    iterations and status 0 there), then the windows' ends ``saved`` (see
+    ``assemble_trajectory``)."""
+    xp = jnp if _tracing((q0, v0, gap0, normal_velocity0, ke0, saved)) else np
     lead = np.shape(q0)[:-1]  # () for one run, (B,) for a batch
     axis = len(lead)
     saved = {k: xp.asarray(v) for k, v in saved.items()}
-    n_saved = saved["q"].shape[axis]
     m = np.shape(gap0)[-1]
 
     def prepend(first, rest):
         return xp.concatenate([xp.expand_dims(xp.asarray(first), axis), rest], axis=axis)
 
-    t = float(t0) + h * save_every * np.arange(n_saved + 1)
+    firsts = dict(q=q0, v=v0, impulse=xp.zeros((*lead, m)), gap=gap0,
+                  normal_velocity=normal_velocity0, active=xp.zeros((*lead, m), bool),
+                  ke=xp.asarray(ke0, np.float64), iterations=xp.zeros(lead, np.int32),
+                  status=xp.zeros(lead, np.int32))
+    return {k: prepend(first, saved[k]) for k, first in firsts.items()}
+
+
+def trajectory_of_points(t0, h, save_every, points: dict, u, records, meta) -> Trajectory:
+    """The ``Trajectory`` of a run (or a batch: a leading axis) from its saved points, the
+    initial point first: ``points`` holds ``q``, ``v``, ``impulse``, ``gap``,
+    ``normal_velocity``, ``active``, ``ke``, ``iterations`` and ``status`` with n_saved + 1
+    rows each (``assemble_trajectory`` prepends the initial point to the windows' ends;
+    the C backend writes the points in place). Arguments as ``assemble_trajectory``'s."""
+    xp = jnp if _tracing((points, u, records)) else np
+    lead = np.shape(points["q"])[:-2]
+    n_points = np.shape(points["q"])[len(lead)]
+    t = float(t0) + h * save_every * np.arange(n_points)
     if lead:
-        t = np.broadcast_to(t, (*lead, n_saved + 1)).copy()
-    gaps = prepend(gap0, saved["gap"])
-    normal_velocity = prepend(normal_velocity0, saved["normal_velocity"])
-    status = prepend(xp.zeros(lead, np.int32), saved["status"].astype(np.int32))
+        t = np.broadcast_to(t, (*lead, n_points)).copy()
+    gaps, normal_velocity = points["gap"], points["normal_velocity"]
+    status = xp.asarray(points["status"]).astype(np.int32)
     return Trajectory(
         t=t,
-        q=prepend(q0, saved["q"]),
-        v=prepend(v0, saved["v"]),
-        impulses=prepend(xp.zeros((*lead, m)), saved["impulse"]),
+        q=points["q"],
+        v=points["v"],
+        impulses=points["impulse"],
         gaps=gaps,
         normal_velocity=normal_velocity,
-        active=prepend(xp.zeros((*lead, m), bool), saved["active"].astype(bool)),
-        kinetic_energy=prepend(xp.asarray(ke0, np.float64), saved["ke"]),
-        newton_iterations=prepend(xp.zeros(lead, np.int32),
-                                  saved["iterations"].astype(np.int32)),
+        active=xp.asarray(points["active"]).astype(bool),
+        kinetic_energy=points["ke"],
+        newton_iterations=xp.asarray(points["iterations"]).astype(np.int32),
         status=_penetration_status(status, gaps, normal_velocity, h, save_every),
         u=xp.asarray(u),
         records=records,
