@@ -12,7 +12,9 @@ Every run is the console script in a new process (``python -m flexcontact run pa
 - **served**: the same command with this environment's server running
   (``flexcontact server start``), after one command that the server ran first.
 
-Warm and served runs alternate, so that both see the same load of the machine. Medians
+Warm and served runs alternate, so that both see the same load of the machine, with a
+pause of 2 s before each (the server starts the next command's figure worker after a
+command). Medians
 printed and written as JSON (``benchmarks/results/cli_time.json``) with every time and the
 load average before and after.
 """
@@ -82,7 +84,11 @@ def main() -> None:
         print(f"served, first command: {first_served:.2f} s", flush=True)
         warm, served = [], []
         for _ in range(args.repeats):
+            # a pause before each: the server starts the next command's figure worker
+            # after a command, which the next run must not share the cores with
+            time.sleep(2)
             warm.append(run({**env, "FLEXCONTACT_SERVER": "0"}, out))
+            time.sleep(2)
             served.append(run(env, out))
             print(f"warm {warm[-1]:.2f} s, served {served[-1]:.2f} s", flush=True)
         status = server(env, "status")

@@ -74,6 +74,37 @@ def test_the_worker_draws_the_pixels_of_an_in_process_drawing(one_round, tmp_pat
         _drawing.FIGURE_FILES.values())  # no temporary file left
 
 
+def test_a_worker_started_elsewhere_draws_with_the_run_folders_settings(one_round, tmp_path,
+                                                                       monkeypatch, capfd):
+    # The resident server starts the next command's worker in its own folder: it draws in
+    # the folder of the run that sends it work, with that folder's matplotlibrc (read
+    # again: another file than at the worker's import), to relative paths there, and its
+    # messages reach the stderr of the process that sent the run.
+    elsewhere, run_dir = tmp_path / "server", tmp_path / "run"
+    elsewhere.mkdir()
+    run_dir.mkdir()
+    (run_dir / "matplotlibrc").write_text("figure.facecolor: 00ff00\n")
+    monkeypatch.chdir(elsewhere)
+    _drawing.prestart_between_commands()
+    worker = _drawing.take(1).workers[0]
+    _drawing.discard_prestarted()  # a second one, where there are four cores
+    assert isinstance(worker, _drawing.FigureWorker) and worker._proc.stderr is not None
+    monkeypatch.chdir(run_dir)
+    worker.draw(one_round, [("figure_4", "f4.png")])
+    assert worker.wait() == ["figure_4"]
+    worker.close()
+    from PIL import Image
+
+    with Image.open(run_dir / "f4.png") as im:
+        assert im.convert("RGB").getpixel((0, 0)) == (0, 255, 0)
+    r, w = os.pipe()
+    os.write(w, b"a message of the worker\n")
+    os.close(w)
+    with os.fdopen(r, "rb") as pipe:
+        _drawing._copy_to_stderr(pipe)
+    assert "a message of the worker" in capfd.readouterr().err
+
+
 def test_a_failing_figure_is_reported_by_name_and_the_others_are_drawn(one_round, tmp_path):
     broken = _drawing.FinishedRun(**{**one_round.__dict__, "tip": np.zeros((0,))})
     worker = _drawing.FigureWorker()

@@ -83,6 +83,14 @@ def _socket_of(env) -> Path:
     return Path(res.stdout.strip())
 
 
+def _corner_pixel(path) -> tuple:
+    """The RGB of the top-left pixel of a PNG file (Pillow, which Matplotlib uses)."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return tuple(im.convert("RGB").getpixel((0, 0)))
+
+
 def _h5(path):
     out = {}
     with h5py.File(path) as f:
@@ -121,7 +129,10 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     assert _served(env) == 1
 
     # a relative --out is the client's folder; output, files and figures as in a process
-    # of its own (FLEXCONTACT_SERVER=0), bit for bit
+    # of its own (FLEXCONTACT_SERVER=0), bit for bit, the folder's matplotlibrc applied
+    # (the served command draws with a figure worker that the server started after the
+    # command above, in its own folder)
+    (work / "matplotlibrc").write_text("figure.facecolor: ff0000\n")
     served = _client(env, *RUN, "--out", "rel/a", cwd=work)
     assert served.returncode == 0, served.stderr
     assert _served(env) == 2
@@ -137,6 +148,8 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     assert served.stderr == alone.stderr
     assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
     assert (a / "task.png").stat().st_size > 10_000
+    assert (a / "task.png").read_bytes() == (b / "task.png").read_bytes()
+    assert _corner_pixel(a / "task.png") == (255, 0, 0)
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     sa.pop("wall_time_s"), sb.pop("wall_time_s")
     assert sa == sb

@@ -32,7 +32,7 @@ import numpy as np
 
 __all__ = ["FIGURE_FILES", "WORKERS", "FigurePool", "FigureWorker", "FinishedRun",
            "InProcessDrawer", "RunData", "discard_prestarted", "jobs_of", "new_drawer",
-           "prestart", "split", "take"]
+           "prestart", "prestart_between_commands", "split", "take"]
 
 FIGURE_FILES: dict[str, str] = {"task": "task.png", "figure_2": "figure2.png",
                                 "figure_3": "figure3.png", "figure_4": "figure4.png"}
@@ -137,7 +137,7 @@ class FigureWorker:
     once, ``wait`` returns when the figures are written (or raises with the traceback of
     those that failed). A worker draws one run; ``close`` ends one that was not used."""
 
-    def __init__(self):
+    def __init__(self, relay: bool = False):
         package_root = str(Path(__file__).resolve().parent.parent)
         path = os.environ.get("PYTHONPATH")
         env = {**os.environ,
@@ -146,20 +146,28 @@ class FigureWorker:
         # ends the worker (close) instead of both printing a traceback
         self._proc = subprocess.Popen([sys.executable, "-m", "flexcontact.plots._worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                      stderr=subprocess.PIPE if relay else None,
                                       start_new_session=True)
         self._sender: threading.Thread | None = None
+        self._relay: threading.Thread | None = None
         self._jobs: list[tuple[str, str]] = []
         atexit.register(self.close)
 
     def draw(self, run: FinishedRun, jobs: list[tuple[str, Path]]) -> None:
-        """Send the run and the figures to draw, ``[(name, path)]``; return at once (a
+        """Send the run and the figures to draw, ``[(name, path)]``, and this process's
+        working folder (the worker draws there: its ``matplotlibrc``); return at once (a
         thread feeds the pipe while the worker may still be importing Matplotlib)."""
         if self._sender is not None:
             raise RuntimeError("a FigureWorker draws one run; start another")
-        self._jobs = [(name, str(path)) for name, path in jobs]
+        self._jobs = [(name, os.path.abspath(path)) for name, path in jobs]
         # two groups where there is a core for each: the worker forks to draw them at once
         groups = split(self._jobs, 2) if _cores() > 1 else [self._jobs]
-        payload = pickle.dumps({"run": run, "groups": groups}, protocol=5)
+        payload = pickle.dumps({"run": run, "groups": groups, "cwd": os.getcwd()},
+                               protocol=5)
+        if self._proc.stderr is not None:  # its messages to this process's stderr, now
+            self._relay = threading.Thread(target=_copy_to_stderr, args=(self._proc.stderr,),
+                                           daemon=True)
+            self._relay.start()
         self._sender = threading.Thread(target=self._send, args=(payload,), daemon=True)
         self._sender.start()
 
@@ -178,6 +186,7 @@ class FigureWorker:
         self._sender.join()
         answer = self._proc.stdout.read()
         code = self._proc.wait()
+        self._end_relay()
         atexit.unregister(self.close)
         try:
             result = pickle.loads(answer)
@@ -195,12 +204,31 @@ class FigureWorker:
         if self._proc.poll() is None:
             self._proc.kill()
             self._proc.wait()
-        for pipe in (self._proc.stdin, self._proc.stdout):
+        self._end_relay()
+        for pipe in (self._proc.stdin, self._proc.stdout, self._proc.stderr):
             if pipe is not None and not pipe.closed:
                 try:
                     pipe.close()
                 except OSError:
                     pass
+
+
+    def _end_relay(self) -> None:
+        """Wait for the last of the worker's messages (its stderr ends with it and the
+        process it forked)."""
+        if self._relay is not None:
+            self._relay.join(timeout=10)
+            self._relay = None
+
+
+def _copy_to_stderr(pipe) -> None:
+    """Copy a worker's stderr to this process's file descriptor 2 until it ends."""
+    fd = pipe.fileno()
+    try:
+        while chunk := os.read(fd, 65536):
+            os.write(2, chunk)
+    except OSError:
+        pass
 
 
 def _cores() -> int:
@@ -276,10 +304,26 @@ def prestart() -> None:
         _PRESTARTED.append(new_drawer())
 
 
+def prestart_between_commands() -> None:
+    """Start the next command's workers now, in this process's folder and environment
+    (the resident server does this after each command, so that the next one finds
+    Matplotlib imported): their messages go to the stderr of the command that draws
+    with them (copied by a thread), and each draws in that command's folder, reading its
+    ``matplotlibrc`` where the file that applies there is another one than at its start
+    (``flexcontact.plots._worker``)."""
+    if os.environ.get("FLEXCONTACT_FIGURE_WORKER", "1") == "0":
+        return
+    while len(_PRESTARTED) < WORKERS:
+        try:
+            _PRESTARTED.append(FigureWorker(relay=True))
+        except OSError:
+            return  # the command starts its own (and says why it cannot)
+
+
 def discard_prestarted() -> None:
     """End the workers ``prestart`` started that no ``take`` used (a command that failed
-    before its figures): the resident server does this after each command, so that the
-    next one starts its own, in its own folder and with its own streams."""
+    before its figures, or drew none): the resident server does this after each command,
+    then starts the next command's (``prestart_between_commands``)."""
     while _PRESTARTED:
         _PRESTARTED.pop().close()
 

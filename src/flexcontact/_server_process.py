@@ -310,6 +310,8 @@ class _Server:
                 os.environ[k] = v
         with contextlib.suppress(OSError):
             os.chdir(self.home)
+        with contextlib.suppress(Exception):  # the next command's, in the server's folder
+            self.drawing.prestart_between_commands()
 
 
 def _exit_code(code) -> int:
@@ -352,6 +354,8 @@ def _serve(path: Path, idle: float) -> None:
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"flexcontact server {os.getpid()} listening at {path} (idle limit {idle:g} s)",
           file=log)
+    with contextlib.suppress(Exception):  # the first command's figure workers
+        _drawing.prestart_between_commands()
     threading.Thread(target=server.listen, args=(sock,), daemon=True).start()
     try:
         server.serve()

@@ -18,6 +18,8 @@ import pickle
 import sys
 import threading
 
+import matplotlib
+
 from ._run import draw_jobs
 
 
@@ -57,6 +59,33 @@ def draw_forked(run, groups) -> dict:
             "errors": {**mine["errors"], **theirs["errors"]}}
 
 
+def _rc_file() -> tuple:
+    """The ``matplotlibrc`` that Matplotlib would read if imported here and now, with its
+    modification time and size."""
+    name = matplotlib.matplotlib_fname()
+    try:
+        st = os.stat(name)
+    except OSError:
+        return name, None
+    return name, st.st_mtime_ns, st.st_size
+
+
+#: The ``matplotlibrc`` read at the import (in the folder where the worker started).
+_RC_AT_IMPORT = _rc_file()
+
+
+def enter_folder(folder: str) -> None:
+    """Draw in ``folder`` (the run's working folder), with the settings a worker started
+    there would have: where the ``matplotlibrc`` that applies there (the folder's own,
+    or the one Matplotlib finds otherwise) is not the file read at the import, or has
+    changed since, the settings are read again from it (``matplotlib.rc_file``: the
+    defaults, then the file)."""
+    os.chdir(folder)
+    rc = _rc_file()
+    if rc != _RC_AT_IMPORT:
+        matplotlib.rc_file(rc[0])
+
+
 def main() -> None:
     """Serve one request from stdin. Anything printed while drawing goes to stderr, so
     that stdout holds the answer only."""
@@ -66,6 +95,8 @@ def main() -> None:
     if not data:
         return
     request = pickle.loads(data)
+    if "cwd" in request:
+        enter_folder(request["cwd"])
     answer.write(pickle.dumps(draw_forked(request["run"], request["groups"])))
     answer.flush()
 
