@@ -47,7 +47,7 @@ _HARNESS = r"""
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
-typedef int (*run_t)(const double *, double *, int64_t, int64_t, double *);
+typedef int (*run_t)(const double *, double *, int64_t, int64_t, double *, const int64_t *);
 static double *load(const char *path, long *n) {
   FILE *f = fopen(path, "rb");
   if (!f) { perror(path); exit(2); }
@@ -65,7 +65,7 @@ int main(int argc, char **argv) {  /* object params carry n_windows save_every n
   double *par = load(argv[2], &n_par), *car = load(argv[3], &n_car);
   long n_w = atol(argv[4]), every = atol(argv[5]), row = atol(argv[6]);
   double *saved = malloc(sizeof(double) * n_w * row);
-  run(par, car, n_w, every, saved);
+  run(par, car, n_w, every, saved, NULL);  /* the rows one after the other */
   printf("%.17g\n", car[0]);
   return 0;
 }

@@ -145,11 +145,11 @@ def test_a_quick_object_in_parts_runs_the_same_steps(tmp_path, monkeypatch):
         assert hasattr(lib, "fc_step_inner__part1") == (parts > 1 and not whole)
         run = lib.fc_run
         run.restype = ctypes.c_int
-        run.argtypes = [DP, DP, ctypes.c_int64, ctypes.c_int64, DP]
+        run.argtypes = [DP, DP, ctypes.c_int64, ctypes.c_int64, DP, ctypes.c_void_p]
         cbuf = np.ascontiguousarray(runner.carry_buffer(carry), dtype=np.float64)
         saved = np.zeros((40, runner._row))
         assert run(params.ctypes.data_as(DP), cbuf.ctypes.data_as(DP), 40, 10,
-                   saved.ctypes.data_as(DP)) == 0
+                   saved.ctypes.data_as(DP), None) == 0  # (the rows one after the other)
         rows[parts] = (saved, cbuf)
     for parts in (3, 2):
         np.testing.assert_array_equal(rows[parts][0], rows[1][0])
