@@ -31,9 +31,11 @@ from ._version import supported_jax, unsupported_message
 #: names the cached object: ``-march=native`` objects are built for the machine they run
 #: on). Measured on paper-8.1's step (2-core machine, shared; noisy): -O1 2.3 s to
 #: compile, 4.0 us/step; -O2 2.8 s, 3.6 us/step; -O2 -march=native 2.9 s, 2.9 us/step;
-#: -O3 -march=native 3.4 s, 2.3 us/step. The compile is paid once per structure (the
-#: object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces the first two
-#: (and turns ``QUICK_CFLAGS`` off).
+#: -O3 -march=native 3.4 s, 2.3 us/step; later, the same source under each flag set
+#: alternating in one process (minimum of 15 runs): -O2 -march=native 2.08 us/step,
+#: -O3 -march=native 2.10, -O1 -march=native 2.74. The compile is paid once per
+#: structure (the object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces
+#: the first two (and turns ``QUICK_CFLAGS`` off).
 CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split()) + (
     "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
 #: The flags of a short run's object (``build(..., quick=True)``), where no object with
