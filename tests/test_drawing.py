@@ -5,6 +5,7 @@ reported with the figure's name and traceback."""
 import os
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -103,6 +104,24 @@ def test_a_worker_started_elsewhere_draws_with_the_run_folders_settings(one_roun
     with os.fdopen(r, "rb") as pipe:
         _drawing._copy_to_stderr(pipe)
     assert "a message of the worker" in capfd.readouterr().err
+    # where this process's stderr is gone (a closed pipe), the messages are read and
+    # dropped: the worker never waits on a full pipe
+    r, w = os.pipe()
+    dead_r, dead_w = os.pipe()
+    os.close(dead_r)
+    saved_err = os.dup(2)
+    try:
+        os.dup2(dead_w, 2)
+        writer = threading.Thread(target=lambda: (os.write(w, b"x" * 300_000), os.close(w)))
+        writer.start()
+        with os.fdopen(r, "rb") as pipe:
+            _drawing._copy_to_stderr(pipe)
+        writer.join(timeout=10)
+        assert not writer.is_alive()
+    finally:
+        os.dup2(saved_err, 2)
+        os.close(saved_err)
+        os.close(dead_w)
 
 
 def test_a_failing_figure_is_reported_by_name_and_the_others_are_drawn(one_round, tmp_path):

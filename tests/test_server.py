@@ -282,30 +282,42 @@ def test_a_stale_socket_is_no_server(env, tmp_path):
 
 
 def test_an_interrupt_waits_for_the_end_of_an_import(tmp_path, monkeypatch):
-    # A Ctrl-C that lands while a command imports a module is delivered once the import
+    # A Ctrl-C that comes while a command imports a module is delivered once the import
     # has ended: an interrupted import would leave the module half-initialised in the
-    # server (its next import fails). A real SIGINT, raised in the module's body.
-    from flexcontact import _drawing
+    # server (its next import fails). Real signals: the client's Ctrl-C is the watching
+    # thread's ``interrupt``, started from the module's body, and a SIGINT raised in the
+    # body itself is left for later by the handler.
+    import builtins
+
+    from flexcontact import _drawing, _server_process
     from flexcontact._server_process import _Server
 
     if threading.current_thread() is not threading.main_thread():
         pytest.skip("signal handlers are set in the main thread only")
-    (tmp_path / "fc_slow_module.py").write_text(
-        "import signal, time\n"
-        "signal.raise_signal(signal.SIGINT)\n"
-        "time.sleep(0.15)  # the interrupt is sent again every 20 ms meanwhile\n"
-        "COMPLETE = True\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
     server = _Server(tmp_path / "s.sock", 60.0, _NoCli(), _drawing)
+    monkeypatch.setattr(builtins, "_fc_interrupt", lambda: threading.Thread(
+        target=server.interrupt, args=(0,), daemon=True).start(), raising=False)
+    monkeypatch.syspath_prepend(str(tmp_path))
     previous = signal.signal(signal.SIGINT, server.on_sigint)
     try:
-        server.interruptible = True
-        with pytest.raises(KeyboardInterrupt):
-            import fc_slow_module
-            assert fc_slow_module.COMPLETE
-            time.sleep(5)  # interrupted here, after the import
-        assert sys.modules["fc_slow_module"].COMPLETE
-        assert not server.interruptible  # one interrupt per command
+        for name, wait, patience in (("fc_slow_a", 0.3, 5.0), ("fc_slow_b", 1.0, 0.2)):
+            (tmp_path / f"{name}.py").write_text(
+                "import builtins, signal, time\n"
+                "builtins._fc_interrupt()  # the client's Ctrl-C, now\n"
+                "signal.raise_signal(signal.SIGINT)  # and one inside the import\n"
+                f"time.sleep({wait})\n"
+                "COMPLETE = True\n")
+            monkeypatch.setattr(_server_process, "IMPORT_PATIENCE", patience)
+            server.interruptible, server.stopping = True, False
+            with pytest.raises(KeyboardInterrupt):
+                __import__(name)
+                time.sleep(5)  # interrupted here, after the import
+            assert not server.interruptible  # one interrupt per command
+            if patience > wait:
+                assert sys.modules[name].COMPLETE and not server.stopping
+            else:  # waited too long: interrupted inside, and the server stops after it
+                assert name not in sys.modules and server.stopping
     finally:
         signal.signal(signal.SIGINT, previous)
-        sys.modules.pop("fc_slow_module", None)
+        for name in ("fc_slow_a", "fc_slow_b"):
+            sys.modules.pop(name, None)

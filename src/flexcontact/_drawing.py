@@ -21,6 +21,7 @@ import atexit
 import dataclasses
 import os
 import pickle
+import signal
 import subprocess
 import sys
 import threading
@@ -162,8 +163,11 @@ class FigureWorker:
         self._jobs = [(name, os.path.abspath(path)) for name, path in jobs]
         # two groups where there is a core for each: the worker forks to draw them at once
         groups = split(self._jobs, 2) if _cores() > 1 else [self._jobs]
-        payload = pickle.dumps({"run": run, "groups": groups, "cwd": os.getcwd()},
-                               protocol=5)
+        try:
+            cwd = os.getcwd()
+        except OSError:  # a folder removed meanwhile: the paths are absolute
+            cwd = None
+        payload = pickle.dumps({"run": run, "groups": groups, "cwd": cwd}, protocol=5)
         if self._proc.stderr is not None:  # its messages to this process's stderr, now
             self._relay = threading.Thread(target=_copy_to_stderr, args=(self._proc.stderr,),
                                            daemon=True)
@@ -202,9 +206,15 @@ class FigureWorker:
         written: the files are atomic)."""
         atexit.unregister(self.close)
         if self._proc.poll() is None:
-            self._proc.kill()
+            # its process group (its own session): the process it forked to draw half of
+            # the figures too
+            try:
+                os.killpg(self._proc.pid, signal.SIGKILL)
+            except OSError:
+                self._proc.kill()
             self._proc.wait()
-        self._end_relay()
+        if not self._end_relay():
+            return  # (its stderr is left open while a thread still reads it)
         for pipe in (self._proc.stdin, self._proc.stdout, self._proc.stderr):
             if pipe is not None and not pipe.closed:
                 try:
@@ -212,23 +222,34 @@ class FigureWorker:
                 except OSError:
                     pass
 
-
-    def _end_relay(self) -> None:
+    def _end_relay(self) -> bool:
         """Wait for the last of the worker's messages (its stderr ends with it and the
-        process it forked)."""
+        process it forked); whether the copying thread has ended."""
         if self._relay is not None:
             self._relay.join(timeout=10)
+            if self._relay.is_alive():
+                return False
             self._relay = None
+        return True
 
 
 def _copy_to_stderr(pipe) -> None:
-    """Copy a worker's stderr to this process's file descriptor 2 until it ends."""
-    fd = pipe.fileno()
-    try:
-        while chunk := os.read(fd, 65536):
-            os.write(2, chunk)
-    except OSError:
-        pass
+    """Copy a worker's stderr to this process's file descriptor 2 until it ends; where
+    fd 2 cannot be written (a closed pipe, a terminal gone), the rest is read and
+    dropped, so that the worker never blocks on a full pipe."""
+    fd, out = pipe.fileno(), True
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except OSError:
+            return
+        if not chunk:
+            return
+        while out and chunk:
+            try:
+                chunk = chunk[os.write(2, chunk):]
+            except OSError:
+                out = False
 
 
 def _cores() -> int:
@@ -320,18 +341,27 @@ def prestart_between_commands() -> None:
             return  # the command starts its own (and says why it cannot)
 
 
-def discard_prestarted() -> None:
+def discard_prestarted(keep_between_commands: bool = False) -> None:
     """End the workers ``prestart`` started that no ``take`` used (a command that failed
-    before its figures, or drew none): the resident server does this after each command,
-    then starts the next command's (``prestart_between_commands``)."""
-    while _PRESTARTED:
-        _PRESTARTED.pop().close()
+    before its figures, or drew none). The resident server does this after each command
+    with ``keep_between_commands``: a worker of ``prestart_between_commands`` stays for
+    the next command."""
+    kept = [w for w in _PRESTARTED if keep_between_commands and
+            isinstance(w, FigureWorker) and w._proc.stderr is not None]
+    for worker in _PRESTARTED:
+        if worker not in kept:
+            worker.close()
+    _PRESTARTED[:] = kept
 
 
 def take(n_figures: int) -> FigurePool:
     """Workers for ``n_figures`` figures (at most ``WORKERS``): those ``prestart`` started,
     else new ones."""
     n = max(1, min(n_figures, WORKERS))
+    for worker in list(_PRESTARTED):  # one that died meanwhile (killed while idle)
+        if isinstance(worker, FigureWorker) and worker._proc.poll() is not None:
+            _PRESTARTED.remove(worker)
+            worker.close()
     workers = [_PRESTARTED.pop() for _ in range(min(n, len(_PRESTARTED)))]
     return FigurePool(workers + [new_drawer() for _ in range(n - len(workers))])
 

@@ -40,6 +40,10 @@ def _os_string(text: str) -> bool:
     return True
 
 
+#: Seconds an interrupt waits for the command to leave an import (``_Server.interrupt``).
+IMPORT_PATIENCE = 5.0
+
+
 def _importing(frame) -> bool:
     """Whether ``frame`` or a frame that called it is Python's import machinery."""
     while frame is not None:
@@ -80,6 +84,7 @@ class _Server:
         self.lock = threading.Lock()
         self.running = None  # the connection of the command that runs
         self.interruptible = False  # a SIGINT is a KeyboardInterrupt (in a command only)
+        self.declined = False  # on_sigint left one for later (inside an import)
 
     def status(self) -> dict:
         return {"pid": os.getpid(), "socket": str(self.path), "started": self.started,
@@ -158,29 +163,48 @@ class _Server:
             if frame is None or frame[0] == b"i":
                 break
         with self.lock:
-            if self.running is conn:
-                self.running = None
-                signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+            if self.running is not conn:
+                return
+            self.running = None
+            command = self.served  # the commands served before this one
+        self.interrupt(command)
+
+    def interrupt(self, command: int) -> None:
+        """SIGINT to the main thread until ``on_sigint`` has turned one into
+        ``KeyboardInterrupt``, or until the command (the one after ``command`` commands)
+        has ended. Each is sent while the main thread is outside an import (checked
+        every 20 ms): a module whose import is interrupted stays half-initialised in the
+        process, and its next import fails (a dialect of jaxlib already registered).
+        After ``IMPORT_PATIENCE`` s inside imports, it is sent anyway, and the server
+        stops after the command (its modules may be half-initialised)."""
+        main = threading.main_thread().ident
+        start, sent = time.monotonic(), False
+        while True:
+            with self.lock:  # (a next command sets interruptible under the lock)
+                if not self.interruptible or self.served != command:
+                    return
+                patient = time.monotonic() - start < IMPORT_PATIENCE
+                if (not sent or self.declined) and not (
+                        patient and _importing(sys._current_frames().get(main))):
+                    if not patient and not self.stopping:
+                        self.stopping = True
+                        print("a command interrupted inside an import: the server stops "
+                              "after it", file=self.log)
+                    self.declined, sent = False, True
+                    signal.pthread_kill(main, signal.SIGINT)
+            time.sleep(0.02)
 
     def on_sigint(self, signum, frame) -> None:
         """The server's SIGINT handler: ``KeyboardInterrupt`` in a command only (one that
-        comes after its command has ended is dropped), and never inside an import: a
-        module whose import is interrupted stays half-initialised in the process (a
-        second import of it fails, e.g. a dialect of jaxlib's already registered), so the
-        interrupt is sent again 20 ms later, until the command is out of the import."""
+        comes after its command has ended is dropped), and not inside an import, unless
+        ``interrupt`` has waited for it too long (``interrupt`` sends another)."""
         if not self.interruptible:
             return
-        if _importing(frame):
-            threading.Timer(0.02, self.resend, args=(self.served,)).start()
+        if _importing(frame) and not self.stopping:
+            self.declined = True  # (a race: sent as the main thread entered an import)
             return
         self.interruptible = False  # one per command
         raise KeyboardInterrupt
-
-    def resend(self, served: int) -> None:
-        """A deferred interrupt (``on_sigint``) again, if its command (the one after
-        ``served`` commands) still runs."""
-        if self.interruptible and self.served == served:
-            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
 
     # ---- the main thread: the commands
     def serve(self) -> None:
@@ -210,6 +234,9 @@ class _Server:
         with contextlib.suppress(OSError):
             _send(conn, b"x", str(code).encode())
         conn.close()
+        if not self.stopping:  # the next command's figure worker, in the server's folder
+            with contextlib.suppress(Exception):
+                self.drawing.prestart_between_commands()
         with self.lock:
             self.busy = False
 
@@ -223,7 +250,8 @@ class _Server:
         saved: dict = {}
         try:
             try:
-                self.interruptible = True
+                with self.lock:
+                    self.interruptible, self.declined = True, False
                 return self.command(request, fds, saved)
             finally:
                 self.interruptible = False
@@ -290,7 +318,7 @@ class _Server:
         started); every step on its own, so that one that fails does not keep the
         others from the server's state."""
         with contextlib.suppress(Exception):
-            self.drawing.discard_prestarted()
+            self.drawing.discard_prestarted(keep_between_commands=True)
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
@@ -310,8 +338,6 @@ class _Server:
                 os.environ[k] = v
         with contextlib.suppress(OSError):
             os.chdir(self.home)
-        with contextlib.suppress(Exception):  # the next command's, in the server's folder
-            self.drawing.prestart_between_commands()
 
 
 def _exit_code(code) -> int:

@@ -91,13 +91,17 @@ def run(
     except ConfigError as exc:
         _fail(str(exc))
     try:
-        summary = run_scenario(sc, out, progress=progress).summary
+        result = run_scenario(sc, out, progress=progress)
     except ConfigError as exc:
         _fail(str(exc))
+    summary = result.summary
     for line in summary_lines(summary):
         print(line, flush=True)
-    console.print(f"[green]wrote[/] {_path(out / 'trajectory.h5')} and "
-                  f"{_path(out / 'summary.json')}")
+    figures = [Path(p).name for k, p in result.files.items() if k not in ("trajectory",
+                                                                         "summary")]
+    console.print(f"[green]wrote[/] {_path(out / 'trajectory.h5')}, "
+                  f"{_path(out / 'summary.json')}"
+                  + (f" and the figures {', '.join(figures)}" if figures else ""))
     if summary.get("status") != "ok":
         err_console.print(f"[yellow]run status:[/] {summary.get('status')}")
         raise typer.Exit(code=1)

@@ -549,11 +549,12 @@ class CChunk:
         offsets = np.cumsum([0] + [size * (n_windows + shift) for size, (*_, shift) in
                                    zip(sizes, segs, strict=True)])
         buf = np.empty(int(offsets[-1]))
-        base = np.empty(self._row, np.int64)
-        stride = np.empty(self._row, np.int64)
+        base = np.full(self._row, -1, np.int64)
+        stride = np.full(self._row, -1, np.int64)
         for (o, _, _, shift), size, off in zip(segs, sizes, offsets, strict=False):
             base[o:o + size] = off + shift * size + np.arange(size)
             stride[o:o + size] = size
+        assert (base >= 0).all() and (stride > 0).all()  # every value has its place
         arrays = [buf[off:off + size * (n_windows + shift)].reshape((n_windows + shift,
                                                                       *shape))
                   for (_, shape, _, shift), size, off in zip(segs, sizes, offsets,
@@ -572,8 +573,10 @@ class CChunk:
                       buf.ctypes.data_as(dp), cols.ctypes.data_as(ip))
             if advance is not None:
                 advance(n * save_every)
-        return self._named([a if shift == 0 else a[:n_windows] for a, (*_, shift) in
-                            zip(arrays, segs, strict=True)], np)
+        saved = self._named([a if shift == 0 else a[:n_windows] for a, (*_, shift) in
+                             zip(arrays, segs, strict=True)], np)
+        saved["status"][0] = 0  # the initial point's, as prepended on the XLA path
+        return saved
 
 
 def _build_with_ffi(source: str, ffi_driver: str, **options):

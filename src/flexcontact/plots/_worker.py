@@ -62,7 +62,7 @@ def draw_forked(run, groups) -> dict:
 def _rc_file() -> tuple:
     """The ``matplotlibrc`` that Matplotlib would read if imported here and now, with its
     modification time and size."""
-    name = matplotlib.matplotlib_fname()
+    name = os.path.abspath(matplotlib.matplotlib_fname())  # (a folder's own is relative)
     try:
         st = os.stat(name)
     except OSError:
@@ -80,7 +80,10 @@ def enter_folder(folder: str) -> None:
     or the one Matplotlib finds otherwise) is not the file read at the import, or has
     changed since, the settings are read again from it (``matplotlib.rc_file``: the
     defaults, then the file)."""
-    os.chdir(folder)
+    try:
+        os.chdir(folder)
+    except OSError:  # removed meanwhile: the figures' paths are absolute
+        return
     rc = _rc_file()
     if rc != _RC_AT_IMPORT:
         matplotlib.rc_file(rc[0])
@@ -95,7 +98,7 @@ def main() -> None:
     if not data:
         return
     request = pickle.loads(data)
-    if "cwd" in request:
+    if request.get("cwd") is not None:
         enter_folder(request["cwd"])
     answer.write(pickle.dumps(draw_forked(request["run"], request["groups"])))
     answer.flush()
