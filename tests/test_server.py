@@ -312,11 +312,28 @@ def test_an_interrupt_waits_for_the_end_of_an_import(tmp_path, monkeypatch):
             with pytest.raises(KeyboardInterrupt):
                 __import__(name)
                 time.sleep(5)  # interrupted here, after the import
-            assert not server.interruptible  # one interrupt per command
+            assert server.raised is not None
             if patience > wait:
                 assert sys.modules[name].COMPLETE and not server.stopping
             else:  # waited too long: interrupted inside, and the server stops after it
                 assert name not in sys.modules and server.stopping
+            server.interruptible = False  # the command has ended: no more interrupts
+            time.sleep(0.1)
+        # an interrupt that the command did not act on (Python drops one raised in a
+        # finalizer; here the command catches it) is sent again RESEND_AFTER s later
+        server.interruptible, server.stopping, server.raised = True, False, None
+        start = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            try:
+                threading.Thread(target=server.interrupt, args=(0,), daemon=True).start()
+                time.sleep(5)
+            except KeyboardInterrupt:
+                first = time.monotonic() - start
+            time.sleep(5)
+        again = time.monotonic() - start - first
+        assert first < 0.5 and 0.9 * _server_process.RESEND_AFTER < again < 2.5
+        server.interruptible = False
+        time.sleep(0.1)
     finally:
         signal.signal(signal.SIGINT, previous)
         for name in ("fc_slow_a", "fc_slow_b"):

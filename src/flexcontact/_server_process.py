@@ -42,6 +42,9 @@ def _os_string(text: str) -> bool:
 
 #: Seconds an interrupt waits for the command to leave an import (``_Server.interrupt``).
 IMPORT_PATIENCE = 5.0
+#: Seconds after a ``KeyboardInterrupt`` before another is sent to a command that still
+#: runs (``_Server.interrupt``: the first was dropped, or the command ignored it).
+RESEND_AFTER = 0.5
 
 
 def _importing(frame) -> bool:
@@ -85,6 +88,7 @@ class _Server:
         self.running = None  # the connection of the command that runs
         self.interruptible = False  # a SIGINT is a KeyboardInterrupt (in a command only)
         self.declined = False  # on_sigint left one for later (inside an import)
+        self.raised = None  # when on_sigint last raised KeyboardInterrupt
 
     def status(self) -> dict:
         return {"pid": os.getpid(), "socket": str(self.path), "started": self.started,
@@ -170,27 +174,31 @@ class _Server:
         self.interrupt(command)
 
     def interrupt(self, command: int) -> None:
-        """SIGINT to the main thread until ``on_sigint`` has turned one into
-        ``KeyboardInterrupt``, or until the command (the one after ``command`` commands)
-        has ended. Each is sent while the main thread is outside an import (checked
-        every 20 ms): a module whose import is interrupted stays half-initialised in the
-        process, and its next import fails (a dialect of jaxlib already registered).
-        After ``IMPORT_PATIENCE`` s inside imports, it is sent anyway, and the server
-        stops after the command (its modules may be half-initialised)."""
+        """SIGINT to the main thread until the command (the one after ``command``
+        commands) has ended. Each is sent while the main thread is outside an import
+        (checked every 20 ms): a module whose import is interrupted stays half-initialised
+        in the process, and its next import fails (a dialect of jaxlib already
+        registered). After ``IMPORT_PATIENCE`` s inside imports, it is sent anyway, and
+        the server stops after the command (its modules may be half-initialised).
+        Another is sent where ``on_sigint`` left one for later (inside an import), and
+        where the command still runs ``RESEND_AFTER`` s after a ``KeyboardInterrupt``
+        (one raised in a finalizer, a weakref's callback, is dropped by Python)."""
         main = threading.main_thread().ident
         start, sent = time.monotonic(), False
         while True:
             with self.lock:  # (a next command sets interruptible under the lock)
                 if not self.interruptible or self.served != command:
                     return
-                patient = time.monotonic() - start < IMPORT_PATIENCE
-                if (not sent or self.declined) and not (
-                        patient and _importing(sys._current_frames().get(main))):
+                now = time.monotonic()
+                patient = now - start < IMPORT_PATIENCE
+                due = not sent or self.declined or (
+                    self.raised is not None and now - self.raised > RESEND_AFTER)
+                if due and not (patient and _importing(sys._current_frames().get(main))):
                     if not patient and not self.stopping:
                         self.stopping = True
                         print("a command interrupted inside an import: the server stops "
                               "after it", file=self.log)
-                    self.declined, sent = False, True
+                    self.declined, self.raised, sent = False, None, True
                     signal.pthread_kill(main, signal.SIGINT)
             time.sleep(0.02)
 
@@ -203,7 +211,7 @@ class _Server:
         if _importing(frame) and not self.stopping:
             self.declined = True  # (a race: sent as the main thread entered an import)
             return
-        self.interruptible = False  # one per command
+        self.raised = time.monotonic()
         raise KeyboardInterrupt
 
     # ---- the main thread: the commands
@@ -251,7 +259,7 @@ class _Server:
         try:
             try:
                 with self.lock:
-                    self.interruptible, self.declined = True, False
+                    self.interruptible, self.declined, self.raised = True, False, None
                 return self.command(request, fds, saved)
             finally:
                 self.interruptible = False
