@@ -149,6 +149,7 @@ class FigureWorker:
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                       stderr=subprocess.PIPE if relay else None,
                                       start_new_session=True)
+        self.relay = relay  # its stderr copied to this process's by draw (see there)
         self._sender: threading.Thread | None = None
         self._relay: threading.Thread | None = None
         self._jobs: list[tuple[str, str]] = []
@@ -168,7 +169,7 @@ class FigureWorker:
         except OSError:  # a folder removed meanwhile: the paths are absolute
             cwd = None
         payload = pickle.dumps({"run": run, "groups": groups, "cwd": cwd}, protocol=5)
-        if self._proc.stderr is not None:  # its messages to this process's stderr, now
+        if self.relay:  # its messages to this process's stderr, now
             self._relay = threading.Thread(target=_copy_to_stderr, args=(self._proc.stderr,),
                                            daemon=True)
             self._relay.start()
@@ -205,7 +206,7 @@ class FigureWorker:
         """End the worker if it still runs (a figure it had not renamed into place is not
         written: the files are atomic)."""
         atexit.unregister(self.close)
-        if self._proc.poll() is None:
+        if self.alive():
             # its process group (its own session): the process it forked to draw half of
             # the figures too
             try:
@@ -221,6 +222,10 @@ class FigureWorker:
                     pipe.close()
                 except OSError:
                     pass
+
+    def alive(self) -> bool:
+        """Whether the worker's process still runs."""
+        return self._proc.poll() is None
 
     def _end_relay(self) -> bool:
         """Wait for the last of the worker's messages (its stderr ends with it and the
@@ -346,8 +351,7 @@ def discard_prestarted(keep_between_commands: bool = False) -> None:
     before its figures, or drew none). The resident server does this after each command
     with ``keep_between_commands``: a worker of ``prestart_between_commands`` stays for
     the next command."""
-    kept = [w for w in _PRESTARTED if keep_between_commands and
-            isinstance(w, FigureWorker) and w._proc.stderr is not None]
+    kept = [w for w in _PRESTARTED if keep_between_commands and getattr(w, "relay", False)]
     for worker in _PRESTARTED:
         if worker not in kept:
             worker.close()
@@ -359,7 +363,7 @@ def take(n_figures: int) -> FigurePool:
     else new ones."""
     n = max(1, min(n_figures, WORKERS))
     for worker in list(_PRESTARTED):  # one that died meanwhile (killed while idle)
-        if isinstance(worker, FigureWorker) and worker._proc.poll() is not None:
+        if isinstance(worker, FigureWorker) and not worker.alive():
             _PRESTARTED.remove(worker)
             worker.close()
     workers = [_PRESTARTED.pop() for _ in range(min(n, len(_PRESTARTED)))]

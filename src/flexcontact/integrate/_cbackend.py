@@ -17,6 +17,7 @@ program, so a change of parameters reuses the compiled object; a change of struc
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import math
 import os
@@ -482,6 +483,11 @@ class CChunk:
         call = jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")
         return call(params, carry_buf, jnp.asarray(save_every, jnp.int64))
 
+    #: The saved fields after the input and records, in row order (``_segments``).
+    _TAIL = ("impulse", "active", "iterations", "status", "q", "v", "gap",
+             "normal_velocity", "ke")
+
+    @functools.cached_property
     def _segments(self) -> list:
         """(offset in the row, shape, dtype, shift) of each saved field, in row order: the
         input and the records' leaves (shift 0: window w's values at its start), then the
@@ -506,7 +512,7 @@ class CChunk:
                                                            strict=True)]
         u, rec = jax.tree_util.tree_unflatten(
             jax.tree_util.tree_structure(self._first[0]), firsts)
-        imp, act, it, st, q, v, gap, nv, ke = arrays[n_first:]
+        imp, act, it, st, q, v, gap, nv, ke = arrays[n_first:]  # (_TAIL)
         # as on the XLA path: a finite state whose energy, gap or gap velocity overflows
         finite = xp.isfinite(ke) & xp.all(xp.isfinite(gap), axis=-1) & \
             xp.all(xp.isfinite(nv), axis=-1)
@@ -527,7 +533,7 @@ class CChunk:
         xp = jnp if isinstance(saved, jax.core.Tracer) else np
         ends = saved[..., :-1, :] if final_point else saved
         arrays = []
-        for o, shape, _, shift in self._segments():
+        for o, shape, _, shift in self._segments:
             rows = saved if shift == 0 else ends
             arrays.append(rows[..., o:o + math.prod(shape)].reshape(
                 (*rows.shape[:-1], *shape)))
@@ -540,11 +546,11 @@ class CChunk:
         each field written by the C into an array of its own (no copy of the rows
         after the run). ``start``: the values at the initial point (``q``, ``v``,
         ``gap``, ``normal_velocity``, ``ke``; the impulses, flags, iterations and status
-        there are 0). The input and records have ``n_windows`` rows, the others
-        ``n_windows`` too (the initial point, then the end of every window but the
-        last: the last window gives the input and records at the run's end)."""
+        there are 0). Every field has ``n_windows`` rows: the input and records at each
+        window's start, the others at the initial point, then at the end of every window
+        but the last (the last window gives the input and records at the run's end)."""
         self.ensure_built()
-        segs = self._segments()
+        segs = self._segments
         sizes = [math.prod(shape) for _, shape, _, _ in segs]
         offsets = np.cumsum([0] + [size * (n_windows + shift) for size, (*_, shift) in
                                    zip(sizes, segs, strict=True)])
@@ -559,10 +565,8 @@ class CChunk:
                                                                       *shape))
                   for (_, shape, _, shift), size, off in zip(segs, sizes, offsets,
                                                              strict=False)]
-        firsts = [np.zeros(()), np.zeros(()), 0.0, 0.0, start["q"], start["v"],
-                  start["gap"], start["normal_velocity"], start["ke"]]
-        for a, value in zip(arrays[len(self._first[1]):], firsts, strict=True):
-            a[0] = value
+        for a, name in zip(arrays[len(self._first[1]):], self._TAIL, strict=True):
+            a[0] = start.get(name, 0.0)
         pbuf = np.ascontiguousarray(params, dtype=np.float64)
         cbuf = self.carry_buffer(carry)
         dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int64)
