@@ -1,13 +1,60 @@
 """The ``flexcontact`` console script (and ``python -m flexcontact``): a ``run`` goes to the
 resident server of this environment where one runs (``flexcontact._server``), every
 other command, and a ``run`` without a server, to ``flexcontact.cli`` in this process.
-Imports neither JAX nor Typer before it knows which."""
+Imports neither JAX nor Typer before it knows which.
+
+A command run here ends with ``exit_now``: Python's own end of a process that has
+imported JAX takes 0.5-0.7 s (2-core machine) after the last file is written, tearing
+down modules and JAX's CPU client one object at a time; the operating system frees
+them at once. ``FLEXCONTACT_FAST_EXIT=0`` leaves the end to Python."""
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
+import threading
 
 from ._server import run_in_server
+
+
+def exit_status(code) -> int:
+    """The exit status of ``sys.exit(code)``: 0 for None, an integer as it is (masked to
+    8 bits by the system), 1 for anything else (which is printed on stderr first, as
+    Python does)."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return int(code)
+    try:
+        print(code, file=sys.stderr)
+    except Exception:  # noqa: BLE001  (a closed stderr: the status still counts)
+        pass
+    return 1
+
+
+def exit_now(code) -> None:
+    """End the process with ``exit_status(code)`` after what Python's own end would do
+    that has an effect outside the process: the threads that are not daemons are waited
+    for (``threading._shutdown``: the pools of ``concurrent.futures`` finish their work,
+    e.g. a cache entry being written), the ``atexit`` functions run (figure workers
+    closed, temporary folders removed), ``sys.stdout`` and ``sys.stderr`` are flushed;
+    then ``os._exit``, without tearing down the interpreter's objects."""
+    status = exit_status(code)
+    if os.environ.get("FLEXCONTACT_FAST_EXIT", "1") == "0":
+        sys.exit(status)
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is None:  # another Python: its own end
+        sys.exit(status)
+    shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            if stream is not None:
+                stream.flush()
+        except Exception:  # noqa: BLE001  (a closed pipe: nothing more can be written)
+            pass
+    os._exit(status & 0xFF)
 
 
 def main() -> None:
@@ -19,4 +66,9 @@ def main() -> None:
             sys.exit(code)
     from .cli import main as cli_main  # JAX and Typer: only where the command runs here
 
-    cli_main()
+    try:
+        cli_main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    exit_now(code)
