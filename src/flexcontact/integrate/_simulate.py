@@ -20,6 +20,7 @@ from .._checks import (
     check_scalar,
     check_spd,
 )
+from .._cprogram import CProgram
 from .._linalg import largest_generalized_eigenvalue, small_solve
 from .._warm import warm_jit
 from ..model import ContactSystem
@@ -160,6 +161,22 @@ def _warn_coarse_control(controller, init, h: float) -> None:
 
 # One compiled call instead of a few hundred dispatched operations per simulate().
 _initial_quantities_jit = warm_jit(_initial_quantities)
+# The same on the C backend: a small C object instead of an XLA program (_cprogram).
+_initial_quantities_c = CProgram(_initial_quantities)
+
+
+def _start_initial_quantities(backend: str, system, q0, v0, controller):
+    """A future of ``_initial_quantities``: by a C program where the run goes through the C
+    backend and the C emitter can express them, else (also where the C object cannot be
+    built) by XLA (``warm_jit``)."""
+    if backend == "c":
+        try:
+            return _initial_quantities_c.start(
+                system, q0, v0, controller,
+                fallback=lambda: _initial_quantities_jit(system, q0, v0, controller))
+        except CBackendUnsupported:
+            pass
+    return _initial_quantities_jit.start(system, q0, v0, controller)
 
 
 def check_initial_state(system, q0, v0):
@@ -310,7 +327,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     q0, v0 = _check_state_arrays(system, q0, v0)
     # The quantities at the initial state compile in the background while the step is
     # traced (and emitted, for the C backend); they are checked before the step compiles.
-    pending = _initial_quantities_jit.start(system, q0, v0, controller)
+    pending = _start_initial_quantities(backend, system, q0, v0, controller)
     check_initial = functools.cache(lambda: _check_initial_values(system, v0,
                                                                   pending.result()))
 
