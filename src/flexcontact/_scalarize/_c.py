@@ -36,8 +36,16 @@ from ._version import supported_jax, unsupported_message
 #: -O3 -march=native 2.10, -O1 -march=native 2.74. The compile is paid once per
 #: structure (the object is cached), the run per step: ``FLEXCONTACT_CFLAGS`` replaces
 #: the first two (and turns ``QUICK_CFLAGS`` off).
-CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split()) + (
-    "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
+#: No contraction of products and sums into fused multiply-adds (``-ffp-contract=off``):
+#: every operation rounds as in eager JAX, bit for bit. ``FLEXCONTACT_CFLAGS`` with a
+#: ``-ffp-contract=`` of its own chooses otherwise: ``-ffp-contract=fast`` (FMA on a CPU
+#: that has it) measured 1.62 against 1.78 us/step on paper-8.1's step (the same source,
+#: both objects alternating in one process), its runs differing at round-off
+#: (docs/performance.md).
+_USER_CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split())
+CFLAGS = _USER_CFLAGS + ("-fPIC", "-shared") + (
+    () if any(f.startswith("-ffp-contract=") for f in _USER_CFLAGS) else ("-ffp-contract=off",)
+) + ("-fno-math-errno",)
 #: The flags of a short run's object (``build(..., quick=True)``), where no object with
 #: ``CFLAGS`` exists yet: about half the compile (paper-8.1: 1.4 s instead of 2.6 s) for
 #: a quarter more time per step (3.1 instead of 2.5 us), which a run of fewer than about
