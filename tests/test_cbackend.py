@@ -527,6 +527,42 @@ def test_the_quick_compiler_setting_is_checked_and_the_versions_kept(monkeypatch
     assert _c.build(source, quick=True)._name == _c.build(source)._name
 
 
+def test_scan_carry_stacked_outputs_reverse_consts_and_a_loop_inside():
+    w = RNG.normal(size=(2,))
+
+    def f(x0, xs):
+        def body(c, x):
+            c2 = 0.5 * c + jnp.sin(x) * c[::-1] + w  # w: a constant of the body
+            return c2, (c2 * x[0], jnp.sum(x), (x[1] > 0).astype(jnp.int32))
+        return jax.lax.scan(body, x0, xs)
+
+    x0, xs = RNG.normal(size=(2,)), RNG.normal(size=(7, 2))
+    _agree(f, x0, xs)
+    _agree(lambda a, b: jax.lax.scan(lambda c, x: (c * x + 1.0, c), a, b, reverse=True),
+           1.5, RNG.normal(size=(5,)))
+    _agree(lambda a: jax.lax.scan(lambda c, _: (c + c ** 2 / 10.0, c), a, None, length=6),
+           0.3)  # no scanned input
+    _agree(lambda a: jax.lax.scan(lambda c, x: (c + x, c), a, jnp.zeros((0,))), 2.0)
+
+    def newton_path(ts):  # the controller's path check: Newton from the last point
+        def body(x, t):
+            def step(c):
+                y, k = c
+                return y - (y ** 3 - t) / (3.0 * y ** 2), k + 1
+            y, k = jax.lax.while_loop(lambda c: (c[1] < 50) & (jnp.abs(c[0] ** 3 - t) > 1e-13),
+                                      step, (x, 0))
+            return y, (y, k)
+        return jax.lax.scan(body, 1.0, ts)
+    _agree(newton_path, jnp.linspace(1.0, 8.0, 40))
+
+
+def test_a_scan_in_a_program_of_member_vectors_is_refused():
+    from flexcontact._scalarize._lanes import lanes_function
+
+    with pytest.raises(CBackendUnsupported, match="scan"):
+        lanes_function(lambda a: jax.lax.scan(lambda c, x: (c + x, c), a, jnp.ones(3)), 1.0)
+
+
 def test_a_cond_on_a_run_time_value_runs_the_branch_taken():
     """lax.cond / lax.switch whose index is known only at run time: C emits the branches
     as an if / else chain, the XLA target computes every branch and selects each output

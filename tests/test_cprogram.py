@@ -126,9 +126,40 @@ def test_simulate_on_c_computes_the_initial_quantities_by_c_and_warm_reuses_them
                              env=env, timeout=600)
         assert res.returncode == 0, res.stderr[-3000:]
         runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
-    assert [r["traced"] for r in runs] == [1, 0]
+    # the first process traces the path check (scenario load) and the initial quantities
+    assert [r["traced"] for r in runs] == [2, 0]
     assert runs[0]["backend"] == runs[1]["backend"] == "c"
     sc = fc.scenarios.load("paper-8.1", rounds=1)
     ref = np.asarray(sc.system.gap(jnp.asarray(sc.q0)))  # eager JAX
     np.testing.assert_allclose(runs[0]["gap0"], ref, rtol=0, atol=1e-14)
     assert runs[0]["gap0"] == runs[1]["gap0"]
+
+
+@pytest.mark.parametrize("name", ["paper-8.1", "paper-8.3"])
+def test_the_path_check_by_c_agrees_with_xla(name, tmp_path, monkeypatch):
+    from flexcontact.control import _switching
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    sc = fc.scenarios.load(name)
+    ctrl = sc.controller
+    x0 = jnp.asarray(sc.q0[: ctrl.n])
+    ts = jnp.asarray(np.linspace(0.0, float(sc.t_final), 400))
+    got = CProgram(_switching._path_check_c)(ctrl, x0, ts)
+    ref = _switching._path_check_jit._jit(ctrl, x0, ts)  # XLA: the Jacobians by vmap
+    assert len(got) == len(ref) == 5
+    for a, b in zip(got, ref, strict=True):
+        assert np.shape(a) == np.shape(b)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_an_unreachable_task_is_refused_alike_on_either_backend(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    messages = {}
+    for backend in ("c", "xla"):
+        monkeypatch.setenv("FLEXCONTACT_BACKEND", backend)
+        with pytest.raises(fc.ConfigError, match=r"unreachable at t = 6\.04 s") as err:
+            fc.scenarios.load("paper-8.1", wall_x=1.3)
+        messages[backend] = str(err.value)
+        if backend == "c":
+            assert list(tmp_path.glob("fc_*.so")), "the C program was not built"
+    assert messages["c"] == messages["xla"]

@@ -80,6 +80,26 @@ def test_cut_parts_keep_every_statement_in_order(monkeypatch):
     assert re.findall(r"fc_step__part(\d)\(in, out, &L\)", main) == ["0", "1", "2"]
 
 
+def test_a_function_with_a_scan_is_kept_whole(tmp_path):
+    """A scan's rows are C arrays, which no cut can pass: such a function is not cut,
+    and compiled whole it agrees with JAX."""
+    def scanned(x):
+        y = _mixed(x, np.int32(0))[0]
+        return jax.lax.scan(lambda c, t: (jnp.sin(c) + t, c * t), y, jnp.outer(x, x))
+
+    x = np.linspace(0.3, 1.7, 6)
+    src = emit_function(scanned, (x,))[0]
+    assert "xs" in src and "ys" in src  # the scan's arrays
+    main, parts = split_source(_c.prelude() + src, 3, min_lines=40)
+    assert parts == [] and main == _c.prelude() + src
+    lib = _load(main, tmp_path, 3, "scan")
+    n_out = 6 + 36
+    got = _call(lib, 6, n_out, [x])
+    want = np.concatenate([np.ravel(np.asarray(a)) for a in jax.tree_util.tree_leaves(
+        jax.jit(scanned)(x))])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
 def test_a_cut_function_gives_the_same_bits_and_agrees_with_jax(tmp_path, monkeypatch):
     x = np.linspace(0.3, 1.7, 6)
     src, n_in, n_out, _, _ = emit_function(_mixed, (x, np.int32(0)))

@@ -10,6 +10,7 @@ import hashlib
 import math
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -479,6 +480,77 @@ class _CEmitter(_Scalarizer):
         self._memo = outer
         return carry
 
+    def rule_scan(self, eqn, ins, aval, jaxpr, length, reverse, **params):
+        """lax.scan as a C loop of ``length`` iterations: the carry in variables (as a
+        while loop's), each scanned input in a C array read at the iteration's row, each
+        stacked output in a C array written at it (its entries are the outputs' scalars
+        after the loop)."""
+        if "ft_in" in params:  # JAX 0.12: the groups (consts, carry, xs) as a flat tree
+            groups = params["ft_in"].update(list(range(len(ins)))).unpack()
+            num_consts, num_carry = (len(list(g)) for g in groups[:2])
+        else:
+            num_consts, num_carry = params["num_consts"], params["num_carry"]
+        consts = ins[:num_consts]
+        init = ins[num_consts:num_consts + num_carry]
+        xs = ins[num_consts + num_carry:]
+        x_avals = [v.aval for v in eqn.invars[num_consts + num_carry:]]
+        c_avals = [v.aval for v in eqn.outvars[:num_carry]]
+        y_avals = [v.aval for v in eqn.outvars[num_carry:]]
+        it = self.fresh(np.int64, "t").name
+        rows = []  # each scanned input at row ``it``
+        for x, a in zip(xs, x_avals, strict=True):
+            inner = int(np.prod(a.shape[1:], dtype=np.int64))
+            name = self.fresh(a.dtype, "xs").name
+            items = ", ".join(self.ref(np.asarray(x, dtype=object)[idx], a.dtype)
+                              for idx in np.ndindex(*a.shape))
+            self.emit(f"const {self.ctype(a.dtype)} {name}[{max(length * inner, 1)}] = "
+                      f"{{{items or _literal(0, a.dtype)}}};")
+            row = np.empty(a.shape[1:], dtype=object)
+            for j, idx in enumerate(np.ndindex(*a.shape[1:])):
+                row[idx] = CVar(f"{name}[{it} * {inner} + {j}]", a.dtype)
+            rows.append(row)
+        ys = []
+        for a in y_avals:
+            name = self.fresh(a.dtype, "ys").name
+            self.emit(f"{self.ctype(a.dtype)} {name}[{max(int(np.prod(a.shape)), 1)}];")
+            ys.append(name)
+        carry = self._declare(c_avals, "c", [lambda idx, x=x, a=a: self.ref(x[idx], a.dtype)
+                                             for x, a in zip(init, c_avals, strict=True)])
+        first, step = (length - 1, "--") if reverse else (0, "++")
+        end = f"{it} >= 0" if reverse else f"{it} < {length}"
+        outer = self._memo
+        self.emit(f"for (int64_t {it} = {first}; {end}; {step}{it}) {{")
+        self._indent += 1
+        # loop-carried and row variables change at each iteration: nothing computed from
+        # them may be shared with what follows
+        self._memo = dict(outer)
+        outs = self.eval(jaxpr.jaxpr, [self.split(c) for c in jaxpr.consts],
+                         [*consts, *carry, *rows])
+        staged = []
+        for arr, new, a in zip(carry, outs[:num_carry], c_avals, strict=True):
+            for idx in np.ndindex(*a.shape):
+                tmp = self.fresh(a.dtype, "n")
+                value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
+                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
+                staged.append((arr[idx], tmp))
+        for name, new, a in zip(ys, outs[num_carry:], y_avals, strict=True):
+            inner = int(np.prod(a.shape[1:], dtype=np.int64))
+            for j, idx in enumerate(np.ndindex(*a.shape[1:])):
+                value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
+                self.emit(f"{name}[{it} * {inner} + {j}] = {value};")
+        for var, tmp in staged:
+            self.emit(f"{var.name} = {tmp.name};")
+        self._indent -= 1
+        self.emit("}")
+        self._memo = outer
+        stacked = []
+        for name, a in zip(ys, y_avals, strict=True):
+            arr = np.empty(a.shape, dtype=object)
+            for k, idx in enumerate(np.ndindex(*a.shape)):
+                arr[idx] = CVar(f"{name}[{k}]", a.dtype)
+            stacked.append(arr)
+        return [*carry, *stacked]
+
     def rule_cond(self, eqn, ins, aval, branches, **_):
         """A run-time index: the branches as an if / else-if chain (the index clamped to
         the branches, as ``lax.switch`` does); only the branch taken is computed. Its
@@ -727,9 +799,34 @@ def _emit_jaxpr(closed, name: str, keep: list | None = None, emitter=None):
                                               for v in closed.jaxpr.outvars])])
     for i, o, v in zip(out_index, outs, jaxpr.outvars, strict=True):
         arr = np.asarray(o, dtype=object).reshape(v.aval.shape)
-        for j, idx in enumerate(np.ndindex(*v.aval.shape)):
-            em.emit(f"out[{int(offsets[i]) + j}] = {em.to_double(arr[idx], v.aval.dtype)};")
+        _emit_output(em, arr.reshape(-1), int(offsets[i]), v.aval.dtype)
     return em.frame(name, "\n".join(em.lines)), pos, int(offsets[-1])
+
+
+_ROW = re.compile(r"^(ys\d+)\[(\d+)\]$")  # an entry of a scan's stacked output
+
+
+def _emit_output(em, flat, offset: int, dtype) -> None:
+    """``out[offset + j] = flat[j]``, one statement per entry; a run of consecutive
+    entries of one of a scan's stacked outputs as a loop (a scan of 400 rows would
+    otherwise add a statement per entry, and the compile time with them)."""
+    j, n = 0, len(flat)
+    while j < n:
+        m = _ROW.match(getattr(flat[j], "name", ""))
+        run = 1
+        if m:
+            while j + run < n and getattr(flat[j + run], "name", "") == \
+                    f"{m.group(1)}[{int(m.group(2)) + run}]":
+                run += 1
+        if run >= 8:
+            k = em.fresh(np.int64, "k").name
+            row = CVar(f"{m.group(1)}[{int(m.group(2))} + {k}]", flat[j].dtype)
+            em.emit(f"for (int64_t {k} = 0; {k} < {run}; ++{k}) "
+                    f"out[{offset + j} + {k}] = {em.to_double(row, dtype)};")
+        else:
+            for r in range(run):
+                em.emit(f"out[{offset + j + r}] = {em.to_double(flat[j + r], dtype)};")
+        j += run
 
 
 def compiler() -> str | None:

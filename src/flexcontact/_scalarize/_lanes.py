@@ -308,6 +308,11 @@ class LaneEmitter(_CEmitter):
     def _kept(self, value: str, old: str, mask) -> str:
         return value if mask is None else f"({mask} ? {value} : {old})"
 
+    def rule_scan(self, eqn, ins, aval, **_):
+        # (the scalar program's loop of arrays is not written for member vectors; no
+        # batched program has a scan)
+        raise CBackendUnsupported("lax.scan in a program of member vectors")
+
     def rule_cond(self, eqn, ins, aval, branches, **_):
         """Each branch some member takes (the index clamped to the branches, as
         ``lax.switch`` does), its results selected member by member."""

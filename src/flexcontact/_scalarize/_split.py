@@ -25,6 +25,7 @@ _HEAD = re.compile(r"^void (\w+)\(const double \*restrict in, double \*restrict 
 _IDENT = re.compile(r"\b[vcnbi]\d+\b")
 _DECL = re.compile(r"^  (const )?([a-z0-9_]+) ([vcnbi]\d+) = ")
 _ASSIGN = re.compile(r"^\s+([vcnbi]\d+) = ")
+_ARRAY = re.compile(r"^\s+(const )?[a-z0-9_]+ \w+\[\d+\]")  # a C array declared
 
 #: A function is cut only where each part keeps at least this many lines (a part costs
 #: a compiler process, and a header parsed again).
@@ -161,7 +162,9 @@ def split_source(source: str, parts: int, min_lines: int | None = None):
         end = source.find("\n}\n", m.end())
         body = source[m.end():end].split("\n")
         n = min(parts, len(body) // min_lines)
-        cut = _split_function(m.group(1), body, n) if n >= 2 else None
+        # a function with C arrays (a scan's rows) is kept whole: only scalars cross a cut
+        arrays = any(_ARRAY.match(line) for line in body)
+        cut = _split_function(m.group(1), body, n) if n >= 2 and not arrays else None
         if cut is None:
             continue
         calls, srcs, header = cut

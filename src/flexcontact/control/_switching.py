@@ -20,9 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import ConfigError, check_int, check_positive
+from .._cprogram import CProgram
 from .._linalg import largest_generalized_eigenvalue, small_solve
+from .._scalarize import CBackendUnsupported
 from .._warm import warm_jit
-from ..integrate import STEP_STATUS, Controller
+from ..integrate import STEP_STATUS, Controller, resolve_backend
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
 from ._forces import constraint_terms, state_contact_force
 from ._law import (
@@ -866,7 +868,7 @@ class SwitchingController(Controller):
         # their operations on its own)
         x_init = jnp.asarray(x0, jnp.float64)
         q0, qs, xs, res, jac = (np.asarray(a) for a in
-                                _path_check_jit(self, x_init, jnp.asarray(t)))
+                                _run_path_check(self, x_init, jnp.asarray(t)))
         if not np.all(np.isfinite(qs)):
             k = int(np.argmax(~np.all(np.isfinite(qs), axis=1)))
             raise ConfigError(f"the desired motion q_nc is not finite at t = {t[k]:.4g} s")
@@ -900,5 +902,37 @@ def _path_check(ctrl, x_start, ts):
     return coords(x_start), qs, xs, res, jax.vmap(coords.jacobian)(xs)
 
 
+def _path_check_c(ctrl, x_start, ts):
+    """``_path_check`` with the Jacobians computed in the scan, one point at a time (the C
+    program then has one Jacobian in its loop, not one per sample)."""
+    m, coords = ctrl.m, ctrl.coords
+
+    def body(xp, tt):
+        qq = ctrl.q_nc(tt)
+        qq = jnp.concatenate([jnp.maximum(qq[:m], 0.0), qq[m:]])  # (no windowed scatter)
+        xn = coords.to_links(qq, xp)
+        return xn, (qq, xn, coords.inverse_residual(qq, xn), coords.jacobian(xn))
+
+    qs, xs, res, jac = jax.lax.scan(body, x_start, ts)[1]
+    return coords(x_start), qs, xs, res, jac
+
+
 _loop_rate_jit = warm_jit(_loop_rate)
 _path_check_jit = warm_jit(_path_check, check=True)  # outputs decide a check only
+_path_check_program = CProgram(_path_check_c)
+
+
+def _run_path_check(ctrl, x_start, ts):
+    """The path check's arrays: by a C program where runs go through the C backend
+    (``resolve_backend``) and the C emitter can express it, else by XLA."""
+    try:
+        use_c = resolve_backend(None) == "c"
+    except ConfigError:  # a bad FLEXCONTACT_BACKEND: the run reports it
+        use_c = False
+    if use_c:
+        try:
+            return _path_check_program(ctrl, x_start, ts,
+                                       fallback=lambda: _path_check_jit(ctrl, x_start, ts))
+        except CBackendUnsupported:
+            pass
+    return _path_check_jit(ctrl, x_start, ts)
