@@ -80,3 +80,15 @@ def test_console_script_same_files_output_and_status_as_pythons_end(tmp_path):
     for fast in (True, False):  # a usage error: Typer's status and message
         res = _console(["run", "no-such-thing", "--out", str(tmp_path / "x")], tmp_path, fast)
         assert res.returncode == 2 and "unknown scenario" in res.stderr, (fast, res.stderr)
+
+
+def test_a_profiled_command_ends_as_python_does(tmp_path):
+    """cProfile writes its statistics at Python's own end: a watched process keeps it."""
+    env = {**os.environ, "FLEXCONTACT_SERVER": "0"}
+    prof = tmp_path / "run.prof"
+    res = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), "-m",
+                          "flexcontact", "run", "--list"], capture_output=True, text=True,
+                         timeout=300, env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "paper-8.1" in res.stdout
+    assert prof.exists() and prof.stat().st_size > 0

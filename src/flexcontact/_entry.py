@@ -6,7 +6,8 @@ Imports neither JAX nor Typer before it knows which.
 A command run here ends with ``exit_now``: Python's own end of a process that has
 imported JAX takes 0.5-0.7 s (2-core machine) after the last file is written, tearing
 down modules and JAX's CPU client one object at a time; the operating system frees
-them at once. ``FLEXCONTACT_FAST_EXIT=0`` leaves the end to Python."""
+them at once. ``FLEXCONTACT_FAST_EXIT=0`` leaves the end to Python, as does a process
+that a profiler, a debugger or a coverage tool watches."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def exit_now(code) -> None:
     closed, temporary folders removed), ``sys.stdout`` and ``sys.stderr`` are flushed;
     then ``os._exit``, without tearing down the interpreter's objects."""
     status = exit_status(code)
-    if os.environ.get("FLEXCONTACT_FAST_EXIT", "1") == "0":
+    if os.environ.get("FLEXCONTACT_FAST_EXIT", "1") == "0" or _observed():
         sys.exit(status)
     shutdown = getattr(threading, "_shutdown", None)
     if shutdown is None:  # another Python: its own end
@@ -55,6 +56,17 @@ def exit_now(code) -> None:
         except Exception:  # noqa: BLE001  (a closed pipe: nothing more can be written)
             pass
     os._exit(status & 0xFF)
+
+
+def _observed() -> bool:
+    """Whether a profiler, a debugger or a coverage tool watches this process (they write
+    what they gathered at Python's own end: ``python -m cProfile -m flexcontact ...``)."""
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return True
+    monitoring = getattr(sys, "monitoring", None)
+    if monitoring is None:
+        return False
+    return any(monitoring.get_tool(tool) is not None for tool in range(6))
 
 
 def main() -> None:
