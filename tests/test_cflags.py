@@ -48,7 +48,7 @@ print(json.dumps({"q": np.asarray(tr.q).tolist(), "backend": tr.meta["backend"]}
 
 
 def test_a_run_with_fma_agrees_with_the_default_to_round_off(tmp_path):
-    runs = []
+    runs, objects = [], []
     for flags in ("-O1 -march=native", "-O1 -march=native -ffp-contract=fast"):
         env = dict(os.environ, FLEXCONTACT_CFLAGS=flags, FLEXCONTACT_C_CACHE=str(tmp_path))
         res = subprocess.run([sys.executable, "-c", _RUN], capture_output=True, text=True,
@@ -57,7 +57,9 @@ def test_a_run_with_fma_agrees_with_the_default_to_round_off(tmp_path):
         out = json.loads(res.stdout.strip().splitlines()[-1])
         assert out["backend"] == "c"
         runs.append(np.asarray(out["q"]))
-    assert len(list(tmp_path.glob("fc_*.so"))) >= 2  # two objects: the flags name them
+        objects.append(len(list(tmp_path.glob("fc_*.so"))))
+    # the second flags built objects of their own (the flags name the objects)
+    assert objects[1] >= 2 * objects[0] > 0
     # paper-8.1's first second: free motion (no impact before t = 2.18 s)
     np.testing.assert_allclose(runs[1], runs[0], rtol=0, atol=1e-12)
     sc = fc.scenarios.load("paper-8.1", rounds=1)

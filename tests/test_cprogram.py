@@ -110,7 +110,7 @@ def counting(*a, **k):
 cp.emit_function = counting
 def no_xla(*a, **k):
     raise AssertionError("XLA used for the initial quantities")
-_simulate._initial_quantities_jit.start = no_xla
+_simulate._initial_quantities_jit._prepare = no_xla  # start and the fallback's call
 sc = fc.scenarios.load("paper-8.1", rounds=1)
 tr = fc.simulate(sc, t_final=0.2, backend="c", progress=False)
 print(json.dumps({"traced": len(traced), "gap0": [float(g) for g in tr.gaps[0]],
@@ -163,3 +163,66 @@ def test_an_unreachable_task_is_refused_alike_on_either_backend(tmp_path, monkey
         if backend == "c":
             assert list(tmp_path.glob("fc_*.so")), "the C program was not built"
     assert messages["c"] == messages["xla"]
+
+
+def test_a_function_without_a_name_of_its_own_is_refused():
+    with pytest.raises(ValueError, match="module-level"):
+        CProgram(lambda v: 2.0 * v)
+
+
+def test_a_foreign_entry_under_the_key_is_not_used(tmp_path, monkeypatch):
+    import pickle
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    x = jnp.arange(3.0)
+    CProgram(_module_level_double)(x, x)
+    (entry,) = tmp_path.glob("fc_*.cprogram.pkl")
+    src, n_in, n_out, avals, out_def, out_static = pickle.loads(entry.read_bytes())
+    entry.write_bytes(pickle.dumps((src, n_in + 1, n_out, avals, out_def, out_static)))
+    out = CProgram(_module_level_double)(x, x)  # emitted again, not the wrong layout
+    np.testing.assert_array_equal(out["sum"], 3.0 * np.arange(3.0))
+
+
+def test_a_build_that_failed_is_not_tried_again_by_a_call_in_flight(tmp_path, monkeypatch):
+    import flexcontact._cprogram as cp
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    builds = []
+
+    def failing(*a, **k):
+        builds.append(1)
+        raise CBackendUnsupported("the C compiler failed: test")
+
+    monkeypatch.setattr(cp, "build", failing)
+    prog = CProgram(_module_level_double)
+    x = jnp.arange(3.0)
+    first = prog.start(x, x, fallback=lambda: "one")
+    second = prog.start(x, x, fallback=lambda: "two")  # submitted before the first fails
+    assert (first.result(), second.result()) == ("one", "two")
+    assert builds == [1]
+
+
+def test_a_scan_too_large_for_the_c_stack_is_refused():
+    from flexcontact._scalarize import emit_function
+    from flexcontact._scalarize._c import SCAN_MAX_ENTRIES
+
+    xs = jnp.zeros((SCAN_MAX_ENTRIES + 1,))
+    with pytest.raises(CBackendUnsupported, match="at most"):
+        emit_function(lambda a, b: jax.lax.scan(lambda c, x: (c + x, c), a, b), (1.0, xs))
+
+
+def test_a_run_whose_step_falls_back_to_xla_has_xla_first_values(tmp_path, monkeypatch):
+    """With the step on XLA (Lemke's method has no C form), the first point is XLA's too,
+    as in a run with backend = "xla", bit for bit (three-link-floor: C's initial gap
+    velocity and kinetic energy differ from XLA's by about 1e-17)."""
+    from flexcontact.integrate import MoreauJean
+
+    monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
+    sc = fc.scenarios.load("three-link-floor")
+    stepper = MoreauJean(h=float(sc.stepper.h), lcp_method="lemke")
+    auto = fc.simulate(sc, stepper=stepper, t_final=0.02, backend="auto", progress=False)
+    xla = fc.simulate(sc, stepper=stepper, t_final=0.02, backend="xla", progress=False)
+    assert auto.meta["backend"] == "xla" and "does not apply" in auto.meta["backend_note"]
+    for field in ("gaps", "normal_velocity", "kinetic_energy"):
+        np.testing.assert_array_equal(np.asarray(getattr(auto, field))[0],
+                                      np.asarray(getattr(xla, field))[0])

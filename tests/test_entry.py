@@ -33,7 +33,8 @@ _SCRIPT = textwrap.dedent("""
 
 
 def _script(tmp_path, code, fast):
-    env = {**os.environ, "FLEXCONTACT_FAST_EXIT": "1" if fast else "0"}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout buffered
+    env["FLEXCONTACT_FAST_EXIT"] = "1" if fast else "0"
     return subprocess.run([sys.executable, "-c", _SCRIPT, str(tmp_path), code],
                           capture_output=True, text=True, timeout=60, env=env)
 
@@ -92,3 +93,24 @@ def test_a_profiled_command_ends_as_python_does(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "paper-8.1" in res.stdout
     assert prof.exists() and prof.stat().st_size > 0
+
+
+_CLOSED_PIPE = textwrap.dedent("""
+    import sys, time
+    from flexcontact._entry import exit_now
+    sys.stdout.write("x" * 100)  # kept in the buffer: written by the flush at the end
+    time.sleep(0.5)  # the reader has closed its end by then
+    exit_now(0)
+""")
+
+
+def test_a_failed_flush_gives_status_120_as_pythons_end(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    statuses = {}
+    for fast in ("1", "0"):
+        proc = subprocess.Popen([sys.executable, "-c", _CLOSED_PIPE], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL,
+                                env={**env, "FLEXCONTACT_FAST_EXIT": fast})
+        proc.stdout.close()  # nobody reads: the flush at the end fails
+        statuses[fast] = proc.wait(timeout=120)
+    assert statuses == {"1": 120, "0": 120}

@@ -47,12 +47,20 @@ class _Program:
         self.avals = [(tuple(shape), np.dtype(dtype)) for shape, dtype in avals]
         self.out_def, self.out_static = out_def, out_static
         self._fn = None
+        self._failed: CBackendUnsupported | None = None  # a build that failed, not retried
         self._lock = threading.Lock()
 
     def _function(self):
         with self._lock:
+            if self._failed is not None:
+                raise self._failed
             if self._fn is None:
-                fn = build(prelude() + self.src, quick=True).fc_program
+                try:
+                    lib = build(prelude() + self.src, quick=True)
+                except CBackendUnsupported as exc:
+                    self._failed = exc
+                    raise
+                fn = lib.fc_program
                 dp = ctypes.POINTER(ctypes.c_double)
                 fn.argtypes = [dp, dp]
                 fn.restype = None
@@ -92,9 +100,13 @@ class CProgram:
     def __init__(self, fn):
         self._fn = fn
         self._name = f"{fn.__module__}.{fn.__qualname__}"
+        if "<" in self._name:  # the name keys the cache: two lambdas would share an entry
+            raise ValueError(f"CProgram needs a named module-level function; got {self._name}")
         self._programs: dict = {}  # signature -> _Program, or the reason it has none
 
     def __call__(self, *args, fallback=None):
+        # (the one pool thread runs the program: not to be called from a program or a
+        # fallback, which run in that thread)
         return self.start(*args, fallback=fallback).result()
 
     def start(self, *args, fallback=None) -> Future:
@@ -133,7 +145,11 @@ class CProgram:
         entry = load_entry(key, _SUFFIX)
         if entry is not None:
             try:
-                return _Program(*entry)
+                found = _Program(*entry)
+                n_in = sum(int(np.prod(np.shape(x))) for x in leaves)
+                if found.n_in == n_in and found.out_def.num_leaves == len(found.avals) and \
+                        found.n_out == sum(int(np.prod(s)) for s, _ in found.avals):
+                    return found
             except Exception:  # noqa: BLE001  (a damaged or foreign entry: emitted again)
                 pass
         treedef = jax.tree_util.tree_structure(eqx.partition(args, eqx.is_array)[0])

@@ -35,12 +35,18 @@ def exit_status(code) -> int:
 
 
 def exit_now(code) -> None:
-    """End the process with ``exit_status(code)`` after what Python's own end would do
-    that has an effect outside the process: the threads that are not daemons are waited
-    for (``threading._shutdown``: the pools of ``concurrent.futures`` finish their work,
-    e.g. a cache entry being written), the ``atexit`` functions run (figure workers
-    closed, temporary folders removed), ``sys.stdout`` and ``sys.stderr`` are flushed;
-    then ``os._exit``, without tearing down the interpreter's objects."""
+    """End the process with ``exit_status(code)`` after what of Python's own end has an
+    effect outside the process for flexcontact's commands: the threads that are not
+    daemons are waited for (``threading._shutdown``: the pools of ``concurrent.futures``
+    finish their work, e.g. a cache entry being written), the ``atexit`` functions run
+    (figure workers closed, temporary folders removed), the standard streams are flushed
+    (status 120 where that fails, as in Python); then ``os._exit``, without tearing down
+    the interpreter's objects.
+
+    Skipped with the teardown: the finalizers of objects still alive and the C library's
+    exit handlers (HDF5's closes files still open; flexcontact writes every file in a
+    ``with`` block, atomically). Code that relies on them runs with
+    ``FLEXCONTACT_FAST_EXIT=0``."""
     status = exit_status(code)
     if os.environ.get("FLEXCONTACT_FAST_EXIT", "1") == "0" or _observed():
         sys.exit(status)
@@ -49,12 +55,12 @@ def exit_now(code) -> None:
         sys.exit(status)
     shutdown()
     atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
+    for stream in {id(s): s for s in (sys.stdout, sys.stderr, sys.__stdout__,
+                                      sys.__stderr__) if s is not None}.values():
         try:
-            if stream is not None:
-                stream.flush()
+            stream.flush()
         except Exception:  # noqa: BLE001  (a closed pipe: nothing more can be written)
-            pass
+            status = 120
     os._exit(status & 0xFF)
 
 

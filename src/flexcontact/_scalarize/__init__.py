@@ -21,6 +21,10 @@ Contract.
   transpose, rev, slice, concatenate, stack, split, pad with interior and negative
   padding, iota), dynamic_slice and window-less scatter with indices known at
   emission (C: also at run time, by selects), lax.cond whose index is known.
+- lax.scan: C writes it as a loop of its length (the carry in variables, each scanned
+  input and stacked output a C array, at most ``SCAN_MAX_ENTRIES`` entries); the XLA
+  target and member vectors (``_lanes``) leave a scan whole (on the XLA target it is
+  bound again on the re-assembled arrays; the member-vector emitter refuses it).
 - lax.cond / lax.switch on a run-time index: C keeps it as control flow (an if / else
   chain, only the branch taken is computed); the XLA target computes every branch and
   selects each output scalar (a conditional of scalarized branches passes each scalar

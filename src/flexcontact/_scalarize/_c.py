@@ -1,6 +1,7 @@
 """The re-emitter writing C: a jaxpr evaluated on scalars that are C variables, every
-scalar operation one C statement, while loops C loops (see the package docstring for
-the contract), and the system C compiler to build and cache the result."""
+scalar operation one C statement, while loops and scans C loops (a scan's scanned inputs
+and stacked outputs C arrays; see the package docstring for the contract), and the
+system C compiler to build and cache the result."""
 
 from __future__ import annotations
 
@@ -53,6 +54,12 @@ CFLAGS = _USER_CFLAGS + ("-fPIC", "-shared") + (
 #: two million steps gains back.
 QUICK_CFLAGS = ("-O1", "-march=native") + CFLAGS[2:] if not os.environ.get(
     "FLEXCONTACT_CFLAGS") else CFLAGS
+
+
+#: Most entries (scanned inputs and stacked outputs together) of a ``lax.scan`` that the
+#: C emitter writes: its arrays are automatic (512 KiB of doubles at most, on a thread's
+#: stack of 8 MiB).
+SCAN_MAX_ENTRIES = 65_536
 
 
 def _cpu_model() -> str:
@@ -496,6 +503,10 @@ class _CEmitter(_Scalarizer):
         x_avals = [v.aval for v in eqn.invars[num_consts + num_carry:]]
         c_avals = [v.aval for v in eqn.outvars[:num_carry]]
         y_avals = [v.aval for v in eqn.outvars[num_carry:]]
+        entries = sum(int(np.prod(a.shape, dtype=np.int64)) for a in [*x_avals, *y_avals])
+        if entries > SCAN_MAX_ENTRIES:  # the arrays live on the C stack
+            raise CBackendUnsupported(f"a scan of {entries} scanned and stacked entries (at "
+                                      f"most {SCAN_MAX_ENTRIES} in C)")
         it = self.fresh(np.int64, "t").name
         rows = []  # each scanned input at row ``it``
         for x, a in zip(xs, x_avals, strict=True):

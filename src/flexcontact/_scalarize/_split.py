@@ -13,7 +13,9 @@ The program is the same: every statement is kept as it was, in the same order; o
 the variables that cross a cut are stored and loaded (no arithmetic), so the results
 are the same bit for bit. The text it reads is the emitter's own (``_emit_jaxpr``): a
 function ``void NAME(const double *restrict in, double *restrict out)`` whose body is
-indented by two spaces per level, with variables named by one letter and a number.
+indented by two spaces per level, with scalar variables named by one letter and a
+number. A function that declares C arrays (a scan's rows, ``xs``/``ys`` and a number) is
+never cut: only scalars pass through the struct.
 """
 
 from __future__ import annotations

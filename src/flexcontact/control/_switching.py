@@ -923,8 +923,11 @@ _path_check_program = CProgram(_path_check_c)
 
 
 def _run_path_check(ctrl, x_start, ts):
-    """The path check's arrays: by a C program where runs go through the C backend
-    (``resolve_backend``) and the C emitter can express it, else by XLA."""
+    """The path check's arrays: by a C program where a run would go to the C backend by
+    default (``resolve_backend(None)``: ``FLEXCONTACT_BACKEND``, else C on a CPU with a C
+    compiler; the check is made when the scenario is built, before a run's ``backend``
+    is known) and the C emitter can express it, else by XLA. Its outputs decide the
+    check only."""
     try:
         use_c = resolve_backend(None) == "c"
     except ConfigError:  # a bad FLEXCONTACT_BACKEND: the run reports it

@@ -166,17 +166,17 @@ _initial_quantities_c = CProgram(_initial_quantities)
 
 
 def _start_initial_quantities(backend: str, system, q0, v0, controller):
-    """A future of ``_initial_quantities``: by a C program where the run goes through the C
-    backend and the C emitter can express them, else (also where the C object cannot be
-    built) by XLA (``warm_jit``)."""
+    """(a future of ``_initial_quantities``, whether C computes them): by a C program where
+    the run goes through the C backend and the C emitter can express them, else (also
+    where the C object cannot be built) by XLA (``warm_jit``)."""
     if backend == "c":
         try:
             return _initial_quantities_c.start(
                 system, q0, v0, controller,
-                fallback=lambda: _initial_quantities_jit(system, q0, v0, controller))
+                fallback=lambda: _initial_quantities_jit(system, q0, v0, controller)), True
         except CBackendUnsupported:
             pass
-    return _initial_quantities_jit.start(system, q0, v0, controller)
+    return _initial_quantities_jit.start(system, q0, v0, controller), False
 
 
 def check_initial_state(system, q0, v0):
@@ -327,7 +327,7 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     q0, v0 = _check_state_arrays(system, q0, v0)
     # The quantities at the initial state compile in the background while the step is
     # traced (and emitted, for the C backend); they are checked before the step compiles.
-    pending = _start_initial_quantities(backend, system, q0, v0, controller)
+    pending, by_c = _start_initial_quantities(backend, system, q0, v0, controller)
     check_initial = functools.cache(lambda: _check_initial_values(system, v0,
                                                                   pending.result()))
 
@@ -346,6 +346,9 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     run, used = _chunk_runner(system, stepper, controller, t0a, carry, k_end, save_every,
                               backend, requested, check_initial)
     init = check_initial()
+    if by_c and used["backend"] != "c":  # the step fell back to XLA: so does its first point
+        init = _check_initial_values(system, v0,
+                                     _initial_quantities_jit(system, q0, v0, controller))
     # (here, so that they name the caller's line)
     _warn_coarse_step(init, float(stepper.h))
     _warn_coarse_contact(system, init, float(stepper.h))
