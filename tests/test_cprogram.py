@@ -215,13 +215,14 @@ def test_a_run_whose_step_falls_back_to_xla_has_xla_first_values(tmp_path, monke
     """With the step on XLA (Lemke's method has no C form), the first point is XLA's too,
     as in a run with backend = "xla", bit for bit (three-link-floor: C's initial gap
     velocity and kinetic energy differ from XLA's by about 1e-17)."""
-    from flexcontact.integrate import MoreauJean
+    from flexcontact.integrate import MoreauJean, ZeroInput
 
     monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
     sc = fc.scenarios.load("three-link-floor")
     stepper = MoreauJean(h=float(sc.stepper.h), lcp_method="lemke")
-    auto = fc.simulate(sc, stepper=stepper, t_final=0.02, backend="auto", progress=False)
-    xla = fc.simulate(sc, stepper=stepper, t_final=0.02, backend="xla", progress=False)
+    kw = dict(stepper=stepper, controller=ZeroInput(), t_final=0.02, progress=False)
+    auto = fc.simulate(sc, backend="auto", **kw)
+    xla = fc.simulate(sc, backend="xla", **kw)
     assert auto.meta["backend"] == "xla" and "does not apply" in auto.meta["backend_note"]
     for field in ("gaps", "normal_velocity", "kinetic_energy"):
         np.testing.assert_array_equal(np.asarray(getattr(auto, field))[0],
