@@ -184,13 +184,16 @@ def test_a_foreign_entry_under_the_key_is_not_used(tmp_path, monkeypatch):
 
 
 def test_a_build_that_failed_is_not_tried_again_by_a_call_in_flight(tmp_path, monkeypatch):
+    import threading
+
     import flexcontact._cprogram as cp
 
     monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
-    builds = []
+    builds, submitted = [], threading.Event()
 
     def failing(*a, **k):
         builds.append(1)
+        submitted.wait(60)  # the second call is waiting when the build fails
         raise CBackendUnsupported("the C compiler failed: test")
 
     monkeypatch.setattr(cp, "build", failing)
@@ -198,6 +201,7 @@ def test_a_build_that_failed_is_not_tried_again_by_a_call_in_flight(tmp_path, mo
     x = jnp.arange(3.0)
     first = prog.start(x, x, fallback=lambda: "one")
     second = prog.start(x, x, fallback=lambda: "two")  # submitted before the first fails
+    submitted.set()
     assert (first.result(), second.result()) == ("one", "two")
     assert builds == [1]
 
