@@ -17,7 +17,6 @@ before anything is compiled, and the caller takes XLA.
 
 from __future__ import annotations
 
-import ctypes
 import pickle
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -27,7 +26,7 @@ import jax
 import numpy as np
 
 from ._scalarize import CBackendUnsupported, build, emit_function
-from ._scalarize._c import _cast, prelude
+from ._scalarize._c import call_flat, entry_point, prelude
 from ._warm import load_entry, save_entry, signature, warm_key
 
 __all__ = ["CProgram"]
@@ -60,28 +59,12 @@ class _Program:
                 except CBackendUnsupported as exc:
                     self._failed = exc
                     raise
-                fn = lib.fc_program
-                dp = ctypes.POINTER(ctypes.c_double)
-                fn.argtypes = [dp, dp]
-                fn.restype = None
-                self._fn = fn
+                self._fn = entry_point(lib, "fc_program")
         return self._fn
 
     def call(self, leaves: list):
         """The output for the argument leaves ``leaves`` (built first where needed)."""
-        fn = self._function()
-        flat = [np.asarray(x, np.float64).reshape(-1) for x in leaves]
-        buf = np.ascontiguousarray(np.concatenate(flat) if flat else np.zeros(0))
-        if buf.size != self.n_in:  # the structure decides it: a bug, not a user's error
-            raise AssertionError(f"{buf.size} input scalars for a program of {self.n_in}")
-        out = np.zeros(max(self.n_out, 1))
-        dp = ctypes.POINTER(ctypes.c_double)
-        fn(buf.ctypes.data_as(dp), out.ctypes.data_as(dp))
-        res, pos = [], 0
-        for shape, dtype in self.avals:
-            size = int(np.prod(shape))
-            res.append(_cast(out[pos:pos + size].reshape(shape), dtype))
-            pos += size
+        res = call_flat(self._function(), leaves, self.n_in, self.avals)
         return eqx.combine(jax.tree_util.tree_unflatten(self.out_def, res), self.out_static)
 
 
@@ -97,12 +80,24 @@ class CProgram:
     future gives ``fallback()`` (computed in that thread), and this structure is not
     built again in this process."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, xla=None):
         self._fn = fn
+        self._xla = xla
         self._name = f"{fn.__module__}.{fn.__qualname__}"
         if "<" in self._name:  # the name keys the cache: two lambdas would share an entry
             raise ValueError(f"CProgram needs a named module-level function; got {self._name}")
         self._programs: dict = {}  # signature -> _Program, or the reason it has none
+
+    def start_or_xla(self, *args, c: bool = True) -> tuple[Future, bool]:
+        """(a future of the output, whether C computes it): C where ``c`` and the C
+        emitter can express the function, else (also where its object cannot be built)
+        ``xla``, the ``warm_jit`` of the same quantities given at construction."""
+        if c:
+            try:
+                return self.start(*args, fallback=lambda: self._xla(*args)), True
+            except CBackendUnsupported:
+                pass
+        return self._xla.start(*args), False
 
     def __call__(self, *args, fallback=None):
         # (the one pool thread runs the program: not to be called from a program or a
@@ -111,7 +106,7 @@ class CProgram:
 
     def start(self, *args, fallback=None) -> Future:
         dyn, static = eqx.partition(args, eqx.is_array)
-        leaves = jax.tree_util.tree_leaves(dyn)
+        leaves, treedef = jax.tree_util.tree_flatten(dyn)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             raise CBackendUnsupported(f"{self._name}: called inside a trace")
         sig = signature(args)
@@ -121,7 +116,7 @@ class CProgram:
         program = self._programs.get(sig)
         if program is None:
             try:
-                program = self._load_or_emit(args, leaves, static)
+                program = self._load_or_emit(args, leaves, treedef, static)
             except CBackendUnsupported as exc:
                 program = str(exc)
             self._programs[sig] = program
@@ -139,7 +134,7 @@ class CProgram:
 
         return _POOL.submit(run)
 
-    def _load_or_emit(self, args, leaves, static) -> _Program:
+    def _load_or_emit(self, args, leaves, treedef, static) -> _Program:
         weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
         key = warm_key((self._name, "c", str(weak), args))
         entry = load_entry(key, _SUFFIX)
@@ -152,7 +147,6 @@ class CProgram:
                     return found
             except Exception:  # noqa: BLE001  (a damaged or foreign entry: emitted again)
                 pass
-        treedef = jax.tree_util.tree_structure(eqx.partition(args, eqx.is_array)[0])
         out_parts = []
 
         def flat(*xs):

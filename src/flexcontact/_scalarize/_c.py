@@ -447,6 +447,24 @@ class _CEmitter(_Scalarizer):
         """A loop's new carry ``value`` where ``mask`` holds, ``old`` elsewhere."""
         return value
 
+    def _stage(self, carry, outs, avals, mask) -> list:
+        """A loop's new carry values in temporaries (``_kept``: where ``mask`` holds), so
+        that no carry is overwritten before every new value is computed; ``[(carry
+        variable, temporary)]`` for ``_commit``."""
+        staged = []
+        for arr, new, a in zip(carry, outs, avals, strict=True):
+            for idx in np.ndindex(*a.shape):
+                tmp = self.fresh(a.dtype, "n")
+                value = self._kept(self.ref(np.asarray(new, dtype=object)[idx], a.dtype),
+                                   arr[idx].name, mask)
+                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
+                staged.append((arr[idx], tmp))
+        return staged
+
+    def _commit(self, staged: list) -> None:
+        for var, tmp in staged:
+            self.emit(f"{var.name} = {tmp.name};")
+
     def rule_while(self, eqn, ins, aval, cond_jaxpr, body_jaxpr, cond_nconsts, body_nconsts,
                    **_):
         cc, bc = ins[:cond_nconsts], ins[cond_nconsts:cond_nconsts + body_nconsts]
@@ -472,16 +490,7 @@ class _CEmitter(_Scalarizer):
         with self._only(mask):
             outs = self.eval(body_jaxpr.jaxpr, [self.split(c) for c in body_jaxpr.consts],
                              [*bc, *carry])
-        staged = []
-        for arr, new, a in zip(carry, outs, avals, strict=True):
-            for idx in np.ndindex(*a.shape):
-                tmp = self.fresh(a.dtype, "n")
-                value = self._kept(self.ref(np.asarray(new, dtype=object)[idx], a.dtype),
-                                   arr[idx].name, mask)
-                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
-                staged.append((arr[idx], tmp))
-        for var, tmp in staged:
-            self.emit(f"{var.name} = {tmp.name};")
+        self._commit(self._stage(carry, outs, avals, mask))
         self._indent -= 1
         self.emit("}")
         self._memo = outer
@@ -537,20 +546,13 @@ class _CEmitter(_Scalarizer):
         self._memo = dict(outer)
         outs = self.eval(jaxpr.jaxpr, [self.split(c) for c in jaxpr.consts],
                          [*consts, *carry, *rows])
-        staged = []
-        for arr, new, a in zip(carry, outs[:num_carry], c_avals, strict=True):
-            for idx in np.ndindex(*a.shape):
-                tmp = self.fresh(a.dtype, "n")
-                value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
-                self.emit(f"const {self.ctype(a.dtype)} {tmp.name} = {value};")
-                staged.append((arr[idx], tmp))
+        staged = self._stage(carry, outs[:num_carry], c_avals, None)
         for name, new, a in zip(ys, outs[num_carry:], y_avals, strict=True):
             inner = int(np.prod(a.shape[1:], dtype=np.int64))
             for j, idx in enumerate(np.ndindex(*a.shape[1:])):
                 value = self.ref(np.asarray(new, dtype=object)[idx], a.dtype)
                 self.emit(f"{name}[{it} * {inner} + {j}] = {value};")
-        for var, tmp in staged:
-            self.emit(f"{var.name} = {tmp.name};")
+        self._commit(staged)
         self._indent -= 1
         self.emit("}")
         self._memo = outer
@@ -1114,29 +1116,44 @@ def _cast(x, dtype):
     return x.astype(dt, copy=False) if isinstance(x, np.ndarray) else x.astype(dt)
 
 
+def entry_point(lib: ctypes.CDLL, name: str):
+    """The emitted function ``void name(const double *in, double *out)`` of ``lib``."""
+    fn = getattr(lib, name)
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [dp, dp]
+    fn.restype = None
+    return fn
+
+
+def call_flat(fn, leaves, n_in: int, avals) -> list:
+    """``fn`` (``entry_point``) on the array ``leaves`` flattened into its ``in`` (as
+    doubles, in order): its outputs split by ``avals`` (objects or pairs of a shape and
+    a dtype), each cast to its dtype."""
+    flat = [np.asarray(x, np.float64).reshape(-1) for x in leaves]
+    buf = np.ascontiguousarray(np.concatenate(flat) if flat else np.zeros(0))
+    if buf.size != n_in:
+        raise ValueError(f"expected {n_in} input scalars, got {buf.size}")
+    pairs = [(a.shape, a.dtype) if hasattr(a, "shape") else tuple(a) for a in avals]
+    sizes = [int(np.prod(shape)) for shape, _ in pairs]
+    out = np.zeros(max(sum(sizes), 1))
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn(buf.ctypes.data_as(dp), out.ctypes.data_as(dp))
+    res, pos = [], 0
+    for (shape, dtype), size in zip(pairs, sizes, strict=True):
+        res.append(_cast(out[pos:pos + size].reshape(shape), dtype))
+        pos += size
+    return res
+
+
 def c_function(fn, *args):
     """``fn`` (arrays in, a pytree of arrays out) compiled through the C emitter, as a
     Python function of arrays shaped like ``args`` (for tests and for checking a model's
     functions against JAX)."""
     src, n_in, n_out, out_tree, out_avals = emit_function(fn, args)
-    lib = build(prelude() + src)
-    f = lib.fc_step
-    dp = ctypes.POINTER(ctypes.c_double)
-    f.argtypes = [dp, dp]
-    f.restype = None
+    f = entry_point(build(prelude() + src), "fc_step")
 
     def call(*xs):
-        flat = [np.asarray(x, np.float64).reshape(-1) for x in jax.tree_util.tree_leaves(xs)]
-        buf = np.ascontiguousarray(np.concatenate(flat) if flat else np.zeros(0))
-        if buf.size != n_in:
-            raise ValueError(f"expected {n_in} input scalars, got {buf.size}")
-        out = np.zeros(max(n_out, 1))
-        f(buf.ctypes.data_as(dp), out.ctypes.data_as(dp))
-        res, pos = [], 0
-        for a in out_avals:
-            size = int(np.prod(a.shape))
-            res.append(_cast(out[pos:pos + size].reshape(a.shape), a.dtype))
-            pos += size
+        res = call_flat(f, jax.tree_util.tree_leaves(xs), n_in, out_avals)
         return jax.tree_util.tree_unflatten(out_tree, res)
 
     call.source = src

@@ -22,7 +22,6 @@ import numpy as np
 from .._checks import ConfigError, check_int, check_positive
 from .._cprogram import CProgram
 from .._linalg import largest_generalized_eigenvalue, small_solve
-from .._scalarize import CBackendUnsupported
 from .._warm import warm_jit
 from ..integrate import STEP_STATUS, Controller, resolve_backend
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
@@ -919,7 +918,7 @@ def _path_check_c(ctrl, x_start, ts):
 
 _loop_rate_jit = warm_jit(_loop_rate)
 _path_check_jit = warm_jit(_path_check, check=True)  # outputs decide a check only
-_path_check_program = CProgram(_path_check_c)
+_path_check_program = CProgram(_path_check_c, xla=_path_check_jit)
 
 
 def _run_path_check(ctrl, x_start, ts):
@@ -932,10 +931,4 @@ def _run_path_check(ctrl, x_start, ts):
         use_c = resolve_backend(None) == "c"
     except ConfigError:  # a bad FLEXCONTACT_BACKEND: the run reports it
         use_c = False
-    if use_c:
-        try:
-            return _path_check_program(ctrl, x_start, ts,
-                                       fallback=lambda: _path_check_jit(ctrl, x_start, ts))
-        except CBackendUnsupported:
-            pass
-    return _path_check_jit(ctrl, x_start, ts)
+    return _path_check_program.start_or_xla(ctrl, x_start, ts, c=use_c)[0].result()

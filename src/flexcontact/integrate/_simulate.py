@@ -162,21 +162,7 @@ def _warn_coarse_control(controller, init, h: float) -> None:
 # One compiled call instead of a few hundred dispatched operations per simulate().
 _initial_quantities_jit = warm_jit(_initial_quantities)
 # The same on the C backend: a small C object instead of an XLA program (_cprogram).
-_initial_quantities_c = CProgram(_initial_quantities)
-
-
-def _start_initial_quantities(backend: str, system, q0, v0, controller):
-    """(a future of ``_initial_quantities``, whether C computes them): by a C program where
-    the run goes through the C backend and the C emitter can express them, else (also
-    where the C object cannot be built) by XLA (``warm_jit``)."""
-    if backend == "c":
-        try:
-            return _initial_quantities_c.start(
-                system, q0, v0, controller,
-                fallback=lambda: _initial_quantities_jit(system, q0, v0, controller)), True
-        except CBackendUnsupported:
-            pass
-    return _initial_quantities_jit.start(system, q0, v0, controller), False
+_initial_quantities_c = CProgram(_initial_quantities, xla=_initial_quantities_jit)
 
 
 def check_initial_state(system, q0, v0):
@@ -327,7 +313,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     q0, v0 = _check_state_arrays(system, q0, v0)
     # The quantities at the initial state compile in the background while the step is
     # traced (and emitted, for the C backend); they are checked before the step compiles.
-    pending, by_c = _start_initial_quantities(backend, system, q0, v0, controller)
+    pending, by_c = _initial_quantities_c.start_or_xla(system, q0, v0, controller,
+                                                       c=backend == "c")
     check_initial = functools.cache(lambda: _check_initial_values(system, v0,
                                                                   pending.result()))
 
