@@ -203,6 +203,16 @@ def test_the_worker_module_runs_cleanly_and_exits_on_an_empty_input():
     assert (out.returncode, out.stdout, out.stderr) == (0, b"", b"")
 
 
+def test_a_worker_given_a_broken_request_exits_1_with_its_traceback():
+    """The worker ends without Python's teardown (``_worker.serve``), but an error still
+    gives status 1 and its traceback on stderr, and no answer on stdout (what
+    ``FigureWorker.wait`` reports as a worker that died)."""
+    out = subprocess.run([sys.executable, "-m", "flexcontact.plots._worker"],
+                         input=b"not a pickle", capture_output=True, timeout=120)
+    assert out.returncode == 1 and out.stdout == b""
+    assert b"Traceback" in out.stderr and b"UnpicklingError" in out.stderr
+
+
 _FORKED = r"""
 import os, pickle, sys
 from pathlib import Path

@@ -104,5 +104,28 @@ def main() -> None:
     answer.flush()
 
 
+def serve() -> None:
+    """``main``, then the end of the process without Python's teardown of Matplotlib's
+    modules (0.1-0.2 s on a 2-core machine): the run's process reads the answer up to the
+    end of this process's stdout, so that teardown was part of every run's wait. The
+    figures are written and renamed by then; stderr is flushed first."""
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    except BaseException:  # noqa: BLE001 - printed as Python would, then the exit status
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    for stream in (sys.stderr, sys.__stderr__):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - a closed pipe: nothing more can be written
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    serve()
