@@ -442,12 +442,15 @@ def test_quick_objects_of_clang_and_gcc_give_the_same_run(monkeypatch, tmp_path)
     assert _c.quick_compiler() == _clang()
     monkeypatch.setenv("FLEXCONTACT_C_CACHE", str(tmp_path))
     sc = fc.scenarios.load("flexible-arm-corner")
-    runs = {}
+    runs, objects = {}, []
     for cc in (_clang(), gcc):
         monkeypatch.setenv("FLEXCONTACT_QUICK_CC", cc)
         monkeypatch.setattr(_cbackend, "_CHUNKS", {})
         runs[cc] = fc.simulate(sc, n_steps=1500, backend="c", progress=False)
-    assert len(list(tmp_path.glob("fc_*.so"))) == 2  # one quick object per compiler
+        objects.append(set(tmp_path.glob("fc_*.so")))
+    # one quick step object per compiler (the small program of the initial quantities
+    # is built once per process, into this folder where no earlier test built it)
+    assert objects[0] and len(objects[1] - objects[0]) == 1
     a, b = runs.values()
     assert np.any(a.impulses > 0)  # the run reaches the corner
     for name in ("q", "v", "u", "impulses", "gaps", "newton_iterations", "status"):

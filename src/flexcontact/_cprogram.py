@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from ._scalarize import CBackendUnsupported, build, emit_function
-from ._scalarize._c import call_flat, entry_point, prelude
+from ._scalarize._c import array_leaves, call_flat, entry_point, prelude
 from ._warm import load_entry, save_entry, signature, warm_key
 
 __all__ = ["CProgram"]
@@ -105,8 +105,7 @@ class CProgram:
         return self.start(*args, fallback=fallback).result()
 
     def start(self, *args, fallback=None) -> Future:
-        dyn, static = eqx.partition(args, eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(dyn)
+        leaves = array_leaves(args)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             raise CBackendUnsupported(f"{self._name}: called inside a trace")
         sig = signature(args)
@@ -116,7 +115,7 @@ class CProgram:
         program = self._programs.get(sig)
         if program is None:
             try:
-                program = self._load_or_emit(args, leaves, treedef, static)
+                program = self._load_or_emit(args, leaves)
             except CBackendUnsupported as exc:
                 program = str(exc)
             self._programs[sig] = program
@@ -134,7 +133,7 @@ class CProgram:
 
         return _POOL.submit(run)
 
-    def _load_or_emit(self, args, leaves, treedef, static) -> _Program:
+    def _load_or_emit(self, args, leaves) -> _Program:
         weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
         key = warm_key((self._name, "c", str(weak), args))
         entry = load_entry(key, _SUFFIX)
@@ -148,6 +147,8 @@ class CProgram:
             except Exception:  # noqa: BLE001  (a damaged or foreign entry: emitted again)
                 pass
         out_parts = []
+        dyn, static = eqx.partition(args, eqx.is_array)
+        treedef = jax.tree_util.tree_structure(dyn)
 
         def flat(*xs):
             out = self._fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._scalarize import cache_dir
+from ._scalarize._c import array_leaves
 from ._source import package_hash
 from ._threads import switched
 
@@ -312,8 +313,7 @@ class warm_jit:
         plain = functools.partial(self._jit, *args)
         if not warm_enabled():
             return plain
-        dyn, static = eqx.partition(args, eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(dyn)
+        leaves = array_leaves(args)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             return plain
         weak = tuple(bool(getattr(x, "weak_type", False)) for x in leaves)
@@ -324,7 +324,8 @@ class warm_jit:
         if program is None:
             found = self._load(key)
             if found is None:
-                found = self._export(key, treedef, static, leaves)
+                dyn, static = eqx.partition(args, eqx.is_array)
+                found = self._export(key, jax.tree_util.tree_structure(dyn), static, leaves)
             if found is not False:  # the exported program, as one jit for this process
                 exported, out_def, out_static, lapack = found
                 found = (jax.jit(exported.call,

@@ -19,6 +19,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import numpy as np
 from jax._src import source_info_util
@@ -1125,11 +1126,45 @@ def entry_point(lib: ctypes.CDLL, name: str):
     return fn
 
 
+def array_leaves(tree) -> list:
+    """The array leaves of ``tree`` in flattening order: those of
+    ``tree_leaves(equinox.filter(tree, equinox.is_array))``, without building the
+    filtered tree (a fifth of the time for a closed loop's system and controller)."""
+    return [x for x in jax.tree_util.tree_leaves(tree) if eqx.is_array(x)]
+
+
+#: ``as_float64``'s conversions of JAX arrays: id -> (the array, its float64 values).
+_HOST: dict = {}
+_HOST_ENTRIES = 4096
+_HOST_MAX_SIZE = 1024
+#: The concrete type of JAX's arrays (a tracer is not one).
+_JAX_ARRAY = type(jax.numpy.zeros(()))
+
+
+def as_float64(x) -> np.ndarray:
+    """``x`` as a flat float64 NumPy array. A JAX array (immutable) of at most
+    ``_HOST_MAX_SIZE`` entries is converted once and kept, with the array itself (so that
+    its id is not reused while kept), for the next calls that pass the same array: a
+    system's and a controller's parameters are passed again at every ``simulate``, 87
+    arrays for paper-8.1, 2-3 us each to convert. NumPy arrays (which can change in
+    place) are converted at every call. The values kept are read-only."""
+    hit = _HOST.get(id(x))
+    if hit is not None and hit[0] is x and not x.is_deleted():
+        return hit[1]
+    value = np.asarray(x, np.float64).reshape(-1)
+    if type(x) is _JAX_ARRAY and value.size <= _HOST_MAX_SIZE:
+        value.flags.writeable = False
+        if len(_HOST) >= _HOST_ENTRIES:
+            _HOST.clear()
+        _HOST[id(x)] = (x, value)
+    return value
+
+
 def call_flat(fn, leaves, n_in: int, avals) -> list:
     """``fn`` (``entry_point``) on the array ``leaves`` flattened into its ``in`` (as
     doubles, in order): its outputs split by ``avals`` (objects or pairs of a shape and
     a dtype), each cast to its dtype."""
-    flat = [np.asarray(x, np.float64).reshape(-1) for x in leaves]
+    flat = [as_float64(x) for x in leaves]
     buf = np.ascontiguousarray(np.concatenate(flat) if flat else np.zeros(0))
     if buf.size != n_in:
         raise ValueError(f"expected {n_in} input scalars, got {buf.size}")

@@ -40,6 +40,8 @@ from .._scalarize import (
 from .._scalarize._c import (
     _Aval,
     _cast,
+    array_leaves,
+    as_float64,
     emit_traced,
     ffi_include_dir,
     prelude,
@@ -667,9 +669,11 @@ def flat_leaves(tree, batch: int | None = None, xp=np):
     axis. ``xp``: NumPy (a contiguous buffer for ctypes) or ``jax.numpy`` (traced arrays
     of a caller's ``jit``)."""
     lead = () if batch is None else (batch,)
-    leaves = jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))
+    leaves = array_leaves(tree)
     if not leaves:
         return xp.zeros((*lead, 0))
+    if xp is np and batch is None:
+        return np.concatenate([as_float64(x) for x in leaves])
     flat = xp.concatenate([xp.asarray(x, xp.float64).reshape((*lead, -1)) for x in leaves],
                           axis=-1)
     return np.ascontiguousarray(flat) if xp is np else flat
