@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -447,10 +448,11 @@ def test_quick_objects_of_clang_and_gcc_give_the_same_run(monkeypatch, tmp_path)
         monkeypatch.setenv("FLEXCONTACT_QUICK_CC", cc)
         monkeypatch.setattr(_cbackend, "_CHUNKS", {})
         runs[cc] = fc.simulate(sc, n_steps=1500, backend="c", progress=False)
-        objects.append(set(tmp_path.glob("fc_*.so")))
-    # one quick step object per compiler (the small program of the initial quantities
-    # is built once per process, into this folder where no earlier test built it)
-    assert objects[0] and len(objects[1] - objects[0]) == 1
+        (runner,) = _cbackend._CHUNKS.values()
+        objects.append(Path(runner._lib._name))
+    # one quick step object per compiler, each in the cache folder
+    assert objects[0] != objects[1]
+    assert all(p.parent == tmp_path and p.exists() for p in objects)
     a, b = runs.values()
     assert np.any(a.impulses > 0)  # the run reaches the corner
     for name in ("q", "v", "u", "impulses", "gaps", "newton_iterations", "status"):

@@ -3,6 +3,9 @@
 the same leaves and values as Equinox's filter and NumPy's conversion give, the
 conversions of JAX arrays kept, those of NumPy arrays (which can change in place) not."""
 
+import subprocess
+import sys
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -76,3 +79,17 @@ def test_flat_leaves_of_a_scenario_are_its_array_leaves_in_order():
         got = flat_leaves(tree)
         np.testing.assert_array_equal(got, expected)
         assert got.flags.c_contiguous and got.flags.writeable
+
+
+def test_importing_the_c_backend_starts_no_jax_backend():
+    """The modules of the C backend create no array when imported: a setting that must
+    come before JAX's backend starts (the number of CPU devices) can still be made."""
+    code = ("import jax, flexcontact as fc\n"
+            "import flexcontact.integrate._cbackend, flexcontact._cprogram\n"
+            "fc.simulate\n"
+            "jax.config.update('jax_num_cpu_devices', 3)\n"
+            "print(len(jax.devices()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "3"

@@ -167,6 +167,28 @@ def test_a_note_makes_the_figure_taller(tmp_path):
     assert hb > ha + 10 and wb >= wa
 
 
+def test_a_note_is_kept_with_a_layout_of_the_rc_file_or_without_the_crop(tmp_path):
+    """A note below the figure is saved whatever lays the figure out: a
+    ``figure.autolayout`` of the user's ``matplotlibrc``, or ``crop=False`` (the task
+    figure's save): a figure with text of its own is cut all the same."""
+    import matplotlib
+
+    from flexcontact.plots._common import add_note, subplots
+
+    def red_share(path):
+        rgb = mpimg.imread(path)[..., :3]
+        return np.mean(np.all(np.abs(rgb - np.array((214, 39, 40)) / 255) < 0.1, axis=2))
+
+    for autolayout, crop in ((True, True), (False, False), (True, False)):
+        with matplotlib.rc_context({"figure.autolayout": autolayout}):
+            fig, ax = subplots(figsize=(6, 3))
+            ax.plot([0, 1], color="tab:blue")
+            add_note(fig, "run FAILED at step 12 (a note in red)")
+            path = tmp_path / f"note_{autolayout}_{crop}.png"
+            plots.save_figure(fig, path, crop=crop)
+        assert red_share(path) > 1e-4, (autolayout, crop)
+
+
 def test_saved_figures_respect_the_umask(tmp_path):
     old = os.umask(0o027)
     try:

@@ -1135,10 +1135,8 @@ def array_leaves(tree) -> list:
 
 #: ``as_float64``'s conversions of JAX arrays: id -> (the array, its float64 values).
 _HOST: dict = {}
-_HOST_ENTRIES = 4096
+_HOST_ENTRIES = 1024
 _HOST_MAX_SIZE = 1024
-#: The concrete type of JAX's arrays (a tracer is not one).
-_JAX_ARRAY = type(jax.numpy.zeros(()))
 
 
 def as_float64(x) -> np.ndarray:
@@ -1147,12 +1145,14 @@ def as_float64(x) -> np.ndarray:
     its id is not reused while kept), for the next calls that pass the same array: a
     system's and a controller's parameters are passed again at every ``simulate``, 87
     arrays for paper-8.1, 2-3 us each to convert. NumPy arrays (which can change in
-    place) are converted at every call. The values kept are read-only."""
+    place) are converted at every call. The values kept are read-only; at most
+    ``_HOST_ENTRIES`` are kept (then all are dropped; 8 MiB of values at most)."""
     hit = _HOST.get(id(x))
     if hit is not None and hit[0] is x and not x.is_deleted():
         return hit[1]
     value = np.asarray(x, np.float64).reshape(-1)
-    if type(x) is _JAX_ARRAY and value.size <= _HOST_MAX_SIZE:
+    if value.size <= _HOST_MAX_SIZE and isinstance(x, jax.Array) and \
+            not isinstance(x, jax.core.Tracer):
         value.flags.writeable = False
         if len(_HOST) >= _HOST_ENTRIES:
             _HOST.clear()

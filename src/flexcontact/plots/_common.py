@@ -53,14 +53,16 @@ def colormap(name: str):
 PNG_COMPRESS_LEVEL = 1
 
 
-def save_figure(fig, path) -> None:
+def save_figure(fig, path, crop: bool = True) -> None:
     """Save a figure as PNG (120 dpi) atomically (a figure made with pyplot stays open in
-    pyplot: close it there). The figure's box is cut to what is drawn
-    (``bbox_inches="tight"``), unless a layout engine already places everything inside
-    it (``Figure.set_layout_engine``): the cut costs a layout pass of its own."""
-    tight = None if fig.get_layout_engine() is not None else "tight"
+    pyplot: close it there). ``crop``: the figure's box cut to what is drawn
+    (``bbox_inches="tight"``: text placed outside the figure, such as ``add_note``'s, is
+    kept). False saves the figure's own box, for a figure laid out by ``tight_layout``
+    with nothing outside its axes (the cut costs a layout pass of its own); a figure
+    with text or legends of its own is cut all the same."""
+    cut = crop or bool(fig.texts) or bool(fig.legends)
     with atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png", bbox_inches=tight,
+        fig.savefig(tmp, dpi=120, format="png", bbox_inches="tight" if cut else None,
                     pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
 
 

@@ -17,6 +17,11 @@ RUN_FIGURES = {
 """name -> ``draw(run)`` (a ``flexcontact._drawing.FinishedRun``) of the figures a run
 can draw; their file names are ``flexcontact.workflow.FIGURES``."""
 
+#: The run figures laid out by ``tight_layout`` with nothing outside their axes: saved
+#: without the crop of ``save_figure`` (a second layout pass, 0.07-0.2 s of the task
+#: figure), unless a note was added.
+_LAID_OUT = {"task"}
+
 
 def draw_jobs(run, jobs) -> dict:
     """Draw and write each ``(name, path)`` of ``jobs`` from ``run`` (a
@@ -25,7 +30,7 @@ def draw_jobs(run, jobs) -> dict:
     done, errors = [], {}
     for name, path in jobs:
         try:
-            save_figure(RUN_FIGURES[name](run), path)
+            save_figure(RUN_FIGURES[name](run), path, crop=name not in _LAID_OUT)
             done.append(name)
         except Exception:  # noqa: BLE001 - reported to the caller with its traceback
             errors[name] = traceback.format_exc()

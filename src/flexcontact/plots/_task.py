@@ -54,7 +54,7 @@ def figure_task(traj, coordinate_names, constraint_names, task_constraints):
     c.legend(fontsize=7, loc="upper right")
     for ax in axes:
         _shade(ax, t, phase, mode)
-    fig.set_layout_engine("tight")  # at the drawing (``save_figure``: then no second cut)
+    fig.tight_layout()
     return fig
 
 

@@ -114,6 +114,8 @@ def serve() -> None:
         main()
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        if exc.code is not None and not isinstance(exc.code, int):
+            print(exc.code, file=sys.stderr)  # as Python prints it
     except BaseException:  # noqa: BLE001 - printed as Python would, then the exit status
         import traceback
 
