@@ -12,6 +12,7 @@ import pytest
 
 import flexcontact as fc
 from flexcontact import _drawing, plots
+from flexcontact.plots._run import draw_jobs
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -58,8 +59,9 @@ def one_round():
 
 
 def test_the_worker_draws_the_pixels_of_an_in_process_drawing(one_round, tmp_path):
-    """Each figure of the worker is the PNG that ``save_figure`` writes in this process
-    from the same run (byte for byte: the same Matplotlib, the same data)."""
+    """Each figure of the worker is the PNG that the same drawing writes in this process
+    from the same run (``plots._run.draw_jobs``, as ``InProcessDrawer``; byte for byte:
+    the same Matplotlib, the same data)."""
     worker = _drawing.FigureWorker()
     jobs = _drawing.jobs_of(list(_drawing.FIGURE_FILES), tmp_path / "worker")
     (tmp_path / "worker").mkdir()
@@ -68,7 +70,7 @@ def test_the_worker_draws_the_pixels_of_an_in_process_drawing(one_round, tmp_pat
     worker.close()
     for name, path in jobs:
         here = tmp_path / f"here-{name}.png"
-        plots.save_figure(plots.RUN_FIGURES[name](one_round), here)
+        assert draw_jobs(one_round, [(name, here)]) == {"done": [name], "errors": {}}
         assert path.read_bytes()[:8] == PNG
         assert path.read_bytes() == here.read_bytes(), name
     assert sorted(p.name for p in (tmp_path / "worker").iterdir()) == sorted(
