@@ -18,7 +18,7 @@ RUN_FIGURES = {
 can draw; their file names are ``flexcontact.workflow.FIGURES``."""
 
 #: The run figures laid out by ``tight_layout`` with nothing outside their axes: saved
-#: without the crop of ``save_figure`` (a second layout pass, 0.07-0.2 s of the task
+#: without the crop of ``save_figure`` (a second layout pass, about 0.1 s of the task
 #: figure), unless a note was added.
 _LAID_OUT = {"task"}
 
