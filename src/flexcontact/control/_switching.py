@@ -886,34 +886,33 @@ def _loop_rate(ctrl, q):
     return ctrl.loop_rate(q)
 
 
-def _path_check(ctrl, x_start, ts):
-    """The path check of ``SwitchingController.check_path`` as one program: Newton's
-    method from ``x_start`` along q_nc(ts) projected on the admissible domain."""
-    m, coords = ctrl.m, ctrl.coords
-
-    def body(xp, tt):
-        qq = ctrl.q_nc(tt)
-        qq = qq.at[:m].set(jnp.maximum(qq[:m], 0.0))
-        xn = coords.to_links(qq, xp)
-        return xn, (qq, xn, coords.inverse_residual(qq, xn))
-
-    qs, xs, res = jax.lax.scan(body, x_start, ts)[1]
-    return coords(x_start), qs, xs, res, jax.vmap(coords.jacobian)(xs)
-
-
-def _path_check_c(ctrl, x_start, ts):
-    """``_path_check`` with the Jacobians computed in the scan, one point at a time (the C
-    program then has one Jacobian in its loop, not one per sample)."""
+def _path_samples(ctrl, x_start, ts, jacobians: bool):
+    """(q_nc(ts) projected on the admissible domain, Newton's X along it from
+    ``x_start``, the residuals[, dQ/dX at each X]) by one scan."""
     m, coords = ctrl.m, ctrl.coords
 
     def body(xp, tt):
         qq = ctrl.q_nc(tt)
         qq = jnp.concatenate([jnp.maximum(qq[:m], 0.0), qq[m:]])  # (no windowed scatter)
         xn = coords.to_links(qq, xp)
-        return xn, (qq, xn, coords.inverse_residual(qq, xn), coords.jacobian(xn))
+        out = (qq, xn, coords.inverse_residual(qq, xn))
+        return xn, (*out, coords.jacobian(xn)) if jacobians else out
 
-    qs, xs, res, jac = jax.lax.scan(body, x_start, ts)[1]
-    return coords(x_start), qs, xs, res, jac
+    return jax.lax.scan(body, x_start, ts)[1]
+
+
+def _path_check(ctrl, x_start, ts):
+    """The path check of ``SwitchingController.check_path`` as one program: Newton's
+    method from ``x_start`` along q_nc(ts) projected on the admissible domain."""
+    qs, xs, res = _path_samples(ctrl, x_start, ts, jacobians=False)
+    return ctrl.coords(x_start), qs, xs, res, jax.vmap(ctrl.coords.jacobian)(xs)
+
+
+def _path_check_c(ctrl, x_start, ts):
+    """``_path_check`` with the Jacobians computed in the scan, one point at a time (the C
+    program then has one Jacobian in its loop, not one per sample)."""
+    qs, xs, res, jac = _path_samples(ctrl, x_start, ts, jacobians=True)
+    return ctrl.coords(x_start), qs, xs, res, jac
 
 
 _loop_rate_jit = warm_jit(_loop_rate)
