@@ -44,6 +44,7 @@ from ._reference import (
     curve_derivatives,
     hermite_coeffs,
     segment_value,
+    smoothstep5,
     time_derivatives,
     unit_clip,
 )
@@ -51,6 +52,9 @@ from ._task import MODE, Task
 
 #: Laws for the depth of the target of (22) (``Gains.depth_law``).
 DEPTH_LAWS = ("cbrt_V", "sqrt_V1")
+#: The controller's designs (``Gains.design``): the report's as written, or the one under
+#: which V is continuous at every switching instant outside the impacts (docs/theory.md).
+DESIGNS = ("report", "certified")
 
 
 class Gains(eqx.Module):
@@ -71,7 +75,16 @@ class Gains(eqx.Module):
     q_d''') and V do not jump at tau0 or tau1 (the authors' start);
     depth_law: "cbrt_V" (the report's (22): the target is -nu V^(1/3)(tau0)) or
     "sqrt_V1" (the authors' implementation: -nu sqrt(V1(tau0)), V1 = s1^T M_q s1 / 2 the
-    rigid velocity part of V); either capped by max_depth.
+    rigid velocity part of V); either capped by max_depth;
+    design: "report" (the report's (22)-(24), (34) and the switch U_t -> U_c at t_f as
+    written) or "certified" (V continuous at every switch outside the impact windows:
+    the C^3 start of ``smooth_start`` on the new constraints only, the other coordinates
+    following q_nc instead of the freeze (24); at t_f and at a release t_d, U_r of the
+    phase before hands over to the new phase's over ``switch_time`` (an offset in the
+    rows of the constraints, fading as 1 - smoothstep); a released coordinate held on the
+    surface while its force fades, then a C^3 rise from rest (docs/theory.md,
+    "The certified design"));
+    switch_time > 0: the hand-over time of the certified design (s).
     """
 
     gamma1: jax.Array
@@ -102,6 +115,10 @@ class Gains(eqx.Module):
     max_depth: jax.Array
     """Cap on the depth of the target of (22) (units of F), which keeps q_d* inside the
     workspace when V(tau_0) is large."""
+    switch_time: jax.Array
+    """The certified design's hand-over time at t_f and t_d, s: U_r of the phase before
+    fades into the new phase's over it, and a released coordinate starts its rise after
+    it."""
     persist_steps: int = eqx.field(static=True)
     """Consecutive steps of positive contact force on the whole set that end a transition
     (t_f) (static)."""
@@ -111,15 +128,20 @@ class Gains(eqx.Module):
     depth_law: str = eqx.field(static=True)
     """``"cbrt_V"`` (the report's nu V^(1/3)(tau_0)) or ``"sqrt_V1"`` (nu sqrt(V1(tau_0)),
     the authors' implementation) (static)."""
+    design: str = eqx.field(static=True)
+    """``"report"`` (the report's signals and law switches as written) or ``"certified"``
+    (V continuous at every switch outside the impacts) (static; see the class
+    docstring)."""
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
-                 persist_steps=3, smooth_start=False, depth_law="cbrt_V"):
+                 persist_steps=3, smooth_start=False, depth_law="cbrt_V", design="report",
+                 switch_time=0.1):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
                           ("blend_time", blend_time),
                           ("detach_acceleration", detach_acceleration),
-                          ("max_depth", max_depth)]:
+                          ("max_depth", max_depth), ("switch_time", switch_time)]:
             check_positive(name, val)
         check_positive("nu", nu, strict=False)
         check_int("persist_steps", persist_steps)
@@ -136,6 +158,16 @@ class Gains(eqx.Module):
             raise ConfigError(f"depth_law = {depth_law!r}: expected one of "
                               f"{', '.join(map(repr, DEPTH_LAWS))}")
         self.depth_law = depth_law
+        if design not in DESIGNS:
+            raise ConfigError(f"design = {design!r}: expected one of "
+                              f"{', '.join(map(repr, DESIGNS))}")
+        self.design = design
+        self.switch_time = f64(switch_time)
+
+    @property
+    def certified(self) -> bool:
+        """Whether the certified design is selected."""
+        return self.design == "certified"
 
 
 class Segment(eqx.Module):
@@ -226,9 +258,19 @@ class SupervisorState(eqx.Module):
     q_star: Segment
     """q_d*(t) of (22)-(24), the signal entering the control input (s_1 bar of U_t in
     (20)); equal to q_d outside the transitions."""
+    handover_t0: jax.Array
+    """Certified design: the last switch at which U_r handed over (t_f or t_d), s."""
+    handover_d0: jax.Array
+    """Certified design: (U_r, lambda_d) of the phase before minus the new phase's at
+    ``handover_t0``, shape ``(n + m,)``; the offset (1 - w) (d0 + d1 (t - t0)) fades it."""
+    handover_d1: jax.Array
+    """Certified design: the same difference of their time derivatives, shape ``(n + m,)``."""
 
 
 _NO_PERIOD_END = 1e9
+#: Normal velocity (units of F per s) above which the certified design counts a touching
+#: contact as separating (no contact force in the law's X'').
+_SEPARATING = 1e-8
 
 
 class SwitchingController(Controller):
@@ -534,8 +576,63 @@ class SwitchingController(Controller):
         force = self.system.model.stiffness @ (theta - x) + rigid.free_force(x, xdot)
         return w, fdot, rigid.mass_matrix(x), force
 
-    def _terms(self, t, q, v, cs: SupervisorState, contact):
-        """Everything of (19)-(21) at one instant: returns (u, V, record pieces)."""
+    def _law_series(self, t, cs: SupervisorState, lam_now, curve, order: int):
+        """U_r of (20) with lambda_d (one vector), and its first two time derivatives
+        along the state's curve ``curve`` = ((X, X', theta), their first and second
+        derivatives), for the phase and signals of ``cs``. theta'' is not known yet (it
+        depends on U): its coefficient is zero here, and B theta'' (B = dU_r/dtheta) is
+        added once it is solved for. Returns (fn, primals, (out0, out1, out2), q_d and its
+        derivatives)."""
+        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
+        fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
+        # q_d and q_d* share one Taylor pass (their q_nc(t) and clipped times)
+        both = time_derivatives(lambda tt: self.desired(tt, cs), t, order)
+        ref = tuple(d[0] for d in both)
+        star = tuple(d[1] for d in both[:order])
+        t_ = jnp.asarray(t, jnp.float64)
+        (x, xdot, th), (_, acc, thdot), (_, jerk, _) = curve
+        primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
+        d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
+        d2 = (acc, jerk, jnp.zeros_like(th), ref[2], ref[3], ref[4], star[2], star[3],
+              jnp.zeros(()))
+        return fn, primals, curve_derivatives(fn, primals, d1, d2), ref
+
+    def _handover(self, t, cs: SupervisorState, prev, lam_now, curve, new_out):
+        """The certified design's hand-over of U_r at t_f and t_d: at the switch, the
+        difference (d0, d1) between the law of the phase before (with its own hand-over
+        offset) and the new phase's, in value and rate; afterwards the offset
+        c(t) = (1 - w) (d0 + d1 (t - t0)), w = smoothstep((t - t0) / switch_time), added
+        to U_r, so that U_r and U_r' (hence theta_d, theta_d' and V) are continuous.
+        Returns (the offset and its two time derivatives, (t0, d0, d1))."""
+        g = self.gains
+        t_ = jnp.asarray(t, jnp.float64)
+
+        def offset(cs_, tt):
+            tau = tt - cs_.handover_t0
+            w = smoothstep5(tau / g.switch_time)
+            return (1.0 - w) * (cs_.handover_d0 + cs_.handover_d1 * tau)
+
+        fields = (cs.handover_t0, cs.handover_d0, cs.handover_d1)
+        if prev is not None:
+            old_mode = self._tab("mode", prev.phase)
+            new_mode = self._tab("mode", cs.phase)
+            hands = (cs.phase != prev.phase) & ((old_mode == MODE.POST)
+                                                | (new_mode == MODE.RELEASE))
+
+            def difference():
+                _, _, (o0, o1, _), _ = self._law_series(t, prev, lam_now, curve, 4)
+                p0, p1 = time_derivatives(lambda tt: offset(prev, tt), t_, 1)
+                return t_, o0 + p0 - new_out[0], o1 + p1 - new_out[1]
+
+            fields = jax.lax.cond(hands, difference, lambda: fields)
+        cs_new = eqx.tree_at(lambda s_: (s_.handover_t0, s_.handover_d0, s_.handover_d1),
+                             cs, fields)
+        return time_derivatives(lambda tt: offset(cs_new, tt), t_, 2), fields
+
+    def _terms(self, t, q, v, cs: SupervisorState, contact, prev=None):
+        """Everything of (19)-(21) at one instant: returns (u, V, record pieces). ``prev``:
+        the supervisor's state before this step's switch (the certified design's hand-over
+        of U_r is computed from it when a phase ends)."""
         g = self.gains
         model = self.system.model
         n = self.n
@@ -545,25 +642,27 @@ class SwitchingController(Controller):
         # level LCP): P_q of (20) and the force in the link acceleration. The measured
         # percussion over a step, P / h, is an impulse spike at an impact step.
         touching = contact.active | (contact.gap <= 0.0)
+        dyn = self._link_dynamics(x, xdot, th)
+        if g.certified:
+            # A contact that separates (its normal velocity positive: a release lifting
+            # off a surface the time-stepping left a few micrometres inside) carries no
+            # force: counting it one would put a force in X'' that the links do not feel.
+            touching = touching & (dyn[0].T @ xdot <= _SEPARATING)
 
         def contact_force(w, fdot, mass, force):
             return state_contact_force(mass, w, fdot, force, touching)
 
-        dyn = self._link_dynamics(x, xdot, th)
         lam_now = contact_force(*dyn)
-        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
-        order = 4 if self.flexible else 2
-        # q_d and q_d* share one Taylor pass (their q_nc(t) and clipped times)
-        both = time_derivatives(lambda tt: self.desired(tt, cs), t, order)
-        ref = tuple(d[0] for d in both)
-        star = tuple(d[1] for d in both[:order])
         t_ = jnp.asarray(t, jnp.float64)
 
         if not self.flexible:
+            mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
+            both = time_derivatives(lambda tt: self.desired(tt, cs), t, 2)
+            ref = tuple(d[0] for d in both)
+            star = tuple(d[1] for d in both[:2])
             parts = (mode, force_mask, lam_meas, nu_level)
             return self._rigid_controller_terms(q, v, cs, parts, ref, star, t_)
 
-        fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
         def link_acc(w, mass, force, lam):
             return small_solve(mass, force + w @ lam)
 
@@ -572,6 +671,7 @@ class SwitchingController(Controller):
         # differentiated along the motion too (the jerk is then tangent to the closed
         # constraint); while impacts go on, with the force held (its rate is meaningless
         # for a contact that is still approaching).
+        mode = self._tab("mode", cs.phase)
         w, _, mass, force = dyn
         acc = link_acc(w, mass, force, lam_now)
         _, d_dyn = jax.jvp(self._link_dynamics, (x, xdot, th), (xdot, acc, thdot))
@@ -579,12 +679,13 @@ class SwitchingController(Controller):
         persistent = (mode == MODE.CONSTRAINED) | (mode == MODE.RELEASE)
         _, jerk = jax.jvp(link_acc, (w, mass, force, lam_now),
                           (d_dyn[0], d_dyn[2], d_dyn[3], jnp.where(persistent, lam_rate, 0.0)))
-        primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
-        d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
-        # theta'' is not known yet (it depends on U): its coefficient is set to zero and
-        # the term B theta'' (B = dU_r/dtheta) is added once theta'' is solved for.
-        d2 = (acc, jerk, jnp.zeros(n), ref[2], ref[3], ref[4], star[2], star[3], jnp.zeros(()))
-        out0, out1, out2 = curve_derivatives(fn, primals, d1, d2)
+        curve = ((x, xdot, th), (xdot, acc, thdot), (acc, jerk, jnp.zeros(n)))
+        fn, primals, outs, ref = self._law_series(t, cs, lam_now, curve, 4)
+        handover = None
+        if g.certified:
+            (c0, c1, c2), handover = self._handover(t, cs, prev, lam_now, curve, outs)
+            outs = (outs[0] + c0, outs[1] + c1, outs[2] + c2)
+        out0, out1, out2 = outs
         ur, lam_d = out0[:n], out0[n:]
         ur1, ur2_rest = out1[:n], out2[:n]
         b_th = jax.jacfwd(fn, argnums=2)(*primals)[:n]
@@ -609,6 +710,8 @@ class SwitchingController(Controller):
         rec = dict(theta_d=th_d, theta_d_dot=th_d1, theta_d_ddot=th_d2, lambda_d=lam_d,
                    V1=0.5 * s1 @ mq @ s1, q=qq,
                    q_tilde=e, q_tilde_dot=e1, theta_tilde=tt_, theta_tilde_dot=tt1)
+        if handover is not None:
+            rec["_handover"] = handover
         return u, v_val, rec
 
     def task_set(self, phase):
@@ -635,7 +738,8 @@ class SwitchingController(Controller):
             phase=i0, phase_start=z, transitions=i0, cycle_start=z, cycle_end=end, tau0=z,
             tau1=z, v_tau0=jnp.zeros(()), target=jnp.zeros(()), t_impact=z, t_f=z, t_d=z,
             t_end=z, persist=i0, v_prev=jnp.zeros(()), v1_prev=jnp.zeros(()), q_d=follow,
-            q_star=follow)
+            q_star=follow, handover_t0=z, handover_d0=jnp.zeros(n + self.m),
+            handover_d1=jnp.zeros(n + self.m))
 
     def _exit_fires(self, t, cs, contact, qnc, qnc1):
         """Whether the current phase ends at t, and the updated persistence counter."""
@@ -684,13 +788,19 @@ class SwitchingController(Controller):
             depth = g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0))
         depth = jnp.minimum(depth, g.max_depth)
         depth_q = depth / self.coords.scale  # the target depth is a distance in units of F
-        if g.smooth_start:
-            end = jnp.where(new, -depth_q, qd0 + 0.5 * ttime * qd1)
-            star_p = hermite_coeffs(ttime, (qd0, qd1, qd2, qd3), (end,))
+        if g.certified:
+            # Only the new constraints leave q_d, on a C^3 start; the other coordinates
+            # keep their signal (the path, or the surface for constraints already active).
+            star_p = hermite_coeffs(ttime, (qd0, qd1, qd2, qd3), (-depth_q,))
+            star = cs.q_d.replace(new, t_, ttime, star_p, zeros_p)
         else:
-            star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, -depth_q),
-                               constant_coeffs(qd0))
-        star = cs.q_star.replace(everything, t_, ttime, star_p, zeros_p)
+            if g.smooth_start:
+                end = jnp.where(new, -depth_q, qd0 + 0.5 * ttime * qd1)
+                star_p = hermite_coeffs(ttime, (qd0, qd1, qd2, qd3), (end,))
+            else:
+                star_p = jnp.where(new[:, None], cubic22_coeffs(qd0, -depth_q),
+                                   constant_coeffs(qd0))
+            star = cs.q_star.replace(everything, t_, ttime, star_p, zeros_p)
         from_free = mode == MODE.FREE
         if self.task.periodic:
             c_end = (jnp.floor(t_ / self.period) + 1.0) * self.period
@@ -769,9 +879,16 @@ class SwitchingController(Controller):
         eps = jnp.maximum(jnp.where(dur > 0, dur, cycle_end - t_), 1e-3)
         p1, v1, a1, j1 = time_derivatives(self.q_nc, t_ + eps, 3)
         zero = jnp.zeros(n)
-        rise = hermite_coeffs(eps, (zero, zero, g.detach_acceleration / self.coords.scale),
-                              (p1, v1, a1, j1))
-        leave = on_set.replace(rel, t_, eps, rise, zeros_p)
+        if g.certified:
+            # Held on the surface while U_r hands over (the force on it fades), then a
+            # C^3 rise from rest: q_d stays C^3 at t_d.
+            hold = jnp.minimum(g.switch_time, 0.5 * eps)
+            rise = hermite_coeffs(eps - hold, (zero,), (p1, v1, a1, j1))
+            leave = on_set.replace(rel, t_ + hold, eps - hold, rise, zeros_p)
+        else:
+            rise = hermite_coeffs(eps, (zero, zero, g.detach_acceleration / self.coords.scale),
+                                  (p1, v1, a1, j1))
+            leave = on_set.replace(rel, t_, eps, rise, zeros_p)
         release = eqx.tree_at(lambda s: (s.t_f, s.t_d, s.t_end, s.cycle_end, s.q_d, s.q_star),
                               base, (t_f, t_, t_ + eps, cycle_end, leave, leave))
 
@@ -815,9 +932,13 @@ class SwitchingController(Controller):
             for a model with an end effector, ``x_d`` = psi(q_d), ``p_d`` and ``p_star``
             (the tip points of q_d and q_d*).
         """
+        prev = cs
         cs = self._switch(t, cs, contact)
-        u, v_val, rec = self._terms(t, q, v, cs, contact)
+        u, v_val, rec = self._terms(t, q, v, cs, contact, prev=prev)
         cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev), cs, (v_val, rec["V1"]))
+        if "_handover" in rec:
+            cs = eqx.tree_at(lambda s: (s.handover_t0, s.handover_d0, s.handover_d1), cs,
+                             rec.pop("_handover"))
         # Where the law cannot be evaluated (dQ/dX singular at the links the law reads,
         # or a non-finite torque), the step is recorded as failed, with the bound.
         motors = not self.flexible and self.rigid_feedback == "motors"

@@ -14,7 +14,8 @@ from ._base import Scenario, register, spec
 #: Scenario parameters that are ``Gains`` fields of the same name (those a scenario's
 #: TOML leaves out keep the ``Gains`` default).
 GAIN_PARAMS = ("gamma1", "gamma2", "kf", "nu", "nu1", "contact_force", "cubic_time",
-               "blend_time", "smooth_start", "persist_steps", "depth_law")
+               "blend_time", "smooth_start", "persist_steps", "depth_law", "design",
+               "switch_time")
 
 
 def paper_gains(p: dict) -> Gains:
