@@ -397,8 +397,10 @@ def test_closed_loop_summary_of_a_failed_run():
     traj, _ = _closed_loop_run(fail_at=100)
     s = closed_loop_summary(traj, arm=None, period=1.0)
     assert s["status"].startswith("failed: step 100")
-    assert "error" in s["weak_stability"] and "index 100" in s["weak_stability"]["error"]
-    assert summary_lines(s)[-1].startswith("Proposition 2: not checked (")
+    ws = s["weak_stability"]
+    assert ws["checked_until"] == pytest.approx(float(traj.t[100]))
+    assert f"not finite from t = {float(traj.t[100]):.6g} s" in ws["verdict"]
+    assert "checked up to there" in summary_lines(s)[-1]
 
 
 def test_summary_lines_name_the_backend():

@@ -331,7 +331,7 @@ def test_missing_attribute():
     ("V", np.ones(N1 - 1), r"records\['V'\]"),
     ("mode", np.zeros((N1, 1), int), r"records\['mode'\]"),
     ("mode", np.full(N1, 7), r"records\['mode'\]"),
-    ("V", np.r_[np.ones(N1 - 1), np.nan], r"records\['V'\] must be finite"),
+    ("V", np.r_[1.0, np.nan, np.ones(N1 - 2)], r"records\['V'\] must be finite"),
 ])
 def test_bad_records(field, value, match):
     traj = make()
@@ -352,3 +352,33 @@ def test_bad_shapes_and_arguments():
         weak_stability(make(), rho_bar=0.0)
     with pytest.raises(ConfigError, match="v_floor"):
         weak_stability(make(), v_floor=-1.0)
+
+
+def test_a_failed_run_is_checked_up_to_the_failure():
+    """A non-finite V from some step on (a failed run): the hypotheses are checked on the
+    run before it, and the verdict names the time (as closed_loop_summary does)."""
+    traj = make()
+    k = N1 - 4
+    full = weak_stability(traj)
+    traj.records["V"] = np.where(np.arange(N1) >= k, np.nan, traj.records["V"])
+    res = weak_stability(traj)
+    assert res.checked_until == pytest.approx(traj.t[k])
+    assert f"not finite from t = {traj.t[k]:.6g} s" in res.verdict
+    assert res.b.n_checked < full.b.n_checked
+    assert res.c.V_tau0 == full.c.V_tau0
+
+
+def test_delta_not_applicable_without_decay():
+    """With gamma_hat <= 0 (V grows on a checked step) there is no delta, hence no R: the
+    result says "not applicable" instead of printing exp(+...) as a bound."""
+    traj = make()
+    v = traj.records["V"].copy()
+    v[5:] *= 3.0  # a jump in free motion, before the first transition
+    traj.records["V"] = v
+    res = weak_stability(traj, rho_bar=0.5)
+    assert res.b.gamma_hat < 0 and not res.b.holds
+    assert res.delta is None and res.R is None and not res.delta_applicable
+    assert res.delta_holds is None
+    text = format_weak_stability(res)
+    assert "delta = not applicable" in text and "R = not applicable" in text
+    assert "e+" not in text.split("delta")[1].split(",")[0]

@@ -169,6 +169,15 @@ class WeakStability(_Dict):
     transitions: tuple[TransitionTimes, ...]
     """The transitions I_k = [tau_0^k, t_f^k] found in the ``mode`` record, in order, with
     tau_0, t_0 (``t_impact``), t_inf and t_f (s) and V(tau_0^k), V(t_inf^k)."""
+    checked_until: float | None = None
+    """The time from which V is not finite (a failed run, checked up to there), s; None
+    when the whole run was checked."""
+
+    @property
+    def delta_applicable(self) -> bool:
+        """Whether Proposition 2's conclusion applies: a completed transition and
+        gamma_hat > 0 (with gamma_hat <= 0 the bound delta does not exist)."""
+        return self.delta is not None
 
     @property
     def holds(self) -> bool:
@@ -213,12 +222,17 @@ def _inputs(traj, impact_speed):
         raise ConfigError(f"traj.impulses must have shape ({n1}, m); got shape {imp.shape}")
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ConfigError("traj.t must be finite and strictly increasing")
-    bad = np.nonzero(~np.isfinite(v))[0]
+    # A run that failed has a non-finite V (or impulse) from the failure on: the check
+    # covers the run up to there, and the verdict names the time.
+    bad = np.nonzero(~np.isfinite(v) | ~np.all(np.isfinite(imp), axis=1))[0]
+    cut = None
     if bad.size:
-        raise ConfigError(f"records['V'] must be finite; not at index {int(bad[0])} "
-                          f"(t = {t[bad[0]]:.6g})")
-    if not np.all(np.isfinite(imp)):
-        raise ConfigError("traj.impulses must be finite")
+        if bad[0] < 2:
+            raise ConfigError(f"records['V'] must be finite; not at index {int(bad[0])} "
+                              f"(t = {t[bad[0]]:.6g}): nothing to check")
+        cut = float(t[bad[0]])
+        n1 = int(bad[0])
+        t, v, imp, mode_raw = t[:n1], v[:n1], imp[:n1], mode_raw[:n1]
     mode = mode_raw.astype(np.float64)
     if not np.all(np.isin(mode, _MODES)):
         odd = sorted({float(x) for x in mode[~np.isin(mode, _MODES)]})[:5]
@@ -233,12 +247,13 @@ def _inputs(traj, impact_speed):
         if getattr(traj, "normal_velocity", None) is None:
             raise ConfigError("impact_speed needs traj.normal_velocity (the gap velocities)")
         u = np.asarray(traj.normal_velocity, dtype=np.float64)
-        if u.shape != imp.shape:
+        if u.shape[1:] != imp.shape[1:] or u.shape[0] < n1:
             raise ConfigError(f"traj.normal_velocity must have shape {imp.shape} like "
                               f"traj.impulses; got shape {u.shape}")
+        u = u[:n1]
         hit = np.zeros(n1, dtype=bool)
         hit[1:] = np.any((imp[1:] > 0) & (u[:-1] < -impact_speed), axis=1)
-    return t, v, mode, hit
+    return t, v, mode, hit, cut
 
 
 # ---------------------------------------------------------------------------
@@ -336,7 +351,7 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
     Raises:
         ConfigError: missing ``V``/``mode`` records, shapes that disagree, bad arguments.
     """
-    t, v, mode, hit = _inputs(traj, impact_speed)
+    t, v, mode, hit, cut = _inputs(traj, impact_speed)
     for name, val in (("v_floor", v_floor), ("gamma_theory", gamma_theory),
                       ("rho_bar", rho_bar)):
         if val is not None and not _is_number(val):
@@ -359,8 +374,10 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
     closed = [tr for tr in trans if tr.ended]
     gamma_hat = cond_b.gamma_hat
     delta = delta_holds = later_max = R = None
-    if closed and gamma_hat is not None:
-        decay = max(math.exp(min(-gamma_hat * (tr.t_f - tr.t_inf), 700.0)) for tr in closed)
+    # The conclusion needs the decay of (b): with gamma_hat <= 0 there is no delta (the
+    # exponential would grow), and delta and R are "not applicable", not a number.
+    if closed and gamma_hat is not None and gamma_hat > 0:
+        decay = max(math.exp(-gamma_hat * (tr.t_f - tr.t_inf)) for tr in closed)
         delta = decay * (cond_d.rho_theorem + cond_d.xi_theorem)
     if len(trans) > 1:
         later_max = max(tr.V_tau0 for tr in trans[1:])
@@ -370,9 +387,11 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
         R = math.sqrt(delta / rho_bar)
 
     verdict = _verdict(cond_a, cond_b, cond_c, cond_d, delta, delta_holds)
+    if cut is not None:
+        verdict += f" (V is not finite from t = {cut:.6g} s on: checked up to there)"
     return WeakStability(a=cond_a, b=cond_b, c=cond_c, d=cond_d, delta=delta,
                          delta_holds=delta_holds, V_tau0_max_later=later_max, R=R,
-                         verdict=verdict, transitions=tuple(trans))
+                         verdict=verdict, transitions=tuple(trans), checked_until=cut)
 
 
 def _transition_times(raw, t, v) -> list[TransitionTimes]:
@@ -497,10 +516,13 @@ def format_weak_stability(result: WeakStability) -> str:
         f"(c) {mark(c.holds)} V(tau_0^0) = {_g(c.V_tau0)}",
         f"(d) {mark(d.holds)} rho* = 1: xi = {_g(d.xi_theorem)}; "
         f"min rho*+xi: rho* = {_g(d.rho_lp)}, xi = {_g(d.xi_lp)}",
-        f"delta = {_g(result.delta)}, max V(tau_0^k>=1) = {_g(result.V_tau0_max_later)}"
+        ("delta = not applicable (it needs gamma_hat > 0 and a completed transition)"
+         if result.delta is None else f"delta = {_g(result.delta)}")
+        + f", max V(tau_0^k>=1) = {_g(result.V_tau0_max_later)}"
         + ("" if result.delta_holds is None else
            f" ({'within' if result.delta_holds else 'ABOVE'} delta)")
-        + ("" if result.R is None else f", R = {_g(result.R)}"),
+        + ("" if result.R is None else f", R = {_g(result.R)}")
+        + (", R = not applicable" if result.delta is None else ""),
         result.verdict,
     ]
     return "\n".join(lines)

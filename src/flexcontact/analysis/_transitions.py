@@ -143,7 +143,7 @@ def closed_loop_summary(traj, arm=None, period=None) -> dict:
     summary["constrained_phases"] = [ph.to_dict() for ph in constrained_phases(traj, period)]
     try:
         summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
-    except ConfigError as exc:  # a failed run: V is not finite after the failure
+    except ConfigError as exc:  # V not finite from the first steps: nothing to check
         summary["weak_stability"] = {"error": str(exc)}
     summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if tr["from_free"]]
     summary.pop("impacts")
@@ -182,7 +182,9 @@ def summary_lines(summary: dict) -> list[str]:
             f"Proposition 2: (a) {mark(ws['a'])}, (b) {mark(ws['b'])} (gamma = "
             f"{_fmt(ws['b'].get('gamma_hat'), '.3g')} 1/s), (c) {mark(ws['c'])} (V(tau0^0) = "
             f"{_fmt(ws['c'].get('V_tau0'), '.3g')}), (d) {mark(ws['d'])} (rho* = 1, xi = "
-            f"{_fmt(ws['d'].get('xi_theorem'), '.3g')}): {ws.get('verdict', '')}")
+            f"{_fmt(ws['d'].get('xi_theorem'), '.3g')}), delta "
+            + ("not applicable" if ws.get("delta") is None else f"{ws['delta']:.3g}")
+            + f": {ws.get('verdict', '')}")
     return lines
 
 
