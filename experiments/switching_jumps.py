@@ -101,7 +101,7 @@ def main(argv=None) -> int:
             print(f"  {row['t']:8.3f} {row['instant']:<14} {row['V_before']:10.3e} "
                   f"{row['dV']:10.3e} {row['dV_prev_step']:10.3e} "
                   + " ".join(f"{row['d_' + k]:10.3e}" for k in TERMS))
-    design = args.design or "default"
+    design = args.design or sets.get("design") or "default"
     write_json(RESULTS / f"jumps_{args.scenario}_{design}.json",
                {"scenario": args.scenario, "design": design, "set": sets, "runs": runs})
     return 0
