@@ -21,7 +21,6 @@ take-off end (release -> free / constrained). Writes experiments/results/jumps_<
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -84,10 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--refine", type=int, default=3, help="runs at h, h/2, ... (default 3)")
     args = ap.parse_args(argv)
-    sets = {}
-    for item in args.set:
-        k, v = item.split("=", 1)
-        sets[k] = json.loads(v) if v[:1] in "[{0123456789-.tf" and v not in ("f",) else v
+    sets = fc.scenarios.parse_set_options(args.set)  # as `flexcontact run --set`
     h0 = float(fc.scenarios.load(args.scenario, **sets).params["h"])
     runs = {}
     for r in range(args.refine):

@@ -576,6 +576,12 @@ class SwitchingController(Controller):
         force = self.system.model.stiffness @ (theta - x) + rigid.free_force(x, xdot)
         return w, fdot, rigid.mass_matrix(x), force
 
+    def _references(self, t, cs: SupervisorState, order: int):
+        """(q_d, q_d', ..., q_d^(order)) and (q_d*, ..., q_d*^(order - 1)) at t: q_d and q_d*
+        share one Taylor pass (their q_nc(t) and clipped times)."""
+        both = time_derivatives(lambda tt: self.desired(tt, cs), t, order)
+        return tuple(d[0] for d in both), tuple(d[1] for d in both[:order])
+
     def _law_series(self, t, cs: SupervisorState, lam_now, curve, order: int):
         """U_r of (20) with lambda_d (one vector), and its first two time derivatives
         along the state's curve ``curve`` = ((X, X', theta), their first and second
@@ -585,10 +591,7 @@ class SwitchingController(Controller):
         derivatives)."""
         mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
         fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
-        # q_d and q_d* share one Taylor pass (their q_nc(t) and clipped times)
-        both = time_derivatives(lambda tt: self.desired(tt, cs), t, order)
-        ref = tuple(d[0] for d in both)
-        star = tuple(d[1] for d in both[:order])
+        ref, star = self._references(t, cs, order)
         t_ = jnp.asarray(t, jnp.float64)
         (x, xdot, th), (_, acc, thdot), (_, jerk, _) = curve
         primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
@@ -656,11 +659,8 @@ class SwitchingController(Controller):
         t_ = jnp.asarray(t, jnp.float64)
 
         if not self.flexible:
-            mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
-            both = time_derivatives(lambda tt: self.desired(tt, cs), t, 2)
-            ref = tuple(d[0] for d in both)
-            star = tuple(d[1] for d in both[:2])
-            parts = (mode, force_mask, lam_meas, nu_level)
+            parts = self._law_parts(t, cs, lam_now)
+            ref, star = self._references(t, cs, 2)
             return self._rigid_controller_terms(q, v, cs, parts, ref, star, t_)
 
         def link_acc(w, mass, force, lam):
