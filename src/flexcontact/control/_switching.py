@@ -51,7 +51,7 @@ from ._reference import (
 from ._task import MODE, Task
 
 #: Laws for the depth of the target of (22) (``Gains.depth_law``).
-DEPTH_LAWS = ("cbrt_V", "sqrt_V1")
+DEPTH_LAWS = ("cbrt_V", "sqrt_V1", "error_sqrt_V1")
 #: The controller's designs (``Gains.design``): the report's as written, or the one under
 #: which V is continuous at every switching instant outside the impacts (docs/theory.md).
 DESIGNS = ("report", "certified")
@@ -265,6 +265,11 @@ class SupervisorState(eqx.Module):
     ``handover_t0``, shape ``(n + m,)``; the offset (1 - w) (d0 + d1 (t - t0)) fades it."""
     handover_d1: jax.Array
     """Certified design: the same difference of their time derivatives, shape ``(n + m,)``."""
+    t_last: jax.Array
+    """The time of the previous call, s (t0 - 1 before the first)."""
+    e_prev: jax.Array
+    """The tracking error q - q_d (scaled task coordinates) at the previous step (for
+    ``depth_law="error_sqrt_V1"``)."""
 
 
 _NO_PERIOD_END = 1e9
@@ -622,8 +627,16 @@ class SwitchingController(Controller):
             hands = (cs.phase != prev.phase) & ((old_mode == MODE.POST)
                                                 | (new_mode == MODE.RELEASE))
 
+            # A phase that ends on time (t_end, passed during the last step) is handed
+            # over from its law's left limit: its segments end there, and past their end
+            # they are held (q_d'' of a segment ending on a moving path drops to 0 there).
+            # Its references are read just before t_end (the state stays at t): the law
+            # applied over the last step, continued, up to O(h).
+            ended = (prev.t_last < prev.t_end) & (prev.t_end <= t_)
+            t_old = jnp.where(ended, prev.t_end - 1e-9 * (1.0 + jnp.abs(prev.t_end)), t_)
+
             def difference():
-                _, _, (o0, o1, _), _ = self._law_series(t, prev, lam_now, curve, 4)
+                _, _, (o0, o1, _), _ = self._law_series(t_old, prev, lam_now, curve, 4)
                 p0, p1 = time_derivatives(lambda tt: offset(prev, tt), t_, 1)
                 return t_, o0 + p0 - new_out[0], o1 + p1 - new_out[1]
 
@@ -739,7 +752,8 @@ class SwitchingController(Controller):
             tau1=z, v_tau0=jnp.zeros(()), target=jnp.zeros(()), t_impact=z, t_f=z, t_d=z,
             t_end=z, persist=i0, v_prev=jnp.zeros(()), v1_prev=jnp.zeros(()), q_d=follow,
             q_star=follow, handover_t0=z, handover_d0=jnp.zeros(n + self.m),
-            handover_d1=jnp.zeros(n + self.m))
+            handover_d1=jnp.zeros(n + self.m), t_last=z - 1.0,
+            e_prev=jnp.zeros(n))
 
     def _exit_fires(self, t, cs, contact, qnc, qnc1):
         """Whether the current phase ends at t, and the updated persistence counter."""
@@ -782,12 +796,20 @@ class SwitchingController(Controller):
         new = self._tab("new", nxt)
         tab_time = self._tab("transition_time", nxt)
         ttime = jnp.where(tab_time > 0, tab_time, g.cubic_time)
-        if g.depth_law == "sqrt_V1":
-            depth = g.nu * jnp.sqrt(jnp.maximum(cs.v1_prev, 0.0))
-        else:
+        if g.depth_law == "cbrt_V":
             depth = g.nu * jnp.cbrt(jnp.maximum(cs.v_prev, 0.0))
+        else:
+            depth = g.nu * jnp.sqrt(jnp.maximum(cs.v1_prev, 0.0))
+        # The target depth is a distance in units of F; "error_sqrt_V1" adds how far the
+        # links are from q_d on the far side of the surface at tau_0 (e_i > 0), so that
+        # the tracking error, which decays at gamma2, does not keep the links off the
+        # surface (|e| <= sqrt(V / (gamma1 gamma2)): the depth still vanishes with V).
         depth = jnp.minimum(depth, g.max_depth)
-        depth_q = depth / self.coords.scale  # the target depth is a distance in units of F
+        depth_q = depth / self.coords.scale
+        if g.depth_law == "error_sqrt_V1":
+            depth_q = jnp.minimum(depth_q + jnp.maximum(cs.e_prev, 0.0),
+                                  g.max_depth / self.coords.scale)
+            depth = jnp.max(jnp.where(new, depth_q * self.coords.scale, 0.0))
         if g.certified:
             # Only the new constraints leave q_d, on a C^3 start; the other coordinates
             # keep their signal (the path, or the surface for constraints already active).
@@ -935,7 +957,8 @@ class SwitchingController(Controller):
         prev = cs
         cs = self._switch(t, cs, contact)
         u, v_val, rec = self._terms(t, q, v, cs, contact, prev=prev)
-        cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev), cs, (v_val, rec["V1"]))
+        cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev, s.t_last, s.e_prev), cs,
+                         (v_val, rec["V1"], jnp.asarray(t, jnp.float64), rec["q_tilde"]))
         if "_handover" in rec:
             cs = eqx.tree_at(lambda s: (s.handover_t0, s.handover_d0, s.handover_d1), cs,
                              rec.pop("_handover"))
