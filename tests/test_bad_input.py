@@ -330,6 +330,7 @@ def test_cli_set_refuses(item, tmp_path):
     ("three-link-floor", {"h": -1.0}, "h"),
     ("flexible-joint-stop", {"rounds": 0}, "rounds"),
     ("flexible-joint-stop", {"persist_steps": 0}, "persist_steps"),
+    ("flexible-joint-stop", {"persist_time": -0.1}, "persist_time"),
     ("arm-obstacle", {"theta": 1.5}, "theta"),
     ("three-link-floor", {"theta": 0.0}, "theta"),
 ])

@@ -66,7 +66,8 @@ class Gains(eqx.Module):
     blend_time: joining the projected path after t_f (s); detach_acceleration > 0: a of
     (34); max_depth > 0: cap on the depth nu V^(1/3)(tau0) of the target of (22), which
     keeps q_d* inside the workspace when V(tau0) is large; persist_steps: consecutive
-    steps with positive contact force that end a transition (t_f);
+    steps with positive contact force that end a transition (t_f); persist_time >= 0: the
+    time they must also last (s);
     smooth_start: False (the report's (22)): the transition's signal starts at rest
     from q_d(tau0), the other components frozen (24), so q_d' and q_d'' jump at tau0;
     True: a degree-7 polynomial from (q_d, q_d', q_d'', q_d''')(tau0) to the target at
@@ -122,6 +123,9 @@ class Gains(eqx.Module):
     persist_steps: int = eqx.field(static=True)
     """Consecutive steps of positive contact force on the whole set that end a transition
     (t_f) (static)."""
+    persist_time: jax.Array
+    """The time those steps must also last, s (0: the count alone): a t_f that does not
+    come sooner after the impacts when h is refined."""
     smooth_start: bool = eqx.field(static=True)
     """False: (22) as the report writes it (q_d' and q_d'' jump at tau_0); True: a C^3
     degree-7 start (static; see the class docstring)."""
@@ -136,7 +140,7 @@ class Gains(eqx.Module):
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
                  persist_steps=3, smooth_start=False, depth_law="cbrt_V", design="report",
-                 switch_time=0.1):
+                 switch_time=0.1, persist_time=0.0):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),
                           ("blend_time", blend_time),
@@ -145,12 +149,14 @@ class Gains(eqx.Module):
             check_positive(name, val)
         check_positive("nu", nu, strict=False)
         check_int("persist_steps", persist_steps)
+        check_positive("persist_time", persist_time, strict=False)
         f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
         self.gamma1, self.gamma2, self.kf = f64(gamma1), f64(gamma2), f64(kf)
         self.nu, self.nu1, self.contact_force = f64(nu), f64(nu1), f64(contact_force)
         self.cubic_time, self.blend_time = f64(cubic_time), f64(blend_time)
         self.detach_acceleration, self.max_depth = f64(detach_acceleration), f64(max_depth)
         self.persist_steps = int(persist_steps)
+        self.persist_time = f64(persist_time)
         if not isinstance(smooth_start, (bool, np.bool_)):
             raise ConfigError(f"smooth_start = {smooth_start!r}: expected true or false")
         self.smooth_start = bool(smooth_start)
@@ -781,9 +787,13 @@ class SwitchingController(Controller):
         on_all = jnp.all(jnp.where(both, force > 0, True))
         persist = jnp.where(mode == MODE.POST, jnp.where(on_all, cs.persist + 1, 0),
                             cs.persist).astype(jnp.int32)
+        # t_f: persist_steps consecutive steps, lasting persist_time (the step is
+        # t - t_last; 1e-9 s absorbs the rounding of a sum of steps).
+        persisted = ((persist >= g.persist_steps)
+                     & (persist * (t - cs.t_last) >= g.persist_time - 1e-9))
         fires = jnp.stack([
             jnp.asarray(False), approach, timed, reentry, dwell >= arg, t >= cs.cycle_end,
-            first_impact, persist >= g.persist_steps, t >= cs.t_end])
+            first_impact, persisted, t >= cs.t_end])
         return fires[ex], persist
 
     def _pre_state(self, t_, cs, base, nxt, mode, qd, zeros_p):

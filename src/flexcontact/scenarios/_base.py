@@ -67,13 +67,14 @@ class Scenario:
     def meta(self) -> dict:
         """The run context a run of it carries (``Trajectory.meta``, saved in its HDF5
         file): ``scenario`` (the name), ``params``, ``constraints`` (the names of the
-        system's constraints), ``flexcontact_version``, ``model`` (``type``, ``ndof``,
-        ``flexible``), ``period`` (s, or None), ``figures`` (the figures its run draws)
-        and ``task`` (None without a switching controller; else ``controller``,
-        ``constraints``: the 0-based rows of the system's constraints that are the task's,
-        ``constraint_names``, ``coordinates``, ``phases``, ``flexible``, ``tip_path``: the
-        tip's desired point path, ``tip_path_summary``, or None when the task is not given
-        as a tip path)."""
+        system's constraints), ``constraint_units`` (the unit of each one's gap,
+        ``ContactSystem.constraint_units``: "m", or "rad" for an angle),
+        ``flexcontact_version``, ``model`` (``type``, ``ndof``, ``flexible``), ``period``
+        (s, or None), ``figures`` (the figures its run draws) and ``task`` (None without
+        a switching controller; else ``controller``, ``constraints``: the 0-based rows of
+        the system's constraints that are the task's, ``constraint_names``,
+        ``coordinates``, ``phases``, ``flexible``, ``tip_path``: the tip's desired point
+        path, ``tip_path_summary``, or None when the task is not given as a tip path)."""
         model = self.system.model
         names = self.system.constraint_names()
         ctrl = self.controller
@@ -87,6 +88,7 @@ class Scenario:
                     "tip_path": tip_path_summary(getattr(ctrl.task.q_nc, "point", None))}
         figures = self.extras.get("figures", ("task",) if task is not None else ())
         return {"scenario": self.name, "params": dict(self.params), "constraints": names,
+                "constraint_units": self.system.constraint_units(),
                 "flexcontact_version": __version__,
                 "model": {"type": type(model).__name__, "ndof": int(model.ndof),
                           "flexible": hasattr(model, "rigid")},

@@ -15,7 +15,7 @@ from ._base import Scenario, register, spec
 #: TOML leaves out keep the ``Gains`` default).
 GAIN_PARAMS = ("gamma1", "gamma2", "kf", "nu", "nu1", "contact_force", "cubic_time",
                "blend_time", "smooth_start", "persist_steps", "depth_law", "design",
-               "switch_time")
+               "switch_time", "persist_time")
 
 
 def paper_gains(p: dict) -> Gains:

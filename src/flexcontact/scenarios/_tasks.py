@@ -88,7 +88,8 @@ def flexible_joint_stop(p: dict) -> Scenario:
     rigid = LagrangianModel(_link_mass, _link_potential, n=1,
                             params={k: jnp.asarray(float(p[k])) for k in ("I", "m", "lc", "g")})
     model = FlexibleJointModel(rigid, [p["K"]], [p["J"]])
-    stop = HalfPlane([-1.0], -float(p["stop"]), name=f"stop X <= {p['stop']:g} rad")
+    stop = HalfPlane([-1.0], -float(p["stop"]), name=f"stop X <= {p['stop']:g} rad",
+                     unit="rad")  # a gap in the joint angle: its force is a torque, N m
     system = ContactSystem(model, [stop], restitution=p["e"])
     # q = stop - X: from q_nc(0) = offset + amplitude into the stop (q_nc < 0) and back.
     path = Harmonic([p["offset"]], [p["amplitude"]], [0.0], p["period"])
