@@ -284,6 +284,8 @@ def load(name: str, **overrides) -> Scenario:
 POSITIVE_PARAMS = ("h", "period", "t_final", "corner_time", "takeoff_time", "release_time",
                    "cubic_time", "blend_time")
 COUNT_PARAMS = ("rounds", "persist_steps")
+#: Lengths of time that may be 0 (checked >= 0 like ``POSITIVE_PARAMS``).
+NONNEGATIVE_PARAMS = ("persist_time",)
 
 
 def check_common_params(params: dict) -> None:
@@ -295,6 +297,9 @@ def check_common_params(params: dict) -> None:
     for key in POSITIVE_PARAMS:
         if key in params:
             check_positive(key, params[key])
+    for key in NONNEGATIVE_PARAMS:
+        if key in params:
+            check_positive(key, params[key], strict=False)
     for key in COUNT_PARAMS:
         if key in params:
             check_int(key, params[key])
