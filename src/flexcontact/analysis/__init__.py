@@ -3,7 +3,13 @@
 from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
 from ._phases import FORCE_SETTLE, constrained_phases
 from ._results import ConstrainedPhase, Impact, Round, Transition
-from ._stability import WeakStability, format_weak_stability, weak_stability
+from ._stability import (
+    DiscretizationFloor,
+    WeakStability,
+    discretization_floor,
+    format_weak_stability,
+    weak_stability,
+)
 from ._transitions import (
     closed_loop_summary,
     end_effector_path,
@@ -25,6 +31,8 @@ __all__ = [
     "constrained_phases",
     "end_effector_path",
     "format_weak_stability",
+    "discretization_floor",
+    "DiscretizationFloor",
     "impact_events",
     "rounds",
     "run_period",

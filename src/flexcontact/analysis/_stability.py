@@ -85,6 +85,34 @@ class ConditionA(_Dict):
     holds: bool
 
 
+#: The smallest order p (the rise level falling as h^p) at which rises of V count as the
+#: time-stepping's (a sampled loop with a held input: V's floor falls as h^2).
+FLOOR_MIN_ORDER = 1.0
+
+
+@dataclass(frozen=True)
+class DiscretizationFloor(_Dict):
+    """The level under which V stops decreasing, measured at two time steps.
+
+    ``level`` (``level_refined``): the largest V at the end of a step on which V grew
+    (outside the impact windows) in the run (in the run at the smaller step), at time
+    ``t`` (``t_refined``); ``order`` = log(level / level_refined) / log(h / h_refined).
+    ``accepted`` when ``order >= FLOOR_MIN_ORDER``: the rises fall with h, so they are
+    the time-stepping's, and (b) is checked above ``level``. A jump of the design keeps
+    its size when h is refined (order about 0) and is never put under the floor.
+    """
+
+    level: float | None
+    level_refined: float | None
+    t: float | None
+    t_refined: float | None
+    h: float
+    h_refined: float
+    order: float | None
+    accepted: bool
+    reason: str
+
+
 @dataclass(frozen=True)
 class ConditionB(_Dict):
     """(b) dV/dt <= -gamma V outside the impact accumulation phases [t_0^k, t_inf^k]."""
@@ -102,6 +130,9 @@ class ConditionB(_Dict):
     gamma_theory: float | None
     theory_met: bool | None
     holds: bool
+    floor: DiscretizationFloor | None = None
+    """The discretization floor measured with ``weak_stability(..., refined=...)``
+    (None without a refined run)."""
 
 
 @dataclass(frozen=True)
@@ -324,8 +355,8 @@ def _lp_pair(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 
 
 def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | None = None,
-                   rho_bar: float | None = None,
-                   impact_speed: float | None = None) -> WeakStability:
+                   rho_bar: float | None = None, impact_speed: float | None = None,
+                   refined=None) -> WeakStability:
     """Check the hypotheses (a)-(d) of Proposition 2 (RR-6739) on a closed-loop run.
 
     Args:
@@ -344,6 +375,11 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
             step before was below -impact_speed (needs ``traj.normal_velocity``), so
             the persistent contact force that follows a plastic impact does not
             stretch [t_0^k, t_inf^k] to t_f^k.
+        refined: the same run at a smaller time step (a ``Trajectory`` with ``h``, like
+            ``traj``): the level where V stops decreasing is measured in both runs
+            (``DiscretizationFloor``); when it falls with h at least as h^1, (b) is
+            checked above it (``b.floor``), else as without it, and the floor is
+            reported as refused.
 
     Returns:
         a ``WeakStability`` (``to_dict()`` for JSON, ``format_weak_stability`` to print).
@@ -364,7 +400,11 @@ def weak_stability(traj, *, v_floor: float | None = None, gamma_theory: float | 
     raw = _find_transitions(mode, hit)
     trans = _transition_times(raw, t, v)
     cond_a = _condition_a(trans)
-    cond_b = _condition_b(raw, t, v, mode, v_floor, gamma_theory)
+    floor = None
+    if refined is not None:
+        floor = discretization_floor(traj, refined, impact_speed=impact_speed,
+                                     v_floor=v_floor)
+    cond_b = _condition_b(raw, t, v, mode, v_floor, gamma_theory, floor)
     cond_c = ConditionC(V_tau0=trans[0].V_tau0 if trans else None,
                         tau0=trans[0].tau0 if trans else None,
                         holds=bool(trans) and trans[0].V_tau0 <= 1.0)
@@ -420,16 +460,77 @@ def _condition_a(trans) -> ConditionA:
                       max_length=max(done) if done else None, holds=len(done) == len(trans))
 
 
-def _condition_b(raw, t, v, mode, v_floor, gamma_theory) -> ConditionB:
-    """(b): the largest gamma with dV/dt <= -gamma V on the steps outside the impact
-    windows [t_0^k, t_inf^k] (step j is [t_j, t_{j+1}]; it is out when it touches a
-    window) and above the floor of V."""
-    n_steps = t.shape[0] - 1
+def _impact_window_steps(raw, n_steps: int) -> np.ndarray:
+    """Steps j = [t_j, t_{j+1}] that touch an impact window [t_0^k, t_inf^k]."""
     in_window = np.zeros(n_steps, dtype=bool)
     for r in raw:
         if r["i0"] is not None:
             in_window[max(r["i0"] - 1, 0):r["ii"] + 1] = True
+    return in_window
+
+
+def _rise_level(traj, impact_speed, v_floor):
+    """(the largest V at the end of a step on which V grew outside the impact windows
+    and above the round-off floor, its time); (None, None) when V never grows."""
+    t, v, mode, hit, _ = _inputs(traj, impact_speed)
+    raw = _find_transitions(mode, hit)
+    in_window = _impact_window_steps(raw, t.shape[0] - 1)
     floor = V_FLOOR_REL * float(np.max(v)) if v_floor is None else float(v_floor)
+    above = (v >= floor) & (v > 0)
+    rising = ~in_window & above[:-1] & above[1:] & (v[1:] > v[:-1])
+    if not rising.any():
+        return None, None
+    j = np.nonzero(rising)[0]
+    k = int(j[np.argmax(v[j + 1])])
+    return float(v[k + 1]), float(t[k + 1])
+
+
+def _step_of(traj, name):
+    h = getattr(traj, "h", None)
+    if not _is_number(h) or h <= 0:
+        raise ConfigError(f"{name} needs its time step: a trajectory with a number h > 0; "
+                          f"got h = {h!r}")
+    return float(h) * int(getattr(traj, "save_every", 1) or 1)
+
+
+def discretization_floor(traj, refined, *, impact_speed: float | None = None,
+                         v_floor: float | None = None) -> DiscretizationFloor:
+    """The level where V stops decreasing in ``traj`` and in ``refined`` (the same run at
+    a smaller step), and the order at which it falls with h (see
+    ``DiscretizationFloor``)."""
+    h, hr = _step_of(traj, "traj"), _step_of(refined, "refined")
+    if not hr < h:
+        raise ConfigError(f"refined must have a smaller step than traj: h = {h:g} s and "
+                          f"refined h = {hr:g} s")
+    lv, tv = _rise_level(traj, impact_speed, v_floor)
+    lr, tr = _rise_level(refined, impact_speed, v_floor)
+    order = None
+    if lv is None:
+        accepted, reason = True, "V never grows outside the impact windows"
+        lv = 0.0
+    elif lr is None:
+        accepted, reason = True, "V never grows in the refined run"
+        order = math.inf
+    else:
+        order = math.log(lv / lr) / math.log(h / hr)
+        accepted = order >= FLOOR_MIN_ORDER
+        reason = (f"the rises fall as h^{order:.2g}" if accepted else
+                  f"the rises do not fall with h (order {order:.2g} < {FLOOR_MIN_ORDER:g}: "
+                  f"V = {lv:.3g} at t = {tv:.6g} s, {lr:.3g} at t = {tr:.6g} s refined)")
+    return DiscretizationFloor(level=lv, level_refined=lr, t=tv, t_refined=tr, h=h,
+                               h_refined=hr, order=order, accepted=accepted, reason=reason)
+
+
+def _condition_b(raw, t, v, mode, v_floor, gamma_theory, disc=None) -> ConditionB:
+    """(b): the largest gamma with dV/dt <= -gamma V on the steps outside the impact
+    windows [t_0^k, t_inf^k] (step j is [t_j, t_{j+1}]; it is out when it touches a
+    window) and above the floor of V (round-off, or the measured discretization floor
+    ``disc`` when it was accepted)."""
+    n_steps = t.shape[0] - 1
+    in_window = _impact_window_steps(raw, n_steps)
+    floor = V_FLOOR_REL * float(np.max(v)) if v_floor is None else float(v_floor)
+    if disc is not None and disc.accepted and disc.level is not None:
+        floor = max(floor, disc.level * (1.0 + 1e-12))
     above = (v >= floor) & (v > 0)
     ok_floor = above[:-1] & above[1:]
     checked = ~in_window & ok_floor
@@ -453,7 +554,7 @@ def _condition_b(raw, t, v, mode, v_floor, gamma_theory) -> ConditionB:
         n_impact_window=int(np.count_nonzero(in_window)),
         n_below_floor=int(np.count_nonzero(~in_window & ~ok_floor)), v_floor=floor,
         gamma_theory=None if gamma_theory is None else float(gamma_theory),
-        theory_met=theory_met, holds=gamma_hat is not None and gamma_hat > 0)
+        theory_met=theory_met, holds=gamma_hat is not None and gamma_hat > 0, floor=disc)
 
 
 def _condition_d(trans) -> ConditionD:
@@ -479,7 +580,9 @@ def _verdict(a, b, c, d, delta, delta_holds) -> str:
         failed.append(f"(a) {a.n_started - a.n_ended} of {a.n_started} transitions unfinished")
     if not b.holds:
         failed.append("(b) no step to check" if b.gamma_hat is None else
-                      f"(b) V grows at t = {b.worst_t:.6g} (mode {b.worst_mode})")
+                      f"(b) V grows at t = {b.worst_t:.6g} (mode {b.worst_mode})"
+                      + ("" if b.floor is None or b.floor.accepted else
+                         f"; the floor was refused: {b.floor.reason}"))
     if not c.holds:
         failed.append("(c) no transition" if c.V_tau0 is None else
                       f"(c) V(tau_0^0) = {c.V_tau0:.3g} > 1")
@@ -513,6 +616,11 @@ def format_weak_stability(result: WeakStability) -> str:
         f"with dV > 0)"
         + ("" if b.gamma_theory is None else
            f"; theory {_g(b.gamma_theory)} {'met' if b.theory_met else 'not met'}"),
+        *([] if b.floor is None else [
+            f"    floor of V measured at h = {b.floor.h:g} s and {b.floor.h_refined:g} s: "
+            f"{_g(b.floor.level)} and {_g(b.floor.level_refined)}, "
+            + (f"{b.floor.reason}: (b) checked above it" if b.floor.accepted else
+               f"refused, {b.floor.reason}")]),
         f"(c) {mark(c.holds)} V(tau_0^0) = {_g(c.V_tau0)}",
         f"(d) {mark(d.holds)} rho* = 1: xi = {_g(d.xi_theorem)}; "
         f"min rho*+xi: rho* = {_g(d.rho_lp)}, xi = {_g(d.xi_lp)}",
