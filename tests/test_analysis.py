@@ -305,15 +305,19 @@ def test_constrained_phase_contact_and_force_error():
     ph = phases[0]
     assert ph["round"] == 1 and ph["constraints"] == [1]
     assert ph["start"] == 50 * PH and ph["end"] == 150 * PH and ph["steps"] == 100
-    assert ph["contact_fraction"] == 0.95  # 5 detached steps of 100
-    # from record 76 (t >= t_50 + 0.2 s): lambda = 2 +- 0.1 against 2
+    assert ph["contact_fraction"] == 0.95  # 5 detached steps of 100 (the whole phase)
+    # the force from record 76 (t >= t_50 + 0.2 s) to the end: lambda = 2 +- 0.1 against
+    # 2 (the 21 records at 2.5 and the 5 at 0 are settling, left out of mean and error)
+    assert ph["force_window"] == [76 * PH, 150 * PH] and not ph["short_phase"]
     assert ph["force_rms_relative_error"] == pytest.approx(0.05, rel=1e-12)
-    # 21 records at 2.5, 5 at 0, 74 alternating about 2
-    assert ph["force_mean"] == [pytest.approx((21 * 2.5 + 74 * 2.0) / 100, rel=1e-12)]
-    assert ph["force_desired_mean"] == [2.0]
+    assert ph["force_mean"] == [pytest.approx(2.0, rel=1e-12)]  # 37 at 2.1, 37 at 1.9
+    assert ph["force_desired_mean"] == [2.0] and ph["force_unit"] == ["N"]
     release = phases[1]
     assert release["start"] == 150 * PH and release["steps"] == 10
-    assert release["force_rms_relative_error"] is None  # shorter than FORCE_SETTLE
+    # shorter than FORCE_SETTLE: measured over all of it, flagged; lambda_d = 0: no error
+    assert release["short_phase"] and release["force_window"] == [150 * PH, 160 * PH]
+    assert release["force_rms_relative_error"] is None
+    assert release["force_desired_mean"] == [0.0]
 
 
 def test_constrained_phase_gap_tolerance_follows_the_impact_speed():

@@ -68,9 +68,11 @@ def test_paper_scenario_task_scale_refuses_unknown_values():
 
 def test_links_scale_keeps_the_physical_force():
     """paper-8.1, one round, in both units: the desired force is nu_p = 2 N on the floor
-    and the wall's ramp from 2 N to 0 (mean 1 N) in newtons whatever the unit of q, and
-    the measured force (the contact impulses / h) follows it. The contact fraction of the
-    constrained phases is >= 99 % in metres (docs/theory.md measures it in link units)."""
+    and the wall's ramp from 2 N at its start to 0 at the cycle's end, 10 s (its mean
+    over the force window [a, b] of the phase: 2 (10 - (a + b) / 2) / (10 - start)) in
+    newtons whatever the unit of q, and the measured force (the contact impulses / h)
+    follows it. The contact fraction of the constrained phases is >= 99 % in metres
+    (docs/theory.md measures it in link units)."""
     from flexcontact.analysis import closed_loop_summary
 
     for mode in ("unit", "links"):
@@ -79,7 +81,10 @@ def test_links_scale_keeps_the_physical_force():
         assert traj.first_failure() is None, traj.failure_message()
         phases = closed_loop_summary(traj, sc.system.model.rigid, 10.0)["constrained_phases"]
         assert [ph["constraints"] for ph in phases] == [[1], [2]], mode
-        for ph, level in zip(phases, (2.0, 1.0), strict=True):
+        a, b = phases[1]["force_window"]
+        ramp = 2.0 * (10.0 - (a + b) / 2) / (10.0 - phases[1]["start"])
+        for ph, level in zip(phases, (2.0, ramp), strict=True):
+            assert ph["force_unit"] == ["N"], (mode, ph)
             assert ph["force_desired_mean"][0] == pytest.approx(level, rel=0.03), (mode, ph)
             assert ph["force_mean"][0] == pytest.approx(level, rel=0.10), (mode, ph)
             assert ph["force_rms_relative_error"] <= 0.05, (mode, ph)

@@ -94,11 +94,22 @@ class ConstrainedPhase(_Result):
     steps: int
     """Saved points in it."""
     contact_fraction: float
-    """Points with every constraint of B active (gap within its tolerance, force > 0)."""
+    """Points with every constraint of B active (gap within its tolerance, force > 0),
+    over the whole phase."""
+    force_window: list
+    """[from, to], s: the window of the force's means and error below, from the first
+    saved point ``FORCE_SETTLE`` s or more after the start to the end (the whole phase
+    when it is shorter, ``short_phase``)."""
+    short_phase: bool
+    """Whether no saved point of it is ``FORCE_SETTLE`` s after its start: its force is
+    then measured over the whole phase, settling included."""
     force_rms_relative_error: float | None
-    """rms(lambda - lambda_d) / rms(lambda_d) from ``FORCE_SETTLE`` s after its start, or
-    None (too short, or lambda_d = 0 there)."""
+    """rms(lambda - lambda_d) / rms(lambda_d) over ``force_window``, or None (lambda_d = 0
+    there)."""
     force_mean: list
-    """Mean contact force per constraint of B, N."""
+    """Mean contact force per constraint of B over ``force_window``, in ``force_unit``."""
     force_desired_mean: list
-    """Mean lambda_d per constraint of B, N."""
+    """Mean lambda_d per constraint of B over ``force_window``, in ``force_unit``."""
+    force_unit: list
+    """The force's unit per constraint of B: "N" for a gap in m, "N m" for an angular one
+    in rad (``Constraint.gap_units``)."""

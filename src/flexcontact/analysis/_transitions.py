@@ -128,19 +128,21 @@ def rounds(traj, tip: np.ndarray | None, period: float) -> list[Round]:
     return out
 
 
-def closed_loop_summary(traj, arm=None, period=None) -> dict:
+def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
     """``summary.json`` of a closed-loop run: basic metrics, transitions, rounds, the
     constrained phases (contact and force tracking) and the Proposition 2 verdicts
     (``arm``: the rigid model, for end-effector errors when it has an end-effector;
     ``period``: the task's cycle; None: the run context's, else the whole run is one
-    round)."""
+    round; ``units``: the unit of each gap, ``ContactSystem.constraint_units()``, for the
+    forces' units; None: the run context's, else metres, see ``constrained_phases``)."""
     period = run_period(traj, period)
     summary = basic_summary(traj)
     tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None
     summary["transitions"] = [tr.to_dict() for tr in transitions(traj, period)]
     summary["rounds"] = [r.to_dict() for r in rounds(traj, tip, period or float(traj.t[-1])
                                                       + 1e-9)]
-    summary["constrained_phases"] = [ph.to_dict() for ph in constrained_phases(traj, period)]
+    summary["constrained_phases"] = [ph.to_dict() for ph in constrained_phases(
+        traj, period, units=units)]
     try:
         summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
     except ConfigError as exc:  # V not finite from the first steps: nothing to check
@@ -166,12 +168,7 @@ def summary_lines(summary: dict) -> list[str]:
             f"{_fmt(tr['first_impact'], '.3f')} s, t_f {_fmt(tr['end'], '.3f')} s, "
             f"{tr['impacts']} impact(s)")
     for ph in summary.get("constrained_phases", []):
-        lines.append(
-            f"constrained on {ph['constraints']} (round {ph['round']}) {ph['start']:.3f}-"
-            f"{ph['end']:.3f} s: contact {100 * ph['contact_fraction']:.1f} % of steps, "
-            f"force rms error {_fmt(ph['force_rms_relative_error'], '.2%')}, mean force "
-            f"{', '.join(f'{v:.3g}' for v in ph['force_mean'])} N (desired "
-            f"{', '.join(f'{v:.3g}' for v in ph['force_desired_mean'])})")
+        lines.append(_phase_line(ph))
     ws = summary.get("weak_stability")
     if ws and "error" in ws:
         lines.append(f"Proposition 2: not checked ({ws['error']})")
@@ -186,6 +183,23 @@ def summary_lines(summary: dict) -> list[str]:
             + ("not applicable" if ws.get("delta") is None else f"{ws['delta']:.3g}")
             + f": {ws.get('verdict', '')}")
     return lines
+
+
+def _phase_line(ph: dict) -> str:
+    """A constrained phase: its contact over the whole phase, its force over its window
+    (flagged when the phase is shorter than the settling time), each value in its unit."""
+    units = ph.get("force_unit") or ["N"] * len(ph["force_mean"])  # (an older summary)
+
+    def forces(values):
+        return ", ".join(f"{v:.3g} {u}" for v, u in zip(values, units, strict=True))
+
+    window = ph.get("force_window")
+    over = "" if window is None else f" over {window[0]:.3f}-{window[1]:.3f} s" + (
+        " (short phase: all of it, settling included)" if ph.get("short_phase") else "")
+    return (f"constrained on {ph['constraints']} (round {ph['round']}) {ph['start']:.3f}-"
+            f"{ph['end']:.3f} s: contact {100 * ph['contact_fraction']:.1f} % of steps; "
+            f"force{over}: rms error {_fmt(ph['force_rms_relative_error'], '.2%')}, mean "
+            f"{forces(ph['force_mean'])} (desired {forces(ph['force_desired_mean'])})")
 
 
 def _fmt(x, spec):

@@ -44,6 +44,12 @@ class Constraint(eqx.Module):
         """A name for summaries and records (the class name by default)."""
         return type(self).__name__
 
+    def gap_units(self) -> tuple[str, ...]:
+        """The unit of each gap, ``size`` strings: the subclass's ``unit`` field ("m" for
+        a distance, "rad" for an angle such as a joint stop), "m" where it has none. The
+        contact force conjugate to a gap follows it (N for m, N m for rad)."""
+        return (str(getattr(self, "unit", "m")),) * self.size
+
 
 class FunctionConstraint(Constraint):
     """F(X) given by a user function ``fn(X, params) -> (m,)``."""
@@ -56,6 +62,12 @@ class FunctionConstraint(Constraint):
     """Pytree of arrays passed to ``fn`` (traced)."""
     name: str = eqx.field(static=True, default="constraint")
     """Name in summaries and records (static)."""
+    unit: str = eqx.field(static=True, default="m")
+    """The unit of the gaps F, e.g. "m" (a distance, the default) or "rad" (an angle);
+    the contact force is then in N or N m (static)."""
+
+    def __check_init__(self):
+        _check_unit(self.unit)
 
     @property
     def size(self) -> int:
@@ -90,8 +102,13 @@ class HalfPlane(Constraint):
     """
     name: str = eqx.field(static=True, default="half-plane")
     """Name in summaries and records (static)."""
+    unit: str = eqx.field(static=True, default="m")
+    """The unit of the gap: "m" (the default: p a position in metres) or, when p(X) is
+    an angle (``point=None`` on joint angles, e.g. a joint stop), "rad"; the contact
+    force is then in N or N m (static)."""
 
-    def __init__(self, normal, offset, point=None, name: str = "half-plane"):
+    def __init__(self, normal, offset, point=None, name: str = "half-plane",
+                 unit: str = "m"):
         if is_concrete((normal, offset)):
             nrm = as_array("normal", normal)
             if nrm.ndim != 1 or not np.all(np.isfinite(nrm)) or np.linalg.norm(nrm) == 0:
@@ -102,6 +119,7 @@ class HalfPlane(Constraint):
         self.offset = jnp.asarray(offset, dtype=jnp.float64)
         self.point = point
         self.name = name
+        self.unit = _check_unit(unit)
 
     @property
     def size(self) -> int:
@@ -205,6 +223,11 @@ class ContactSystem(eqx.Module):
                 f"{c.describe()}[{j}]" for j in range(c.size)]
         return names
 
+    def constraint_units(self) -> list[str]:
+        """The unit of each scalar constraint's gap, in the order of ``gap(q)``
+        (``Constraint.gap_units``: "m" unless a constraint says otherwise)."""
+        return [u for c in self.constraints for u in c.gap_units()]
+
     def gap(self, q: jax.Array) -> jax.Array:
         """F(X(q)), shape ``(m,)``."""
         if not self.constraints:
@@ -217,6 +240,12 @@ class ContactSystem(eqx.Module):
         if not self.constraints:
             return jnp.zeros((0, self.ndof))
         return jax.jacfwd(self.gap)(q)
+
+
+def _check_unit(unit) -> str:
+    if not isinstance(unit, str) or not unit.strip():
+        raise ConfigError(f"unit must be a non-empty string such as 'm' or 'rad'; got {unit!r}")
+    return unit
 
 
 def _check_constraint(i: int, c: Constraint, n: int) -> None:
