@@ -37,6 +37,7 @@ from ._law import (
     stiffness_terms_16,
     tracking_errors,
 )
+from ._loop_rate import path_rate_terms, record_path_rates
 from ._reference import (
     N_COEFFS,
     constant_coeffs,
@@ -1013,15 +1014,16 @@ class SwitchingController(Controller):
         configuration (psi has no solution) or meets a singular point of Q.
 
         Newton's method follows the path from ``x0`` (the initial link angles) sample by
-        sample; ``ConfigError`` names the time and the point.
+        sample; ``ConfigError`` names the time and the point. The loop rate at each of its
+        configurations is kept for ``simulate``'s warning (``_loop_rate``).
         """
         t = np.linspace(0.0, float(t_end), samples)
         coords = self.coords
         # one compiled program for the whole check (eager calls would compile each of
         # their operations on its own)
         x_init = jnp.asarray(x0, jnp.float64)
-        q0, qs, xs, res, jac = (np.asarray(a) for a in
-                                _run_path_check(self, x_init, jnp.asarray(t)))
+        *arrays, rate_terms = _run_path_check(self, x_init, jnp.asarray(t))
+        q0, qs, xs, res, jac = (np.asarray(a) for a in arrays)
         if not np.all(np.isfinite(qs)):
             k = int(np.argmax(~np.all(np.isfinite(qs), axis=1)))
             raise ConfigError(f"the desired motion q_nc is not finite at t = {t[k]:.4g} s")
@@ -1034,6 +1036,7 @@ class SwitchingController(Controller):
                 f"{np.array2string(qs[k], precision=4)} near the previous one (residual "
                 f"{res[k]:.2g}); the task starts from q = {np.array2string(q0, precision=4)}")
         coords.check_invertible(xs, t, "the desired motion", jac=jac)
+        record_path_rates(self, t, xs, rate_terms)
 
 
 def _loop_rate(ctrl, q):
@@ -1059,14 +1062,15 @@ def _path_check(ctrl, x_start, ts):
     """The path check of ``SwitchingController.check_path`` as one program: Newton's
     method from ``x_start`` along q_nc(ts) projected on the admissible domain."""
     qs, xs, res = _path_samples(ctrl, x_start, ts, jacobians=False)
-    return ctrl.coords(x_start), qs, xs, res, jax.vmap(ctrl.coords.jacobian)(xs)
+    return (ctrl.coords(x_start), qs, xs, res, jax.vmap(ctrl.coords.jacobian)(xs),
+            path_rate_terms(ctrl, xs))
 
 
 def _path_check_c(ctrl, x_start, ts):
     """``_path_check`` with the Jacobians computed in the scan, one point at a time (the C
     program then has one Jacobian in its loop, not one per sample)."""
     qs, xs, res, jac = _path_samples(ctrl, x_start, ts, jacobians=True)
-    return ctrl.coords(x_start), qs, xs, res, jac
+    return ctrl.coords(x_start), qs, xs, res, jac, path_rate_terms(ctrl, xs)
 
 
 _loop_rate_jit = warm_jit(_loop_rate)
