@@ -146,7 +146,8 @@ def test_the_path_check_by_c_agrees_with_xla(name, tmp_path, monkeypatch):
     ts = jnp.asarray(np.linspace(0.0, float(sc.t_final), 400))
     got = CProgram(_switching._path_check_c)(ctrl, x0, ts)
     ref = _switching._path_check_jit._jit(ctrl, x0, ts)  # XLA: the Jacobians by vmap
-    assert len(got) == len(ref) == 5
+    assert len(got) == len(ref) == 6  # (the loop-rate terms at the samples last)
+    got, ref = jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)
     for a, b in zip(got, ref, strict=True):
         assert np.shape(a) == np.shape(b)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

@@ -13,7 +13,7 @@ its configurations (``path_rate_terms``: one scan, no LAPACK call), and ``check_
 keeps their rates here (``record_path_rates``: a batched NumPy eigensolve), under the
 controller. ``simulate`` then warns at the worst of the initial state and the samples
 its run reaches (``path_rates_of``, ``worst_rate``), with the time and the largest
-gamma1 that keeps h x rate within the bound (``gamma1_within``).
+gamma1 that keeps h x rate within the bound (``integrate._simulate._gamma1_within``).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["PathLoopRate", "gamma1_within", "path_rate_terms", "path_rates_of",
-           "rates_of_terms", "record_path_rates", "round_down", "worst_rate"]
+__all__ = ["PathLoopRate", "path_rate_terms", "path_rates_of", "rates_of_terms",
+           "record_path_rates", "worst_rate"]
 
 
 def path_rate_terms(ctrl, xs):
@@ -120,19 +120,3 @@ def worst_rate(record: PathLoopRate, until: float = math.inf):
         return None
     k = int(np.argmax(np.where(reach, record.rates, -np.inf)))
     return float(record.times[k]), float(record.rates[k])
-
-
-def gamma1_within(gamma1: float, rate: float, h: float, bound: float) -> float:
-    """The largest gamma1 with h x rate <= ``bound``, for a rate computed with ``gamma1``.
-    The rate is proportional to gamma1: every B of ``loop_rate_terms`` is gamma1 times a
-    matrix that does not depend on it (I, Pi^T Pi of ``damping="links"``, I on the
-    motors), and neither do the A's (M(q), J) nor the path's configurations; so no search
-    is needed: gamma1 bound / (h rate)."""
-    return float(gamma1) * bound / (h * rate)
-
-
-def round_down(x: float, digits: int = 3) -> float:
-    """``x`` > 0 rounded down to ``digits`` significant digits (a printed limit that
-    still keeps within it)."""
-    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
-    return math.floor(x / scale * (1 + 1e-12)) * scale if x > 0 else x

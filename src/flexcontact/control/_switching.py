@@ -427,7 +427,8 @@ class SwitchingController(Controller):
         on the motors (J s2' = -gamma1 s2 + ..., (19); flexible law only) and the largest
         eigenvalue of M(q)^-1 Gamma1 (the damping of s1 in (20), Gamma1 = gamma1 or
         gamma1 Pi^T Pi). The input is held over a step, so ``simulate`` warns when h times
-        this rate at the initial state exceeds 1. Measured in 200 random runs:
+        this rate exceeds 1 at the initial state or at a configuration of ``check_path``
+        that the run reaches (``_loop_rate``). Measured in 200 random runs:
         flexible-joint-stop finite up to h gamma1 / J = 1.2 and diverging from 1.5;
         three-link-floor (lambda_min(M(q)) = 0.0127) finite up to h gamma1 /
         lambda_min(M(q)) = 1.54, failing from 1.65."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import warnings
 
 import jax
@@ -145,18 +146,69 @@ def _warn_coarse_contact(system, init, h: float) -> None:
             " s resolves it)", RuntimeWarning, stacklevel=3)
 
 
-def _warn_coarse_control(controller, init, h: float) -> None:
-    """Warn when h exceeds 1 / the controller's fastest loop rate at the initial state
-    (its ``loop_rate(q0)``, 1/s, where it has one): the input is held over each step."""
-    rate = control_rate(init["control_rate"])
+def _warn_coarse_control(controller, init, h: float, t_end: float = math.inf) -> None:
+    """Warn when h exceeds 1 / the controller's fastest loop rate (its ``loop_rate``, 1/s,
+    where it has one): the input is held over each step. The rate is taken at the
+    initial state and, for a controller whose path was checked (``check_path``), at each
+    of that check's samples up to ``t_end`` (the end of the run; ``control._loop_rate``);
+    the warning names the worst, its time and the largest gamma1 that keeps h x rate
+    within ``COARSE_STEP`` there (the rate is proportional to gamma1)."""
+    rate0 = control_rate(init["control_rate"])
+    path = _checked_path_rates(controller)
+    worst = None if path is None else _loop_rate.worst_rate(path, t_end)
+    rate, where = rate0, "at the initial state"
+    if worst is not None and not worst[1] <= rate0:  # (also where rate0 is NaN)
+        rate = worst[1]
+        where = (f"at t = {worst[0]:.4g} s of the desired path (the samples of check_path; "
+                 f"{rate0:.4g} 1/s at the initial state, h x rate = {rate0 * h:.3g})")
     # strictly beyond the limit (flexible-joint-stop's defaults sit at 1.0, stable to 1.2)
     if math.isfinite(rate) and rate * h > COARSE_STEP * (1.0 + 1e-9):
+        gamma1 = path.gamma1 if path is not None else getattr(
+            getattr(controller, "gains", None), "gamma1", None)
+        fix = f"h <= {_round_down(COARSE_STEP / rate):.4g} s"
+        if gamma1 is not None:
+            fix += (f" or gamma1 <= {_round_down(_gamma1_within(gamma1, rate, h)):.4g} "
+                    f"(now {float(gamma1):.4g})")
+        span = " along the path" if path is not None else ""
         warnings.warn(
             f"h = {h:g} s is coarse for the controller: its fastest loop decays at "
-            f"{rate:.4g} 1/s ({type(controller).__name__}.loop_rate), so h x rate = "
+            f"{rate:.4g} 1/s ({type(controller).__name__}.loop_rate) {where}, so h x rate = "
             f"{rate * h:.3g} > {COARSE_STEP:g}; the input is held over each step and the "
-            f"sampled loop can diverge (h <= {COARSE_STEP / rate:.2g} s keeps it below "
-            f"{COARSE_STEP:g})", RuntimeWarning, stacklevel=3)
+            f"sampled loop can diverge (it did from about 1.5 in the runs measured); "
+            f"{fix} keeps it within {COARSE_STEP:g}{span}", RuntimeWarning, stacklevel=3)
+
+
+def _checked_path_rates(controller):
+    """The loop rates ``check_path`` kept for ``controller`` (None where it has none;
+    nothing is imported where no path was checked in this process)."""
+    global _loop_rate
+    if _loop_rate is None:
+        _loop_rate = sys.modules.get("flexcontact.control._loop_rate")
+        if _loop_rate is None:
+            return None
+    return _loop_rate.path_rates_of(controller)
+
+
+_loop_rate = None  # flexcontact.control._loop_rate once imported (control imports integrate)
+
+
+def _gamma1_within(gamma1, rate: float, h: float) -> float:
+    """The largest gamma1 with h x rate <= ``COARSE_STEP``, for a rate computed with
+    ``gamma1``. ``SwitchingController``'s rate is proportional to gamma1: every B of its
+    ``loop_rate_terms`` is gamma1 times a matrix that does not depend on it (I, Pi^T Pi
+    with ``damping="links"``, I on the motors), neither do the A's (M(q), J) nor the
+    path's configurations, so the largest eigenvalue of A^-1 B scales with gamma1 and no
+    search is needed: gamma1 COARSE_STEP / (h rate)."""
+    return float(gamma1) * COARSE_STEP / (h * rate)
+
+
+def _round_down(x: float, digits: int = 3) -> float:
+    """``x`` > 0 rounded down to ``digits`` significant digits: a printed limit that keeps
+    within it."""
+    if not x > 0 or not math.isfinite(x):
+        return x
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.floor(x / scale * (1 + 1e-12)) * scale
 
 
 # One compiled call instead of a few hundred dispatched operations per simulate().
@@ -339,7 +391,8 @@ def simulate(target, q0=None, v0=None, *, stepper: MoreauJean | None = None, t_f
     # (here, so that they name the caller's line)
     _warn_coarse_step(init, float(stepper.h))
     _warn_coarse_contact(system, init, float(stepper.h))
-    _warn_coarse_control(controller, init, float(stepper.h))
+    _warn_coarse_control(controller, init, float(stepper.h),
+                         float(t0) + n_steps * float(stepper.h))
     start = dict(q=np.asarray(q0), v=np.asarray(v0), gap=np.asarray(init["gap"]),
                  normal_velocity=np.asarray(init["normal_velocity"]),
                  ke=np.asarray(init["ke"]))
