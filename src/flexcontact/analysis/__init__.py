@@ -10,6 +10,7 @@ from ._stability import (
     format_weak_stability,
     weak_stability,
 )
+from ._tracking import PhaseTracking, phase_tracking
 from ._transitions import (
     closed_loop_summary,
     end_effector_path,
@@ -23,6 +24,7 @@ __all__ = [
     "IMPACT_SPEED",
     "ConstrainedPhase",
     "Impact",
+    "PhaseTracking",
     "Round",
     "Transition",
     "WeakStability",
@@ -34,6 +36,7 @@ __all__ = [
     "discretization_floor",
     "DiscretizationFloor",
     "impact_events",
+    "phase_tracking",
     "rounds",
     "run_period",
     "summary_lines",

@@ -13,6 +13,7 @@ from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
 from ._phases import constrained_phases
 from ._results import Round, Transition
 from ._stability import weak_stability
+from ._tracking import phase_tracking, recorded_tip, tracking_lines
 
 _PRE, _POST, _CONSTRAINED = MODE.PRE, MODE.POST, MODE.CONSTRAINED
 
@@ -109,8 +110,9 @@ def transitions(traj, period: float | None = None) -> list[Transition]:
 
 
 def rounds(traj, tip: np.ndarray | None, period: float) -> list[Round]:
-    """Per round: max |u| per motor and the rms tracking error: of the end-effector against
-    p_d when ``tip`` is given, else of the task coordinates q against q_d."""
+    """Per round: max |u| per motor and the rms tracking error: of the tip (the end
+    effector, or an MJCF model's site: the record ``p``) against p_d when ``tip`` is given,
+    else of the task coordinates q against q_d."""
     t = np.asarray(traj.t)
     u = np.asarray(traj.u)
     if tip is None:
@@ -130,19 +132,24 @@ def rounds(traj, tip: np.ndarray | None, period: float) -> list[Round]:
 
 def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
     """``summary.json`` of a closed-loop run: basic metrics, transitions, rounds, the
-    constrained phases (contact and force tracking) and the Proposition 2 verdicts
-    (``arm``: the rigid model, for end-effector errors when it has an end-effector;
+    constrained phases (contact and force tracking), the tracking per phase against q_d
+    and the user's path q_nc (``phase_tracking``, labelled from the run context's
+    ``task.phases``) and the Proposition 2 verdicts
+    (``arm``: the rigid model, for tip errors: its end effector when it has one, else the
+    record ``p`` of a model with a tip, an MJCF site;
     ``period``: the task's cycle; None: the run context's, else the whole run is one
     round; ``units``: the unit of each gap, ``ContactSystem.constraint_units()``, for the
     forces' units; None: the run context's, else metres, see ``constrained_phases``)."""
     period = run_period(traj, period)
     summary = basic_summary(traj)
-    tip = end_effector_path(traj, arm) if hasattr(arm, "end_effector") else None
+    tip = (end_effector_path(traj, arm) if hasattr(arm, "end_effector")
+           else recorded_tip(traj))
     summary["transitions"] = [tr.to_dict() for tr in transitions(traj, period)]
     summary["rounds"] = [r.to_dict() for r in rounds(traj, tip, period or float(traj.t[-1])
                                                       + 1e-9)]
     summary["constrained_phases"] = [ph.to_dict() for ph in constrained_phases(
         traj, period, units=units)]
+    summary["phase_tracking"] = [ph.to_dict() for ph in phase_tracking(traj, tip)]
     try:
         summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
     except ConfigError as exc:  # V not finite from the first steps: nothing to check
@@ -154,7 +161,8 @@ def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
 
 def summary_lines(summary: dict) -> list[str]:
     """Human-readable lines of a closed-loop ``summary.json``: the transitions, the
-    constrained phases and the Proposition 2 verdicts (for ``flexcontact run``)."""
+    constrained phases, the tracking per phase (against q_d and q_nc) and the
+    Proposition 2 verdicts (for ``flexcontact run``)."""
     lines = []
     if summary.get("backend"):
         wall = summary.get("wall_time_s")
@@ -169,6 +177,7 @@ def summary_lines(summary: dict) -> list[str]:
             f"{tr['impacts']} impact(s)")
     for ph in summary.get("constrained_phases", []):
         lines.append(_phase_line(ph))
+    lines += tracking_lines(summary.get("phase_tracking", []), summary.get("task_coordinates"))
     ws = summary.get("weak_stability")
     if ws and "error" in ws:
         lines.append(f"Proposition 2: not checked ({ws['error']})")

@@ -50,6 +50,7 @@ from ._reference import (
     unit_clip,
 )
 from ._task import MODE, Task
+from ._tips import tip_records
 
 #: Laws for the depth of the target of (22) (``Gains.depth_law``).
 DEPTH_LAWS = ("cbrt_V", "sqrt_V1", "error_sqrt_V1")
@@ -963,8 +964,9 @@ class SwitchingController(Controller):
             constraints, N), the instants ``tau0``, ``t_impact``, ``t_f``, ``t_d``,
             ``t_end``, ``cycle_end``, ``transitions``, ``v_tau0``, ``task_condition``
             (the condition bound of dQ/dX), ``controller_status`` (``STEP_STATUS``) and,
-            for a model with an end effector, ``x_d`` = psi(q_d), ``p_d`` and ``p_star``
-            (the tip points of q_d and q_d*).
+            ``q_nc`` (the user's path q_nc(t), task coordinates, unscaled) and, for a
+            model with a tip (``_tips.tip_function``), ``x_d`` = psi(q_d), ``p``, ``p_d``,
+            ``p_star``, ``p_nc`` (the tip points of X, q_d, q_d*, q_nc; ``tip_records``).
         """
         prev = cs
         cs = self._switch(t, cs, contact)
@@ -985,29 +987,21 @@ class SwitchingController(Controller):
                                              STEP_STATUS.OK).astype(jnp.int32)
         rec["lambda_d"] = self._to_system(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
+        q_nc = self.q_nc(t)
         scale = self.coords.scale
         for key in ("q", "q_tilde", "q_tilde_dot"):
             rec[key] = rec[key] * scale
         target_set = self._tab("active", cs.phase)[: self.m] | self._tab("new", cs.phase)[: self.m]
         record = dict(phase=cs.phase, mode=self._tab("mode", cs.phase), B=self.task_set(cs.phase),
                       B_target=self._to_system(target_set),
-                      V=v_val, q_d=q_d * scale, q_star=q_star * scale, t_impact=cs.t_impact,
+                      V=v_val, q_d=q_d * scale, q_star=q_star * scale, q_nc=q_nc * scale,
+                      t_impact=cs.t_impact,
                       t_f=cs.t_f,
                       t_d=cs.t_d, t_end=cs.t_end, cycle_end=cs.cycle_end,
                       transitions=cs.transitions, tau0=cs.tau0, v_tau0=cs.v_tau0,
-                      **rec, **self._points(q, q_d, q_star))
+                      **rec, **tip_records(self.coords, self.task.q_nc, t, q[: self.n], q_d,
+                                           q_star, q_nc))
         return u, cs, record
-
-    def _points(self, q, q_d, q_star):
-        """p_d, p_star: the end-effector points of X_d = psi(q_d), X_d* = psi(q_d*)
-        (Newton from the current links), when the model has an end-effector."""
-        rigid = self.system.model.rigid
-        if not hasattr(rigid, "end_effector"):
-            return {}
-        x = q[: self.n]
-        xd = self.coords.to_links(q_d, x)
-        xs = self.coords.to_links(q_star, xd)
-        return dict(p_d=rigid.end_effector(xd), p_star=rigid.end_effector(xs), x_d=xd)
 
     # ----- checks before a run ---------------------------------------------------------
     def check_path(self, x0, t_end: float, samples: int = 400) -> None:
