@@ -12,6 +12,7 @@ import pytest
 
 import flexcontact as fc
 from flexcontact.control import MODE
+from flexcontact.integrate import STEP_STATUS
 
 
 def _rates(ctrl, x):
@@ -48,13 +49,20 @@ def test_tangential_approach_stays_in_the_transition_with_links_damping():
     """Section 8.3 (Figures 7-8): nu = 0, the C^3 start: with damping = links the tip
     approaches the floor without touching it, the task stays in the transition before
     its first impact and V falls by five decades in 7.5 s; with gamma1 s1 in metres the slow
-    s1 mode carries the tip onto the floor (about 7.06 s)."""
+    s1 mode carries the tip onto the floor (about 7.06 s). The transition that never
+    touches is named: TRANSITION_STALLED half a period (5 s) after tau_0, its only
+    failure."""
     out = {}
     for damping in ("links", "task"):
         sc = fc.scenarios.load("paper-8.3", smooth_start=True, damping=damping)
         traj = fc.simulate(sc, t_final=12.0, progress=False)
-        assert traj.first_failure() is None, traj.failure_message()
         out[damping] = traj
+    assert out["task"].first_failure() is None, out["task"].failure_message()
+    status = np.asarray(out["links"].status)
+    failed = np.nonzero(status != STEP_STATUS.OK)[0]
+    assert failed.size == 1 and status[failed[0]] == STEP_STATUS.TRANSITION_STALLED
+    tau0_links = float(np.asarray(out["links"].records["tau0"])[-1])
+    assert float(out["links"].t[failed[0] - 1]) == pytest.approx(tau0_links + 5.0, abs=1.5e-3)
     links = out["links"]
     gap = np.asarray(links.gaps)[:, 0]
     assert np.all(gap > 0.0), gap.min()

@@ -114,7 +114,10 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     # returns once the command has ended
     work = tmp_path / "work"
     work.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "flexcontact", *RUN, "--out", "rel/x"],
+    # A run long enough to be still simulating when Ctrl-C comes, warm caches or not
+    # (RUN ends within 0.2 s once its programs are cached).
+    long_run = [*RUN, "--set", "rounds=25", "--set", "h=0.0002"]
+    proc = subprocess.Popen([sys.executable, "-m", "flexcontact", *long_run, "--out", "rel/x"],
                             cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.monotonic() + 60

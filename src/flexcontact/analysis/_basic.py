@@ -14,6 +14,26 @@ second (m/s for a half-plane): U_{k-1} < -IMPACT_SPEED at the step before (the d
 ``closed_loop_summary``)."""
 
 
+def transition_end(mode: np.ndarray, k_post: int) -> int | None:
+    """The index of t_f of a transition whose POST phase starts at ``k_post``: the first
+    step after it that is not POST, passing over constrained phases that a POST phase
+    follows again (a transition the certified design resumed when the contact opened
+    after an early t_f); None if the run ends first."""
+    from ..control import MODE
+
+    def first(mask, start):
+        idx = np.nonzero(mask[start:])[0]
+        return start + int(idx[0]) if idx.size else None
+
+    f = first(mode != MODE.POST, k_post)
+    while f is not None and mode[f] == MODE.CONSTRAINED:
+        after = first(mode != MODE.CONSTRAINED, f)
+        if after is None or mode[after] != MODE.POST:
+            break
+        f = first(mode != MODE.POST, after)
+    return f
+
+
 def run_period(traj, period: float | None = None) -> float | None:
     """``period`` if given, else the task's cycle from the trajectory's run context
     (``Trajectory.meta["period"]``, s), else None (the whole run is one round)."""

@@ -19,9 +19,10 @@ import numpy as np
 
 from .._checks import ConfigError
 from ..control import MODE
+from ._basic import transition_end
 
 #: Codes of the ``mode`` record.
-MODE_PRE, MODE_POST = MODE.PRE, MODE.POST
+MODE_PRE, MODE_POST, MODE_CONSTRAINED = MODE.PRE, MODE.POST, MODE.CONSTRAINED
 _MODES = tuple(int(m) for m in MODE)
 
 #: Default floor for (b), relative to max V (see ``weak_stability``).
@@ -302,8 +303,11 @@ def _find_transitions(mode: np.ndarray, hit: np.ndarray) -> list[dict]:
     prev = np.r_[-1, mode[:-1]]
     # A transition starts on the first step of a run of PRE, or on a run of POST
     # not preceded by PRE (a PRE phase shorter than the saving interval).
+    # A run of POST right after a constrained phase is a transition resumed (the contact
+    # was lost after t_f, certified design): it continues the transition before it.
     starts = np.nonzero(((mode == MODE_PRE) & (prev != MODE_PRE))
-                        | ((mode == MODE_POST) & (prev != MODE_PRE) & (prev != MODE_POST)))[0]
+                        | ((mode == MODE_POST) & (prev != MODE_PRE) & (prev != MODE_POST)
+                           & (prev != MODE_CONSTRAINED)))[0]
     out = []
     for s in (int(x) for x in starts):
         impact = True
@@ -318,7 +322,7 @@ def _find_transitions(mode: np.ndarray, hit: np.ndarray) -> list[dict]:
         if i0 is None:
             out.append({"s": s, "i0": None, "ii": None, "f": None, "impact": False})
             continue
-        f = _first(mode != MODE_POST, i0)
+        f = transition_end(mode, i0)  # past any resumption: t_f is the last one
         last = f if f is not None else n1 - 1
         hits = np.nonzero(hit[i0:last + 1])[0]
         ii = i0 + int(hits[-1]) if hits.size else i0

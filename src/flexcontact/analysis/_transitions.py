@@ -9,7 +9,7 @@ import numpy as np
 from .._checks import ConfigError
 from .._warm import warm_jit
 from ..control import MODE
-from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period
+from ._basic import IMPACT_SPEED, basic_summary, impact_events, run_period, transition_end
 from ._phases import constrained_phases
 from ._results import Round, Transition
 from ._stability import weak_stability
@@ -59,16 +59,18 @@ def transitions(traj, period: float | None = None) -> list[Transition]:
     prev_in = (prev == _PRE) | (prev == _POST)
     counter = np.asarray(rec["transitions"]) if "transitions" in rec else np.zeros(len(mode))
     rises = np.r_[False, np.diff(counter) > 0]
-    starts = np.nonzero(((mode == _PRE) & (prev != _PRE)) | ((mode == _POST) & ~prev_in)
-                        | rises)[0]
+    # A POST phase right after a constrained one continues the transition before it
+    # (resumed when the contact opened: certified design).
+    resumed = (mode == _POST) & (prev == _CONSTRAINED)
+    starts = np.nonzero((((mode == _PRE) & (prev != _PRE)) | ((mode == _POST) & ~prev_in)
+                         | rises) & ~resumed)[0]
     for k0 in starts:
         pre_left = np.nonzero(mode[k0:] != _PRE)[0]
         k_next = k0 + int(pre_left[0]) if pre_left.size else None
         k_imp = k_next if (k_next is not None and mode[k_next] == _POST) else None
         k_end = None
         if k_imp is not None:
-            left = np.nonzero(mode[k_imp:] != _POST)[0]
-            k_end = k_imp + int(left[0]) if left.size else None
+            k_end = transition_end(mode, k_imp)
         elif k_next is not None and mode[k_next] >= _CONSTRAINED:
             # PRE, then constrained at the next saved point: the impacts and t_f fell
             # between two saved points; the transition ended there.

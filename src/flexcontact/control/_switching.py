@@ -404,6 +404,12 @@ class SwitchingController(Controller):
             "release_duration": tuple(ph.release_duration for ph in program),
             "ramp": tuple(ph.ramp for ph in program),
             "transition_time": tuple(ph.transition_time for ph in program),
+            # The transition (POST phase) that a constrained phase follows, -1 if none:
+            # where the certified design resumes when the contact of the set is lost.
+            "resume": tuple(next((q for q, pq in enumerate(program)
+                                  if pq.next == k and pq.mode == MODE.POST), -1)
+                            if ph.mode == MODE.CONSTRAINED else -1
+                            for k, ph in enumerate(program)),
         }.items())
 
     # ----- helpers ---------------------------------------------------------------------
@@ -634,7 +640,9 @@ class SwitchingController(Controller):
             old_mode = self._tab("mode", prev.phase)
             new_mode = self._tab("mode", cs.phase)
             hands = (cs.phase != prev.phase) & ((old_mode == MODE.POST)
-                                                | (new_mode == MODE.RELEASE))
+                                                | (new_mode == MODE.RELEASE)
+                                                | ((new_mode == MODE.POST)
+                                                   & (old_mode == MODE.CONSTRAINED)))
 
             # A phase that ends on time (t_end, passed during the last step) is handed
             # over from its law's left limit: its segments end there, and past their end
@@ -794,6 +802,11 @@ class SwitchingController(Controller):
         # t - t_last; 1e-9 s absorbs the rounding of a sum of steps).
         persisted = ((persist >= g.persist_steps)
                      & (persist * (t - cs.t_last) >= g.persist_time - 1e-9))
+        # A transition past its stall time (micro-impacts that never give persist_steps
+        # of contact in a row) takes any step with contact on its whole set as t_f; the
+        # run is flagged TRANSITION_STALLED where the time passed (``__call__``).
+        persisted = persisted | ((mode == MODE.POST) & on_all & (persist > 0)
+                                 & (t - cs.tau0 >= self.task.stall_time))
         fires = jnp.stack([
             jnp.asarray(False), approach, timed, reentry, dwell >= arg, t >= cs.cycle_end,
             first_impact, persisted, t >= cs.t_end])
@@ -860,6 +873,25 @@ class SwitchingController(Controller):
         qnc, qnc1 = time_derivatives(self.q_nc, t_, 1)
         fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
         stay = eqx.tree_at(lambda s: s.persist, cs, persist)
+        if self.gains.certified:
+            # A constrained phase whose contact opened (a constraint of its set off the
+            # surface, no percussion: a rebound after t_f) was entered too early: the
+            # transition resumes (its POST phase, the same q_d), and t_f is reached again
+            # once the contact persists. Impacts after it belong to the transition.
+            back = self._tab("resume", cs.phase)
+            on_set = self._tab("active", cs.phase)[: self.m]
+            opened = jnp.any(on_set & (self._task_values(contact.gap) > 0.0)
+                             & ~self._task_values(contact.active))
+            lost = ~fire & (back >= 0) & opened
+            # The input's q_d* on the set aims at the transition's target beyond the
+            # surface again (on the surface, the links would only approach it at gamma2).
+            set_n = self._tab("active", cs.phase)
+            star = cs.q_star.replace(set_n, t_, 1.0, constant_coeffs(cs.target / self.coords.scale),
+                                     0.0)
+            resumed = eqx.tree_at(lambda s: (s.phase, s.persist, s.q_star), cs,
+                                  (jnp.maximum(back, 0).astype(jnp.int32),
+                                   jnp.asarray(0, jnp.int32), star))
+            stay = jax.tree_util.tree_map(lambda a, b: jnp.where(lost, a, b), resumed, stay)
         return jax.lax.cond(fire, lambda: self._enter_next(t_, cs), lambda: stay)
 
     def _enter_next(self, t_, cs: SupervisorState) -> SupervisorState:
@@ -982,9 +1014,16 @@ class SwitchingController(Controller):
         x_read = q[self.n:] if motors else q[: self.n]
         cond = self.coords.condition(x_read)
         failed = ~(cond <= SINGULAR_CONDITION) | ~jnp.all(jnp.isfinite(u))
+        # A transition still short of its constrained phase stall_time after tau_0: flagged
+        # once, at the step where that time passed.
+        in_transition = ((self._tab("mode", prev.phase) == MODE.PRE)
+                         | (self._tab("mode", prev.phase) == MODE.POST))
+        limit = prev.tau0 + self.task.stall_time
+        stalled = in_transition & (t >= limit) & (prev.t_last < limit)
         rec["task_condition"] = cond
-        rec["controller_status"] = jnp.where(failed, STEP_STATUS.CONTROLLER_FAILED,
-                                             STEP_STATUS.OK).astype(jnp.int32)
+        rec["controller_status"] = jnp.where(
+            failed, STEP_STATUS.CONTROLLER_FAILED,
+            jnp.where(stalled, STEP_STATUS.TRANSITION_STALLED, STEP_STATUS.OK)).astype(jnp.int32)
         rec["lambda_d"] = self._to_system(rec["lambda_d"])
         q_d, q_star = self.desired(t, cs)
         q_nc = self.q_nc(t)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import ConfigError
+from .._checks import ConfigError, check_positive
 from .._modes import MODE
 
 
@@ -180,6 +180,9 @@ class Task(eqx.Module):
         period: length of one cycle (s), needed for "cycle_end" and times in the cycle;
             None: the events happen once (no repetition).
         names: names of the task constraints (for labels), optional.
+        stall_time: how long a transition may take from tau_0 to its constrained phase
+            (s, > 0) before the run is flagged ``STEP_STATUS.TRANSITION_STALLED``; None:
+            half the period, or 10 s for a task without one.
     """
 
     q_nc: Any
@@ -192,6 +195,8 @@ class Task(eqx.Module):
     """Length of one cycle, s (a float64 scalar), or None (the events happen once)."""
     names: tuple | None = eqx.field(static=True)
     """Names of the task constraints (for phase labels), or None (static)."""
+    stall_time: jax.Array
+    """The longest a transition may take, tau_0 to t_f, before it counts as stalled, s."""
 
     @property
     def periodic(self) -> bool:
@@ -199,7 +204,7 @@ class Task(eqx.Module):
         return self.period is not None
 
     def __init__(self, q_nc: Callable, events: Sequence[Reach | Leave], period: float | None = None,
-                 names: Sequence[str] | None = None):
+                 names: Sequence[str] | None = None, stall_time: float | None = None):
         if not callable(q_nc):
             raise ConfigError(f"q_nc must be a function of time; got {q_nc!r}")
         events = list(events)
@@ -218,6 +223,11 @@ class Task(eqx.Module):
             if not np.isfinite(pf) or pf <= 0:
                 raise ConfigError(f"period = {period!r}: expected a finite number > 0 (s)")
             period = jnp.asarray(pf, jnp.float64)
+        if stall_time is None:
+            stall_time = 0.5 * float(period) if period is not None else 10.0
+        else:
+            check_positive("stall_time", stall_time)
+        self.stall_time = jnp.asarray(float(stall_time), jnp.float64)
         self.q_nc = q_nc
         self.events = tuple(events)
         self.period = period

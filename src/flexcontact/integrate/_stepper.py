@@ -69,6 +69,10 @@ class STEP_STATUS(enum.IntEnum):
     """A constraint penetrated beyond ``penetration_bound`` (``PENETRATION_TOLERANCE`` =
     1e-6 plus 10 h |v_n| of the impact that closed the contact): the step is too coarse
     for the approach speed, or the contact law failed."""
+    TRANSITION_STALLED = 6
+    """A transition of the switching controller had not reached its constrained phase
+    ``Task.stall_time`` after its start tau_0 (flagged at the step where that time passed;
+    the run goes on, see ``SwitchingController``)."""
 
 
 #: Cap on ``MoreauJean.newton_max_iter`` (the default is 20).
