@@ -90,18 +90,19 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),
     _r("flex-K1000", "this controller, K = 1000", t_full=20.0, t_quick=15.0, K=1000.0),
     # Table 3 counts the impacts of I_k = [tau_0, t_f]; t_f by the authors' rule (3 steps of
-    # persistent contact), which ends a bouncing transition (e > 0) at its accumulation.
-    _r("e0.5", "this controller, e = 0.5", t_full=30.0, t_quick=20.0, e=0.5, persist_steps=3),
-    _r("e0.7", "this controller, e = 0.7", t_full=30.0, t_quick=20.0, e=0.7, persist_steps=3),
-    _r("e0.9", "this controller, e = 0.9", t_full=30.0, t_quick=20.0, e=0.9, persist_steps=3),
+    # persistent contact, persist_time = 0), which ends a bouncing transition (e > 0) at
+    # its accumulation.
+    _r("e0.5", "this controller, e = 0.5", t_full=30.0, t_quick=20.0, e=0.5, persist_steps=3, persist_time=0.0),
+    _r("e0.7", "this controller, e = 0.7", t_full=30.0, t_quick=20.0, e=0.7, persist_steps=3, persist_time=0.0),
+    _r("e0.9", "this controller, e = 0.9", t_full=30.0, t_quick=20.0, e=0.9, persist_steps=3, persist_time=0.0),
     _r("e0.9-P20", "this controller, e = 0.9, period 20 s", t_full=40.0, t_quick=12.0, e=0.9,
-       period=20.0, persist_steps=3),
+       period=20.0, persist_steps=3, persist_time=0.0),
     _r("e0.9-g2", "this controller, e = 0.9, gamma2 = 2", t_full=20.0, t_quick=7.0, e=0.9,
-       gamma2=2.0, persist_steps=3),
+       gamma2=2.0, persist_steps=3, persist_time=0.0),
     _r("e0.9-g3", "this controller, e = 0.9, gamma2 = 3", t_full=20.0, t_quick=7.0, e=0.9,
-       gamma2=3.0, persist_steps=3),
+       gamma2=3.0, persist_steps=3, persist_time=0.0),
     _r("e0.9-g4", "this controller, e = 0.9, gamma2 = 4", t_full=20.0, t_quick=7.0, e=0.9,
-       gamma2=4.0, persist_steps=3),
+       gamma2=4.0, persist_steps=3, persist_time=0.0),
     # smooth_start: with (22) started at rest, q_d's velocity jumps at tau_0 and the tip
     # reaches the floor (docs/reproduction.md, "8.3"); the report's run did not.
     _r("tangential", "single constraint, nu = 0 (tangential approach), C^3 start of (22)",
