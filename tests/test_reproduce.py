@@ -298,8 +298,40 @@ def test_html_renders_in_chromium(quick, tmp_path):
     widths = dict(item.split("=") for item in imgs.split(";"))
     assert len(widths) == len(FIGS)
     assert all(int(w) > 100 for w in widths.values()), widths
-    assert int(tables) == 3
+    assert int(tables) == 4  # Tables 1-3 and the certified design beside the report's
     shot = out / "report.png"
     subprocess.run([_chromium(), *flags, f"--screenshot={shot}", "--window-size=1200,3000",
                     (out / "report.html").as_uri()], capture_output=True, timeout=120)
     assert shot.exists() and shot.stat().st_size > 10000
+
+
+def test_certified_beside_report(quick, quick_runs):
+    """tables/certified.csv: each run of CERTIFIED in the studies run, under both designs,
+    its tracking after round 1 recomputed here from the saved tip and p_d, and the
+    certified design's Proposition 2 checked with its h/2 companion."""
+    from flexcontact.analysis import weak_stability
+
+    out, manifest = quick
+    assert manifest["certified_table"] is True
+    rows = list(csv.DictReader((out / "tables" / "certified.csv").open()))
+    runs = {r for sid in ONLY for r in rp.STUDIES[sid].runs}
+    expected = {(rid, d) for rid in rp.CERTIFIED if rid in runs
+                for d in ("report", "certified")}
+    assert {(r["run"], r["design"]) for r in rows} == expected
+    for row in rows:
+        key = row["run"] if row["design"] == "report" else row["run"] + "-certified"
+        r = quick_runs[key]
+        assert r.config["params"]["design"] == row["design"]
+        sel = (r.t > r.period) & r.valid
+        if sel.any() and row["tracking_rms_after_round_1_m"]:
+            err = np.linalg.norm(r.tip[sel] - np.asarray(r.traj.records["p_d"])[sel], axis=1)
+            assert float(row["tracking_rms_after_round_1_m"]) == pytest.approx(
+                np.sqrt(np.mean(err**2)), rel=1e-5)
+        if row["design"] == "certified":
+            ws = weak_stability(r.traj, impact_speed=1e-6,
+                                refined=quick_runs[row["run"] + "-certified-h2"].traj)
+            assert row["prop2"] == ws.verdict
+            assert quick_runs[row["run"] + "-certified-h2"].config["params"]["h"] == (
+                pytest.approx(r.config["params"]["h"] / 2))
+    html = (out / "report.html").read_text()
+    assert "The certified design beside the report" in html

@@ -9,8 +9,8 @@ but the data from ``out/data``.
 from ._claims import CLAIMS, Claim, ClaimResult, Measurement, NotRun, evaluate
 from ._main import STUDIES, check_ids, redraw, reproduce
 from ._perturbation import TorquePulse
-from ._runs import RUNS, RunSpec, StudyRun, load_runs, simulate_run
+from ._runs import CERTIFIED, RUNS, RunSpec, StudyRun, load_runs, simulate_run
 
-__all__ = ["CLAIMS", "RUNS", "STUDIES", "Claim", "ClaimResult", "Measurement", "NotRun",
-           "RunSpec", "StudyRun", "TorquePulse", "check_ids", "evaluate", "load_runs", "redraw",
-           "reproduce", "simulate_run"]
+__all__ = ["CERTIFIED", "CLAIMS", "RUNS", "STUDIES", "Claim", "ClaimResult", "Measurement",
+           "NotRun", "RunSpec", "StudyRun", "TorquePulse", "check_ids", "evaluate", "load_runs",
+           "redraw", "reproduce", "simulate_run"]

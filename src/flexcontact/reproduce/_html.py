@@ -54,7 +54,8 @@ def _claims(claims) -> str:
             "<th>measured</th><th>verdict</th></tr>" + "".join(rows) + "</table>")
 
 
-def write_html(path, ids, studies, figure_specs, figures, tables, claims, runs, manifest):
+def write_html(path, ids, studies, figure_specs, figures, tables, claims, runs, manifest,
+               certified=None):
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'>",
              "<title>flexcontact: reproduction of RR-6739 Section 8</title>",
              f"<style>{CSS}</style></head><body>",
@@ -89,6 +90,17 @@ def write_html(path, ids, studies, figure_specs, figures, tables, claims, runs, 
             if num in tables:
                 parts.append(_table(tables[num]))
         parts.append(_claims([c for c in claims if c.section == sid]))
+    if certified is not None:
+        parts.append("<h2 id='certified'>The certified design beside the report's</h2>")
+        parts.append("<p>The claims above are the report's design (its (22)-(24), (34) and "
+                     "law switches as written). The same runs under "
+                     "<code>design = \"certified\"</code> (V continuous at every switch "
+                     "outside the impacts; docs/theory.md): tracking of the tip against its "
+                     "desired signal after round 1, V(tau_0) of the floor transitions, the "
+                     "impacts and Proposition 2, whose (b) is checked above the "
+                     "discretization floor measured with the run at h/2 "
+                     "(docs/stability.md).</p>")
+        parts.append(_table(certified))
     parts.append("</body></html>")
     with atomic_path(path, ".html") as tmp:
         tmp.write_text("\n".join(parts))

@@ -16,7 +16,7 @@ from ._claims import evaluate
 from ._figures import FIGURES
 from ._html import write_html
 from ._runs import RUNS, load_runs, simulate_run
-from ._tables import table1, table2, table3, write_csv
+from ._tables import table1, table2, table3, table_certified, write_csv
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +30,8 @@ class Study:
 
 
 STUDIES: dict[str, Study] = {s.id: s for s in [
-    Study("8.1", "Simulation results", ("base", "corner-aim"), (1, 2, 3, 4), (),
+    Study("8.1", "Simulation results", ("base", "corner-aim", "base-certified",
+                                        "base-certified-h2"), (1, 2, 3, 4), (),
           "The flexible arm tracks the circle through floor, corner and wall over 6 rounds of "
           "10 s (K = 2000, gamma1 = 10, gamma2 = 1, nu = 10, nu1 = 0.1); V over a round and the "
           "control of theta_1 (Figures 1-4)."),
@@ -40,18 +41,21 @@ STUDIES: dict[str, Study] = {s.id: s for s in [
           "assured (Figure 5); the control magnitude decreases from one round to the next "
           "(Figure 6). Our perturbation: a motor-torque pulse of (1, 1) N m for 50 ms, 1 s into "
           "round 5 (free motion), i.e. a kick of about 0.5 rad/s on the motor velocities."),
-    Study("8.3", "The importance of the impacting transition", ("tangential",), (7, 8), (),
+    Study("8.3", "The importance of the impacting transition",
+          ("tangential", "tangential-certified", "tangential-certified-h2"), (7, 8), (),
           "Single constraint y >= 0, circle centre (0.4, 0) radius 0.3, X(0) = (0.9, -1.5), "
           "nu = 0 (tangential approach): no impact within 30 s, V decreases towards 0, the task "
           "is blocked in the transition phase (Figures 7, 8)."),
     Study("8.4", "Compensation of flexibilities",
-          ("rigid-K5000", "rigid-K200", "flex-K200", "flex-K1000", "base"),
+          ("rigid-K5000", "rigid-K200", "flex-K200", "flex-K1000", "base", "flex-K200-certified",
+           "flex-K200-certified-h2", "flex-K1000-certified", "flex-K1000-certified-h2"),
           (9, 10, 11, 12, 13), (2,),
           "The rigid controller behaves well for K = 5000 (Figure 9) but deteriorates completely "
           "for K = 200 (Figures 10, 11), where this controller still tracks (Figures 12, 13); "
           "higher flexibility gives more violent impacts and longer transitions (Table 2)."),
     Study("8.5", "Restitution coefficient in (0, 1)",
-          ("e0.5", "e0.7", "e0.9", "e0.9-P20", "e0.9-g2", "e0.9-g3", "e0.9-g4"),
+          ("e0.5", "e0.7", "e0.9", "e0.9-P20", "e0.9-g2", "e0.9-g3", "e0.9-g4", "e0.5-certified",
+           "e0.5-certified-h2"),
           (14, 15, 16, 17, 18, 19), (3,),
           "The controller works for e in (0, 1): e = 0.9 is well tracked from round 2 "
           "(Figure 15); a period of 20 s (Figure 16) or a larger gamma2 (Figures 17, 18) improve "
@@ -163,6 +167,9 @@ def write_outputs(out: Path, runs: dict, ids, quick: bool, simulation_wall_s) ->
                 continue
             write_csv(tab, out / "tables" / f"table{num}.csv")
             tables[num] = tab
+    certified = table_certified(runs)
+    if certified is not None:
+        write_csv(certified, out / "tables" / "certified.csv")
     claims = evaluate(runs, set(ids))
     io.write_json(out / "claims.json", claims)
     manifest = {"flexcontact_version": __version__, "quick": quick, "studies": ids,
@@ -171,10 +178,11 @@ def write_outputs(out: Path, runs: dict, ids, quick: bool, simulation_wall_s) ->
                                "quick": r.quick} for rid, r in runs.items()},
                 "simulation_wall_s": simulation_wall_s,
                 "figures": sorted(figures), "tables": sorted(tables),
+                "certified_table": certified is not None,
                 "verdicts": {v: sum(1 for c in claims if c["verdict"] == v)
                              for v in ("reproduced", "differs", "not-run")}}
     write_html(out / "report.html", ids, STUDIES, FIGURES, figures, tables, claims, runs,
-               manifest)
+               manifest, certified)
     return manifest
 
 

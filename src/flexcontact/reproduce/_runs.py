@@ -92,9 +92,12 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     # Table 3 counts the impacts of I_k = [tau_0, t_f]; t_f by the authors' rule (3 steps of
     # persistent contact, persist_time = 0), which ends a bouncing transition (e > 0) at
     # its accumulation.
-    _r("e0.5", "this controller, e = 0.5", t_full=30.0, t_quick=20.0, e=0.5, persist_steps=3, persist_time=0.0),
-    _r("e0.7", "this controller, e = 0.7", t_full=30.0, t_quick=20.0, e=0.7, persist_steps=3, persist_time=0.0),
-    _r("e0.9", "this controller, e = 0.9", t_full=30.0, t_quick=20.0, e=0.9, persist_steps=3, persist_time=0.0),
+    _r("e0.5", "this controller, e = 0.5", t_full=30.0, t_quick=20.0, e=0.5,
+       persist_steps=3, persist_time=0.0),
+    _r("e0.7", "this controller, e = 0.7", t_full=30.0, t_quick=20.0, e=0.7,
+       persist_steps=3, persist_time=0.0),
+    _r("e0.9", "this controller, e = 0.9", t_full=30.0, t_quick=20.0, e=0.9,
+       persist_steps=3, persist_time=0.0),
     _r("e0.9-P20", "this controller, e = 0.9, period 20 s", t_full=40.0, t_quick=12.0, e=0.9,
        period=20.0, persist_steps=3, persist_time=0.0),
     _r("e0.9-g2", "this controller, e = 0.9, gamma2 = 2", t_full=20.0, t_quick=7.0, e=0.9,
@@ -117,7 +120,40 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
 """The simulations of the reproduction, id -> ``RunSpec``: ``base`` (paper-8.1, K = 2000,
 e = 0), ``corner-aim``, ``perturbed`` (Table 1), ``flex-K200`` and ``flex-K1000`` (Table 2),
 ``e0.5``, ``e0.7``, ``e0.9`` and its variants (Section 8.5, Table 3), ``tangential``
-(Section 8.3) and the rigid-joint controller ``rigid-K5000``, ``rigid-K200`` (Section 8.4)."""
+(Section 8.3) and the rigid-joint controller ``rigid-K5000``, ``rigid-K200`` (Section 8.4);
+and the certified companions of ``CERTIFIED`` (``<id>-certified``, ``<id>-certified-h2``)."""
+
+#: The certified design beside the report's (``Gains(design="certified")``, docs/theory.md):
+#: run id -> the overrides of its companion ``<id>-certified``, simulated at the run's h and
+#: at h/2 (``<id>-certified-h2``: the discretization floor of Proposition 2's (b),
+#: docs/stability.md). The paper-8.1 runs take the shallow target that tracks within the
+#: authors' implementation (error_sqrt_V1, nu = 0.2); 8.3's tangential approach keeps nu = 0.
+#: All with the report's damping gamma1 s1 (``damping = "task"``): the certified design's
+#: argument does not carry over to the study's ``links`` (docs/theory.md).
+_SHALLOW = {"design": "certified", "damping": "task", "depth_law": "error_sqrt_V1", "nu": 0.2}
+CERTIFIED = {
+    "base": _SHALLOW,
+    "flex-K200": _SHALLOW,
+    "flex-K1000": _SHALLOW,
+    "e0.5": _SHALLOW,
+    "tangential": {"design": "certified", "damping": "task"},
+}
+
+
+def _certified_runs():
+    out = []
+    for rid, extra in CERTIFIED.items():
+        base = RUNS[rid]
+        h = float(scenarios.spec(base.scenario).defaults["h"])
+        for suffix, hh in (("-certified", h), ("-certified-h2", h / 2)):
+            out.append(dataclasses.replace(
+                base, id=rid + suffix, label=f"{base.label}, certified design"
+                + ("" if hh == h else f", h = {hh:g} s"),
+                params={**base.params, **extra, "h": hh}))
+    return out
+
+
+RUNS.update({r.id: r for r in _certified_runs()})
 
 
 @dataclasses.dataclass

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import io as _io
 
+import numpy as np
+
 from ..io import atomic_path
 from ._claims import (
     E_RUNS,
@@ -79,6 +81,48 @@ def table3(runs) -> dict | None:
                      "N2_report": n2r, "N2_flexcontact": n2, "N2_ratio": _ratio(n2, n2r),
                      "H_report": hr, "H_flexcontact": h, "H_ratio": _ratio(h, hr)})
     return {"title": "Table 3: impacts in I_1, I_2 and the first bounce height H (m)",
+            "rows": rows}
+
+
+def _tracking_after_round_1(r):
+    """rms and max of the tip's error against p_d after the first round (m)."""
+    t = r.t
+    sel = (t > r.period) & r.valid
+    if not sel.any() or "p_d" not in r.traj.records:
+        return None, None
+    err = np.linalg.norm(r.tip[sel] - np.asarray(r.traj.records["p_d"])[sel], axis=1)
+    return float(np.sqrt(np.mean(err**2))), float(np.max(err))
+
+
+def table_certified(runs) -> dict | None:
+    """The report's design and the certified one on the same runs (``CERTIFIED``)."""
+    from .. import analysis
+    from ..analysis._basic import IMPACT_SPEED
+    from ._runs import CERTIFIED
+
+    rows = []
+    for rid in CERTIFIED:
+        for design, key in (("report", rid), ("certified", f"{rid}-certified")):
+            r = runs.get(key)
+            if r is None:
+                continue
+            refined = runs.get(f"{rid}-certified-h2") if design == "certified" else None
+            ws = analysis.weak_stability(r.traj, impact_speed=IMPACT_SPEED,
+                                         refined=None if refined is None else refined.traj)
+            rms, mx = _tracking_after_round_1(r)
+            floor = ws.b.floor
+            rows.append({
+                "run": rid, "design": design, "status": r.status,
+                "tracking_rms_after_round_1_m": rms, "tracking_max_after_round_1_m": mx,
+                "V_tau0_floor_transitions": [float(f"{tr['V_tau0']:.3g}")
+                                             for tr in r.floor_transitions()],
+                "impacts": len(r.impacts),
+                "gamma_hat": ws.b.gamma_hat,
+                "floor_order": None if floor is None else floor.order,
+                "prop2": ws.verdict})
+    if not rows:
+        return None
+    return {"title": "The report's design and the certified design on the same runs",
             "rows": rows}
 
 
