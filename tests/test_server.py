@@ -154,7 +154,8 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     assert (a / "task.png").read_bytes() == (b / "task.png").read_bytes()
     assert _corner_pixel(a / "task.png") == (255, 0, 0)
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
-    sa.pop("wall_time_s"), sb.pop("wall_time_s")
+    for key in ("wall_time_s", "refined_wall_time_s"):
+        sa.pop(key), sb.pop(key)
     assert sa == sb
     ha, hb = _h5(a / "trajectory.h5"), _h5(b / "trajectory.h5")
     assert sorted(ha) == sorted(hb) and len(ha) > 10

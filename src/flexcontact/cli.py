@@ -74,6 +74,8 @@ def run(
     set_: list[str] = typer.Option([], "--set", help="override a parameter: key=value"),
     list_: bool = typer.Option(False, "--list", help="list the scenarios and exit"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+    refine: int = typer.Option(2, "--refine", help="closed loops: run again at h/N to measure "
+                               "the discretization floor of Proposition 2's (b) (0: no)"),
 ):
     """Run SCENARIO and write OUT/trajectory.h5 and OUT/summary.json."""
     if list_:
@@ -91,7 +93,7 @@ def run(
     except ConfigError as exc:
         _fail(str(exc))
     try:
-        result = run_scenario(sc, out, progress=progress)
+        result = run_scenario(sc, out, progress=progress, refine=refine)
     except ConfigError as exc:
         _fail(str(exc))
     summary = result.summary

@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import equinox as eqx
+
 from . import _drawing, io
 from ._checks import ConfigError
 from ._drawing import FIGURE_FILES
@@ -47,15 +49,17 @@ class ScenarioRun:
     path."""
 
 
-def summarize(traj, sc) -> dict:
+def summarize(traj, sc, refined=None) -> dict:
     """The summary of a run of the scenario ``sc``: for a closed loop (a run context with
     a task) ``analysis.closed_loop_summary`` (transitions, rounds, constrained phases,
     Proposition 2, V(tau_0)) with the task's phase labels and coordinates, else
-    ``analysis.basic_summary`` (steps, impacts, penetration, energy)."""
+    ``analysis.basic_summary`` (steps, impacts, penetration, energy). ``refined``: the same
+    run at a smaller step (Proposition 2's (b) above the measured floor)."""
     task = traj.meta.get("task")
     if task is None:
         return basic_summary(traj, sc)
-    summary = closed_loop_summary(traj, sc.system.model.rigid, traj.meta.get("period"))
+    summary = closed_loop_summary(traj, sc.system.model.rigid, traj.meta.get("period"),
+                                  refined=refined)
     summary["phase_labels"] = task["phases"]
     summary["task_coordinates"] = task["coordinates"]
     return summary
@@ -71,7 +75,7 @@ def _check_figures(names, what: str) -> tuple:
 
 def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int | None = None,
                  meta: dict | None = None, figures=None, name: str | None = None,
-                 attrs: dict | None = None) -> ScenarioRun:
+                 attrs: dict | None = None, refine: int = 0) -> ScenarioRun:
     """Simulate a scenario and write its results to the folder ``out``.
 
     Writes the trajectory with its run context (``trajectory.h5``), the summary
@@ -96,10 +100,16 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
         name: the stem of the trajectory and summary files (``NAME.h5``, ``NAME.json``);
             default ``trajectory.h5`` and ``summary.json``.
         attrs: further attributes of the HDF5 file, each written as JSON.
+        refine: for a closed loop, N >= 2 simulates the run again at h / N (kept in memory
+            only) and checks Proposition 2's (b) above the discretization floor the two
+            runs measure (``weak_stability(..., refined=...)``); 0 or 1: no second run.
 
     Returns:
         a ``ScenarioRun``: the trajectory, the summary and the paths written.
     """
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise ConfigError(f"refine = {refine!r}: expected an integer >= 0 (0 or 1: no second "
+                          f"run at a smaller step)")
     _check_figures(sc.extras.get("figures", ()), "extras['figures']")
     if figures is None:
         figures = _check_figures({**sc.meta(), **(meta or {})}.get("figures", ()),
@@ -113,8 +123,15 @@ def run_scenario(sc, out, *, progress: bool = True, controller=None, chunk: int 
         t_start = time.perf_counter()
         traj = simulate(sc, controller=controller, chunk=chunk, meta=meta, progress=progress)
         wall = time.perf_counter() - t_start
-        summary = summarize(traj, sc)
+        refined = None
+        if refine >= 2 and traj.meta.get("task") is not None:
+            finer = eqx.tree_at(lambda s: s.h, sc.stepper, sc.stepper.h / refine)
+            refined = simulate(sc, controller=controller, chunk=chunk, meta=meta,
+                               progress=progress, stepper=finer)
+        summary = summarize(traj, sc, refined=refined)
         summary["wall_time_s"] = wall
+        if refined is not None:
+            summary["refined_wall_time_s"] = time.perf_counter() - t_start - wall
         out.mkdir(parents=True, exist_ok=True)
         files = {"trajectory": out / ("trajectory.h5" if name is None else f"{name}.h5"),
                  "summary": out / ("summary.json" if name is None else f"{name}.json")}

@@ -132,7 +132,7 @@ def rounds(traj, tip: np.ndarray | None, period: float) -> list[Round]:
     return out
 
 
-def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
+def closed_loop_summary(traj, arm=None, period=None, units=None, refined=None) -> dict:
     """``summary.json`` of a closed-loop run: basic metrics, transitions, rounds, the
     constrained phases (contact and force tracking), the tracking per phase against q_d
     and the user's path q_nc (``phase_tracking``, labelled from the run context's
@@ -141,7 +141,9 @@ def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
     record ``p`` of a model with a tip, an MJCF site;
     ``period``: the task's cycle; None: the run context's, else the whole run is one
     round; ``units``: the unit of each gap, ``ContactSystem.constraint_units()``, for the
-    forces' units; None: the run context's, else metres, see ``constrained_phases``)."""
+    forces' units; None: the run context's, else metres, see ``constrained_phases``;
+    ``refined``: the same run at a smaller step, for the discretization floor of (b),
+    ``weak_stability``)."""
     period = run_period(traj, period)
     summary = basic_summary(traj)
     tip = (end_effector_path(traj, arm) if hasattr(arm, "end_effector")
@@ -153,7 +155,8 @@ def closed_loop_summary(traj, arm=None, period=None, units=None) -> dict:
         traj, period, units=units)]
     summary["phase_tracking"] = [ph.to_dict() for ph in phase_tracking(traj, tip)]
     try:
-        summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED).to_dict()
+        summary["weak_stability"] = weak_stability(traj, impact_speed=IMPACT_SPEED,
+                                                   refined=refined).to_dict()
     except ConfigError as exc:  # V not finite from the first steps: nothing to check
         summary["weak_stability"] = {"error": str(exc)}
     summary["V_tau0"] = [tr["V_tau0"] for tr in summary["transitions"] if tr["from_free"]]
@@ -193,6 +196,12 @@ def summary_lines(summary: dict) -> list[str]:
             f"{_fmt(ws['d'].get('xi_theorem'), '.3g')}), delta "
             + ("not applicable" if ws.get("delta") is None else f"{ws['delta']:.3g}")
             + f": {ws.get('verdict', '')}")
+        fl = ws["b"].get("floor")
+        if fl:
+            lines.append(
+                f"  floor of V for (b), measured at h = {fl['h']:g} s and {fl['h_refined']:g} s: "
+                f"{_fmt(fl.get('level'), '.3g')} and {_fmt(fl.get('level_refined'), '.3g')} ("
+                + ("accepted, " if fl["accepted"] else "refused, ") + f"{fl['reason']})")
     return lines
 
 
