@@ -91,3 +91,22 @@ def test_run_scenario_refuses_unknown_figures_before_simulating(tmp_path):
     with pytest.raises(fc.ConfigError, match="figures: unknown figure"):
         fc.run_scenario(sc, tmp_path, progress=False, figures=("figure_99",))
     assert not list(tmp_path.iterdir())
+
+
+def test_refine_measures_the_floor_of_b(tmp_path):
+    """run_scenario(refine=2) simulates the run again at h/2 and the summary's Proposition 2
+    carries the floor those two runs measure, the same as weak_stability on two runs made
+    here."""
+    sc = fc.scenarios.load("flexible-joint-stop", rounds=1)
+    done = fc.run_scenario(sc, tmp_path / "r", progress=False, figures=(), refine=2)
+    floor = done.summary["weak_stability"]["b"]["floor"]
+    h = float(sc.stepper.h)
+    assert floor["h"] == pytest.approx(h) and floor["h_refined"] == pytest.approx(h / 2)
+    half = fc.simulate(fc.scenarios.load("flexible-joint-stop", rounds=1, h=h / 2),
+                       progress=False)
+    ref = analysis.weak_stability(done.trajectory, impact_speed=analysis.IMPACT_SPEED,
+                                  refined=half)
+    assert floor["level_refined"] == pytest.approx(ref.b.floor.level_refined, rel=1e-9)
+    assert floor["accepted"] == ref.b.floor.accepted
+    with pytest.raises(fc.ConfigError, match="refine"):
+        fc.run_scenario(sc, tmp_path / "s", progress=False, figures=(), refine=-1)
