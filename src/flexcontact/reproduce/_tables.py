@@ -111,12 +111,16 @@ def table_certified(runs) -> dict | None:
                                          refined=None if refined is None else refined.traj)
             rms, mx = _tracking_after_round_1(r)
             floor = ws.b.floor
+            trs = r.transitions
+            i3 = trs[2] if len(trs) >= 3 and trs[2]["completed"] else None
             rows.append({
                 "run": rid, "design": design, "status": r.status,
                 "tracking_rms_after_round_1_m": rms, "tracking_max_after_round_1_m": mx,
                 "V_tau0_floor_transitions": [float(f"{tr['V_tau0']:.3g}")
                                              for tr in r.floor_transitions()],
                 "impacts": len(r.impacts),
+                "H_I3": i3["first_jump"] if i3 else None,
+                "lambda_I3_s": i3["duration"] if i3 else None,
                 "gamma_hat": ws.b.gamma_hat,
                 "floor_order": None if floor is None else floor.order,
                 "prop2": ws.verdict})
