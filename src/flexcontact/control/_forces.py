@@ -100,3 +100,15 @@ def state_contact_force(mass, w, fdot, force, mask):
     sol = solve(jnp.where(both, delassus, jnp.eye(m)), jnp.where(mask, vec, 1.0),
                 method="enumeration")
     return jnp.where(mask, jnp.nan_to_num(sol.z), 0.0)
+
+
+def holding_contact_force(mass, w, fdot, force, mask):
+    """The force that keeps every constraint of ``mask`` from accelerating (an equality,
+    W^T M^-1 (force + W lambda) + fdot = 0 on ``mask``), clipped at 0: the LCP's solution of
+    ``state_contact_force`` while every contact of ``mask`` presses, and smooth in the
+    state, so that a law feeding it back can be differentiated along the motion."""
+    minv_w = small_solve(mass, w)
+    delassus = w.T @ minv_w
+    vec = w.T @ small_solve(mass, force) + fdot
+    return jnp.maximum(masked_solve(delassus, -vec, mask), 0.0)
+

@@ -25,7 +25,7 @@ from .._linalg import largest_generalized_eigenvalue, small_solve
 from .._warm import warm_jit
 from ..integrate import STEP_STATUS, Controller, resolve_backend
 from ._coordinates import SINGULAR_CONDITION, TaskCoordinates
-from ._forces import constraint_terms, state_contact_force
+from ._forces import constraint_terms, holding_contact_force, state_contact_force
 from ._law import (
     closed_loop_force_26,
     desired_force_27,
@@ -278,6 +278,21 @@ class SupervisorState(eqx.Module):
     e_prev: jax.Array
     """The tracking error q - q_d (scaled task coordinates) at the previous step (for
     ``depth_law="error_sqrt_V1"``)."""
+    blend_t0: jax.Array
+    """Certified design: when the blend of the transition's law into the constrained
+    phase's began (t_f), s (long past when none)."""
+    blend_into: jax.Array
+    """The phase the blend leads into (it stops if another phase begins), int32."""
+    blend_phase: jax.Array
+    """The transition's phase whose law is blended out, int32."""
+    blend_phase_start: jax.Array
+    """Its ``phase_start``, s."""
+    blend_cycle_end: jax.Array
+    """Its ``cycle_end``, s."""
+    blend_q_d: Segment
+    """Its q_d."""
+    blend_q_star: Segment
+    """Its q_d*."""
 
 
 _NO_PERIOD_END = 1e9
@@ -520,9 +535,13 @@ class SwitchingController(Controller):
 
         return mode, force_mask, lam_meas, nu_level
 
-    def _rigid_law(self, phase, mode, force_mask, lam_meas, nu_level, spring: bool):
+    def _rigid_law(self, phase, mode, force_mask, lam_meas, nu_level, spring: bool,
+                   lam_fn=None):
         """U_r of (20) (and lambda_d of (30)) as a function of the state and the desired
-        signals: (X, X', theta, q_d, q_d', q_d'', q_d*, q_d*', t) -> [U_r, lambda_d]."""
+        signals: (X, X', theta, q_d, q_d', q_d'', q_d*, q_d*', t) -> [U_r, lambda_d].
+        ``lam_fn``: the contact force fed back (P_q) as a function of (X, X', theta), so
+        that U_r's derivatives along the motion (theta_d', theta_d'') hold its rate; None:
+        ``lam_meas``, held."""
         g = self.gains
         coords = self.coords
         kmat = self.system.model.stiffness if spring else jnp.zeros((self.n, self.n))
@@ -553,7 +572,12 @@ class SwitchingController(Controller):
             lam_d = jnp.maximum(lam_d, 0.0)
             # No force feedback while impacts go on ((20)): after a first impact the
             # constraints already active keep -P_d only.
-            lam_fb = jnp.where(post, lam_d, lam_meas)
+            meas = lam_meas
+            if lam_fn is not None:
+                sp = coords.scale[: self.m]
+                meas = jnp.where(force_mask, sp * self._task_values(lam_fn(x, xdot, theta)),
+                                 0.0)
+            lam_fb = jnp.where(post, lam_d, meas)
             u_r = u_nc + force_terms_20(lam_d, lam_fb, g.kf, self.n)
             return jnp.concatenate([u_r, lam_d / coords.scale[: self.m]])
 
@@ -608,12 +632,16 @@ class SwitchingController(Controller):
         derivatives), for the phase and signals of ``cs``. theta'' is not known yet (it
         depends on U): its coefficient is zero here, and B theta'' (B = dU_r/dtheta) is
         added once it is solved for. Returns (fn, primals, (out0, out1, out2), q_d and its
-        derivatives)."""
-        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_now)
-        fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True)
+        derivatives). ``lam_now``: the contact force (held along the motion), or a function
+        (X, X', theta) -> it (differentiated along the motion with the law: certified)."""
+        (x, xdot, th), (_, acc, thdot), (_, jerk, _) = curve
+        lam_fn = lam_now if callable(lam_now) else None
+        lam_state = lam_fn(x, xdot, th) if lam_fn is not None else lam_now
+        mode, force_mask, lam_meas, nu_level = self._law_parts(t, cs, lam_state)
+        fn = self._rigid_law(cs.phase, mode, force_mask, lam_meas, nu_level, spring=True,
+                             lam_fn=lam_fn)
         ref, star = self._references(t, cs, order)
         t_ = jnp.asarray(t, jnp.float64)
-        (x, xdot, th), (_, acc, thdot), (_, jerk, _) = curve
         primals = (x, xdot, th, ref[0], ref[1], ref[2], star[0], star[1], t_)
         d1 = (xdot, acc, thdot, ref[1], ref[2], ref[3], star[1], star[2], jnp.ones(()))
         d2 = (acc, jerk, jnp.zeros_like(th), ref[2], ref[3], ref[4], star[2], star[3],
@@ -639,7 +667,8 @@ class SwitchingController(Controller):
         if prev is not None:
             old_mode = self._tab("mode", prev.phase)
             new_mode = self._tab("mode", cs.phase)
-            hands = (cs.phase != prev.phase) & ((old_mode == MODE.POST)
+            hands = (cs.phase != prev.phase) & (((old_mode == MODE.POST)
+                                                 & (new_mode != MODE.CONSTRAINED))
                                                 | (new_mode == MODE.RELEASE)
                                                 | ((new_mode == MODE.POST)
                                                    & (old_mode == MODE.CONSTRAINED)))
@@ -661,6 +690,32 @@ class SwitchingController(Controller):
         cs_new = eqx.tree_at(lambda s_: (s_.handover_t0, s_.handover_d0, s_.handover_d1),
                              cs, fields)
         return time_derivatives(lambda tt: offset(cs_new, tt), t_, 2), fields
+
+    def _blend(self, t_, cs: SupervisorState, lam_now, curve, outs, b_th):
+        """The certified design's t_f: over ``switch_time`` after it, U_r (with lambda_d)
+        is w U_new + (1 - w) U_old, both laws evaluated along the motion (U_old: the
+        transition's, from the state it had at t_f), w = smoothstep5: U_r and its first
+        two derivatives are continuous at t_f, with no extrapolated offset. Returns the
+        blended (U_r series, dU_r/dtheta)."""
+        g = self.gains
+        n = self.n
+        blending = (t_ - cs.blend_t0 < g.switch_time) & (cs.phase == cs.blend_into)
+
+        def blended():
+            old = eqx.tree_at(lambda s_: (s_.phase, s_.phase_start, s_.cycle_end, s_.q_d,
+                                          s_.q_star), cs,
+                              (cs.blend_phase, cs.blend_phase_start, cs.blend_cycle_end,
+                               cs.blend_q_d, cs.blend_q_star))
+            fo, po, oo, _ = self._law_series(t_, old, lam_now, curve, 4)
+            bo = jax.jacfwd(fo, argnums=2)(*po)[:n]
+            w0, w1, w2 = time_derivatives(
+                lambda tt: smoothstep5((tt - cs.blend_t0) / g.switch_time), t_, 2)
+            d0, d1, d2 = (outs[k] - oo[k] for k in range(3))
+            mixed = (oo[0] + w0 * d0, oo[1] + w0 * d1 + w1 * d0,
+                     oo[2] + w0 * d2 + 2.0 * w1 * d1 + w2 * d0)
+            return mixed, bo + w0 * (b_th - bo)
+
+        return jax.lax.cond(blending, blended, lambda: (tuple(outs), b_th))
 
     def _terms(self, t, q, v, cs: SupervisorState, contact, prev=None):
         """Everything of (19)-(21) at one instant: returns (u, V, record pieces). ``prev``:
@@ -710,15 +765,24 @@ class SwitchingController(Controller):
         _, jerk = jax.jvp(link_acc, (w, mass, force, lam_now),
                           (d_dyn[0], d_dyn[2], d_dyn[3], jnp.where(persistent, lam_rate, 0.0)))
         curve = ((x, xdot, th), (xdot, acc, thdot), (acc, jerk, jnp.zeros(n)))
-        fn, primals, outs, ref = self._law_series(t, cs, lam_now, curve, 4)
+        # Certified: the force fed back is the state's contact force as a function of the
+        # state, so that theta_d' and theta_d'' hold its rate (held, they miss K_f P_q' and
+        # V's theta~ is driven while the force changes).
+        def holding(xx, vv, tt):
+            ww, fd, ms, fo = self._link_dynamics(xx, vv, tt)
+            return holding_contact_force(ms, ww, fd, fo, touching)
+
+        lam_arg = holding if g.certified else lam_now
+        fn, primals, outs, ref = self._law_series(t, cs, lam_arg, curve, 4)
+        b_th = jax.jacfwd(fn, argnums=2)(*primals)[:n]
         handover = None
         if g.certified:
-            (c0, c1, c2), handover = self._handover(t, cs, prev, lam_now, curve, outs)
+            outs, b_th = self._blend(t_, cs, lam_arg, curve, outs, b_th)
+            (c0, c1, c2), handover = self._handover(t, cs, prev, lam_arg, curve, outs)
             outs = (outs[0] + c0, outs[1] + c1, outs[2] + c2)
         out0, out1, out2 = outs
         ur, lam_d = out0[:n], out0[n:]
         ur1, ur2_rest = out1[:n], out2[:n]
-        b_th = jax.jacfwd(fn, argnums=2)(*primals)[:n]
         qq, qqd, mq, _, _, pi = self.coords.transformed(x, xdot)
         z = x - qq
         qd0, qd1, qd2 = ref[0], ref[1], ref[2]
@@ -770,7 +834,8 @@ class SwitchingController(Controller):
             t_end=z, persist=i0, v_prev=jnp.zeros(()), v1_prev=jnp.zeros(()), q_d=follow,
             q_star=follow, handover_t0=z, handover_d0=jnp.zeros(n + self.m),
             handover_d1=jnp.zeros(n + self.m), t_last=z - 1.0,
-            e_prev=jnp.zeros(n))
+            e_prev=jnp.zeros(n), blend_t0=z - 1e6, blend_into=i0, blend_phase=i0,
+            blend_phase_start=z, blend_cycle_end=end, blend_q_d=follow, blend_q_star=follow)
 
     def _exit_fires(self, t, cs, contact, qnc, qnc1):
         """Whether the current phase ends at t, and the updated persistence counter."""
@@ -1002,6 +1067,15 @@ class SwitchingController(Controller):
         """
         prev = cs
         cs = self._switch(t, cs, contact)
+        if self.gains.certified:
+            start = ((cs.phase != prev.phase) & (self._tab("mode", prev.phase) == MODE.POST)
+                     & (self._tab("mode", cs.phase) == MODE.CONSTRAINED))
+            snap = eqx.tree_at(
+                lambda s: (s.blend_t0, s.blend_into, s.blend_phase, s.blend_phase_start,
+                           s.blend_cycle_end, s.blend_q_d, s.blend_q_star), cs,
+                (jnp.asarray(t, jnp.float64), cs.phase, prev.phase, prev.phase_start,
+                 prev.cycle_end, prev.q_d, prev.q_star))
+            cs = jax.tree_util.tree_map(lambda a, b: jnp.where(start, a, b), snap, cs)
         u, v_val, rec = self._terms(t, q, v, cs, contact, prev=prev)
         cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev, s.t_last, s.e_prev), cs,
                          (v_val, rec["V1"], jnp.asarray(t, jnp.float64), rec["q_tilde"]))
