@@ -1,8 +1,8 @@
 """The certified design resumes a transition whose contact opens after t_f.
 
-On flexible-joint-stop at h = 5e-4 s the link rebounds off the stop 31 ms after the
-second transition's t_f (the motor still swings after the impact): a constrained phase
-without contact. The transition resumes (mode 3 -> 2), the link comes back with a second
+On flexible-joint-stop with the authors' t_f (3 steps of contact, ``persist_time = 0``) the
+link rebounds off the stop after the first transition's t_f (the motor still swings after
+the impact): a constrained phase without contact. The transition resumes (mode 3 -> 2), the link comes back with a second
 impact, and t_f is reached again; the analysis counts one transition, whose impact window
 holds the second impact.
 """
@@ -20,7 +20,8 @@ from flexcontact.control import MODE
 def runs():
     out = {}
     for design in ("certified", "report"):
-        sc = fc.scenarios.load("flexible-joint-stop", design=design, h=5e-4)
+        sc = fc.scenarios.load("flexible-joint-stop", design=design, persist_steps=3,
+                               persist_time=0.0)
         out[design] = fc.simulate(sc, t_final=6.2)
     return out
 
@@ -35,7 +36,7 @@ def test_contact_lost_after_t_f_resumes_the_transition(runs):
     traj = runs["certified"]
     ch = _changes(traj)
     back = [c for c in ch if (c[1], c[2]) == (MODE.CONSTRAINED, MODE.POST)]
-    assert len(back) == 1
+    assert len(back) == 1  # measured: at 1.295 s
     t_back = back[0][0]
     i = int(np.searchsorted(traj.t, t_back))
     # The stop was open at the step that resumed: gap > 0 and no percussion.
@@ -50,10 +51,11 @@ def test_contact_lost_after_t_f_resumes_the_transition(runs):
     # One transition per round, not a third one for the resumption.
     ws = weak_stability(traj, impact_speed=1e-6)
     assert len(ws.transitions) == 2
-    assert ws.transitions[1].t_f == pytest.approx(t_f2)
-    assert t_back < ws.transitions[1].t_inf < t_f2
+    k = next(i for i, tr in enumerate(ws.transitions) if tr.tau0 < t_back < (tr.t_f or 1e9))
+    assert ws.transitions[k].t_f == pytest.approx(t_f2)
+    assert t_back < ws.transitions[k].t_inf < t_f2
     summary = transitions(traj)
-    assert len(summary) == 2 and summary[1].end == pytest.approx(t_f2)
+    assert len(summary) == 2 and summary[k].end == pytest.approx(t_f2)
 
 
 def test_the_report_design_does_not_resume(runs):

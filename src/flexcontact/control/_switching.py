@@ -13,6 +13,7 @@ of (16) depends on theta).
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -667,11 +668,11 @@ class SwitchingController(Controller):
         if prev is not None:
             old_mode = self._tab("mode", prev.phase)
             new_mode = self._tab("mode", cs.phase)
-            hands = (cs.phase != prev.phase) & (((old_mode == MODE.POST)
-                                                 & (new_mode != MODE.CONSTRAINED))
-                                                | (new_mode == MODE.RELEASE)
-                                                | ((new_mode == MODE.POST)
-                                                   & (old_mode == MODE.CONSTRAINED)))
+            # t_f and the start of a release are blended (``_blend``); the others hand
+            # over by this offset.
+            hands = (cs.phase != prev.phase) & (new_mode != MODE.RELEASE) & (
+                ((old_mode == MODE.POST) & (new_mode != MODE.CONSTRAINED))
+                | ((new_mode == MODE.POST) & (old_mode == MODE.CONSTRAINED)))
 
             # A phase that ends on time (t_end, passed during the last step) is handed
             # over from its law's left limit: its segments end there, and past their end
@@ -690,6 +691,37 @@ class SwitchingController(Controller):
         cs_new = eqx.tree_at(lambda s_: (s_.handover_t0, s_.handover_d0, s_.handover_d1),
                              cs, fields)
         return time_derivatives(lambda tt: offset(cs_new, tt), t_, 2), fields
+
+    def _start_blend(self, t_, prev: SupervisorState, cs: SupervisorState):
+        """At t_f (POST -> CONSTRAINED) and at the start of a release: keep the phase
+        before's law for the blend (``_blend``). Its desired signals are kept as their
+        degree-7 Taylor continuation from just before the switch (a phase that ends on time
+        holds its segments past its end: their continuation is the law it applied)."""
+        old_mode = self._tab("mode", prev.phase)
+        new_mode = self._tab("mode", cs.phase)
+        start = (cs.phase != prev.phase) & (((old_mode == MODE.POST)
+                                             & (new_mode == MODE.CONSTRAINED))
+                                            | (new_mode == MODE.RELEASE))
+        ended = (prev.t_last < prev.t_end) & (prev.t_end <= t_)
+        t_old = jnp.where(ended, prev.t_end - 1e-9 * (1.0 + jnp.abs(prev.t_end)), t_)
+
+        def snapshot():
+            both = time_derivatives(lambda tt: self.desired(tt, prev), t_old, N_COEFFS - 1)
+            fact = [float(math.factorial(k)) for k in range(N_COEFFS)]
+            n = self.n
+            zeros = jnp.zeros((n, N_COEFFS))
+
+            def taylor(j):
+                coeffs = jnp.stack([both[k][j] / fact[k] for k in range(N_COEFFS)], axis=-1)
+                return Segment(jnp.full(n, t_old), jnp.ones(n), coeffs, zeros)
+
+            return eqx.tree_at(
+                lambda s: (s.blend_t0, s.blend_into, s.blend_phase, s.blend_phase_start,
+                           s.blend_cycle_end, s.blend_q_d, s.blend_q_star), cs,
+                (t_, cs.phase, prev.phase, prev.phase_start, prev.cycle_end, taylor(0),
+                 taylor(1)))
+
+        return jax.lax.cond(start, snapshot, lambda: cs)
 
     def _blend(self, t_, cs: SupervisorState, lam_now, curve, outs, b_th):
         """The certified design's t_f: over ``switch_time`` after it, U_r (with lambda_d)
@@ -996,8 +1028,18 @@ class SwitchingController(Controller):
         post = eqx.tree_at(lambda s: (s.t_impact, s.q_d), base,
                            (t_, cs.q_star.replace(active_n, t_, 1.0, 0.0, 0.0)))
 
-        # CONSTRAINED: on the set, q_d = 0.
-        on_set = seg.replace(active_n, t_, 1.0, 0.0, 0.0)
+        # CONSTRAINED: on the set, q_d = 0. The certified design holds it where the
+        # time-stepping holds the links at t_f: a contact closed by an impact stays
+        # O(h v_n) inside the surface (Moreau-Jean has no position correction), and with
+        # q_d = 0 that drift is a tracking error of the set's coordinates, which the
+        # motors take up when the force fades at a release (V grows by it).
+        if g.certified:
+            # reached over switch_time on a degree-7 polynomial (q_d stays C^3 at t_f)
+            held = qd0 + jnp.where(mode == MODE.POST, jnp.minimum(cs.e_prev, 0.0), 0.0)
+            on_set = seg.replace(active_n, t_, g.switch_time,
+                                 hermite_coeffs(g.switch_time, (qd0,), (held,)), 0.0)
+        else:
+            on_set = seg.replace(active_n, t_, 1.0, 0.0, 0.0)
         constrained = eqx.tree_at(lambda s: (s.t_f, s.q_d, s.q_star), base,
                                   (t_f, on_set, on_set))
 
@@ -1015,7 +1057,7 @@ class SwitchingController(Controller):
             # Held on the surface while U_r hands over (the force on it fades), then a
             # C^3 rise from rest: q_d stays C^3 at t_d.
             hold = jnp.minimum(g.switch_time, 0.5 * eps)
-            rise = hermite_coeffs(eps - hold, (zero,), (p1, v1, a1, j1))
+            rise = hermite_coeffs(eps - hold, (qd0,), (p1, v1, a1, j1))
             leave = on_set.replace(rel, t_ + hold, eps - hold, rise, zeros_p)
         else:
             rise = hermite_coeffs(eps, (zero, zero, g.detach_acceleration / self.coords.scale),
@@ -1068,14 +1110,7 @@ class SwitchingController(Controller):
         prev = cs
         cs = self._switch(t, cs, contact)
         if self.gains.certified:
-            start = ((cs.phase != prev.phase) & (self._tab("mode", prev.phase) == MODE.POST)
-                     & (self._tab("mode", cs.phase) == MODE.CONSTRAINED))
-            snap = eqx.tree_at(
-                lambda s: (s.blend_t0, s.blend_into, s.blend_phase, s.blend_phase_start,
-                           s.blend_cycle_end, s.blend_q_d, s.blend_q_star), cs,
-                (jnp.asarray(t, jnp.float64), cs.phase, prev.phase, prev.phase_start,
-                 prev.cycle_end, prev.q_d, prev.q_star))
-            cs = jax.tree_util.tree_map(lambda a, b: jnp.where(start, a, b), snap, cs)
+            cs = self._start_blend(jnp.asarray(t, jnp.float64), prev, cs)
         u, v_val, rec = self._terms(t, q, v, cs, contact, prev=prev)
         cs = eqx.tree_at(lambda s: (s.v_prev, s.v1_prev, s.t_last, s.e_prev), cs,
                          (v_val, rec["V1"], jnp.asarray(t, jnp.float64), rec["q_tilde"]))
