@@ -98,4 +98,4 @@ def test_design_is_checked():
         Gains(design="proved")
     with pytest.raises(fc.ConfigError, match="switch_time"):
         Gains(switch_time=0.0)
-    assert Gains(design="certified").certified and not Gains().certified
+    assert Gains().certified and not Gains(design="report").certified  # certified by default

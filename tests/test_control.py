@@ -37,7 +37,9 @@ def free_run():
 
 @pytest.fixture(scope="module")
 def two_rounds():
-    sc = fc.scenarios.load("paper-8.1", rounds=2)
+    # The report's design and target (the scenario's defaults are the certified design with
+    # the shallow target): the numbers below are the report's.
+    sc = fc.scenarios.load("paper-8.1", rounds=2, design="report", depth_law="cbrt_V", nu=10.0)
     traj = fc.simulate(sc, progress=False)
     return sc, traj
 
@@ -404,7 +406,7 @@ def test_transition_start_of_22(smooth):
     from flexcontact.control._reference import time_derivatives
     from flexcontact.integrate import ContactInfo
 
-    sc = fc.scenarios.load("paper-8.3", smooth_start=smooth)
+    sc = fc.scenarios.load("paper-8.3", smooth_start=smooth, design="report")
     ctrl = sc.controller
     cs0 = ctrl.init(0.0, sc.q0, sc.v0, sc.system)
     t = _switch_instant(sc)

@@ -54,7 +54,7 @@ def test_tangential_approach_stays_in_the_transition_with_links_damping():
     failure."""
     out = {}
     for damping in ("links", "task"):
-        sc = fc.scenarios.load("paper-8.3", smooth_start=True, damping=damping)
+        sc = fc.scenarios.load("paper-8.3", smooth_start=True, damping=damping, design="report")
         traj = fc.simulate(sc, t_final=12.0, progress=False)
         out[damping] = traj
     assert out["task"].first_failure() is None, out["task"].failure_message()

@@ -229,7 +229,8 @@ def test_an_mjcf_site_is_the_tip():
 
     from flexcontact.model import ContactSystem, FlexibleJointModel, from_mjcf, paper_arm_mjcf
 
-    sc = fc.scenarios.load("paper-8.1", rounds=1, design="certified")
+    sc = fc.scenarios.load("paper-8.1", rounds=1, design="certified", depth_law="cbrt_V",
+                           nu=10.0)
     arm = from_mjcf(paper_arm_mjcf(sc.params["g"]))
     fm = sc.system.model
     system = ContactSystem(

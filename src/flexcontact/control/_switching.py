@@ -77,17 +77,19 @@ class Gains(eqx.Module):
     rest (zero velocity, acceleration and jerk) at tau1 on the new constraints, and to rest
     at q_d + q_d' (tau1 - tau0) / 2 on the others: q_d stays C^3, so theta_d' (which holds
     q_d''') and V do not jump at tau0 or tau1 (the authors' start);
-    depth_law: "cbrt_V" (the report's (22): the target is -nu V^(1/3)(tau0)) or
+    depth_law: "cbrt_V" (the report's (22): the target is -nu V^(1/3)(tau0)),
     "sqrt_V1" (the authors' implementation: -nu sqrt(V1(tau0)), V1 = s1^T M_q s1 / 2 the
-    rigid velocity part of V); either capped by max_depth;
-    design: "report" (the report's (22)-(24), (34) and the switch U_t -> U_c at t_f as
-    written) or "certified" (V continuous at every switch outside the impact windows:
-    the C^3 start of ``smooth_start`` on the new constraints only, the other coordinates
-    following q_nc instead of the freeze (24); at t_f and at a release t_d, U_r of the
-    phase before hands over to the new phase's over ``switch_time`` (an offset in the
-    rows of the constraints, fading as 1 - smoothstep); a released coordinate held on the
-    surface while its force fades, then a C^3 rise from rest (docs/theory.md,
-    "The certified design"));
+    rigid velocity part of V) or "error_sqrt_V1" (the tracking error away from the surface
+    at tau0 plus nu sqrt(V1)); each capped by max_depth;
+    design: "certified" (the default: V continuous at every switch outside the impact
+    windows: the C^3 start of ``smooth_start`` on the new constraints only, the other
+    coordinates following q_nc instead of the freeze (24); at t_f and at a release t_d the
+    law of the phase before blended into the new phase's over ``switch_time``; the set's
+    q_d moved to where the time-stepping holds the links; a released coordinate held while
+    its force fades, then a C^3 rise; the contact force fed back as a function of the
+    state; a transition resumed when its contact opens after t_f (docs/theory.md, "The
+    certified design")) or "report" (the report's (22)-(24), (34) and the switch
+    U_t -> U_c at t_f as written: the specification ``flexcontact reproduce`` checks);
     switch_time > 0: the hand-over time of the certified design (s).
     """
 
@@ -136,13 +138,13 @@ class Gains(eqx.Module):
     """``"cbrt_V"`` (the report's nu V^(1/3)(tau_0)) or ``"sqrt_V1"`` (nu sqrt(V1(tau_0)),
     the authors' implementation) (static)."""
     design: str = eqx.field(static=True)
-    """``"report"`` (the report's signals and law switches as written) or ``"certified"``
-    (V continuous at every switch outside the impacts) (static; see the class
+    """``"certified"`` (the default: V continuous at every switch outside the impacts) or
+    ``"report"`` (the report's signals and law switches as written) (static; see the class
     docstring)."""
 
     def __init__(self, gamma1=10.0, gamma2=1.0, kf=0.5, nu=10.0, nu1=0.1, contact_force=2.0,
                  cubic_time=0.2, blend_time=0.5, detach_acceleration=0.2, max_depth=0.1,
-                 persist_steps=3, smooth_start=False, depth_law="cbrt_V", design="report",
+                 persist_steps=3, smooth_start=False, depth_law="cbrt_V", design="certified",
                  switch_time=0.1, persist_time=0.0):
         for name, val in [("gamma1", gamma1), ("gamma2", gamma2), ("kf", kf), ("nu1", nu1),
                           ("contact_force", contact_force), ("cubic_time", cubic_time),

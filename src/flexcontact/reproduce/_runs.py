@@ -71,11 +71,17 @@ class RunSpec:
 #: scenarios' Cartesian task coordinates the same gamma1 damps s1 at gamma1 / lambda_max(M(q))
 #: with M(q) up to 125 kg near the folded arm of 8.3 (docs/reproduction.md, "The damping of
 #: (20)": 21 claims reproduced with it, 16 with the scenarios' default damping = "task").
-STUDY_PARAMS = {"damping": "links"}
+#: The claims are the report's design (``design = "report"``), and paper-8.1's runs its
+#: target nu V^(1/3)(tau_0) with nu = 10 (the scenarios' defaults are the certified design
+#: and, for paper-8.1, the shallow target that tracks within the authors' implementation).
+STUDY_PARAMS = {"damping": "links", "design": "report"}
+REPORT_TARGET = {"paper-8.1": {"depth_law": "cbrt_V", "nu": 10.0}}
 
 
 def _r(id_, label, scenario="paper-8.1", t_full=60.0, t_quick=20.0, **params):
-    return RunSpec(id_, label, scenario, {**STUDY_PARAMS, **params}, t_full, t_quick)
+    return RunSpec(id_, label, scenario,
+                   {**STUDY_PARAMS, **REPORT_TARGET.get(scenario, {}), **params}, t_full,
+                   t_quick)
 
 
 RUNS: dict[str, RunSpec] = {r.id: r for r in [
@@ -85,7 +91,8 @@ RUNS: dict[str, RunSpec] = {r.id: r for r in [
     _r("corner-aim", "this controller, the wall aimed at from the floor's t_f over P/5",
        t_full=10.0, t_quick=10.0, corner="aim", corner_time=2.0),
     RunSpec("perturbed", f"this controller, K = 2000, perturbed in round "
-            f"{REPORT_PERTURBED_ROUND}", "paper-8.1", dict(STUDY_PARAMS), 60.0, 35.0,
+            f"{REPORT_PERTURBED_ROUND}", "paper-8.1",
+            {**STUDY_PARAMS, **REPORT_TARGET["paper-8.1"]}, 60.0, 35.0,
             perturb_round=REPORT_PERTURBED_ROUND, perturb_round_quick=3),
     _r("flex-K200", "this controller, K = 200", t_full=30.0, t_quick=15.0, K=200.0),
     _r("flex-K1000", "this controller, K = 1000", t_full=20.0, t_quick=15.0, K=1000.0),
