@@ -62,3 +62,23 @@ def test_floor_needs_a_smaller_step():
     no_h.h = None
     with pytest.raises(fc.ConfigError, match="h = None"):
         discretization_floor(no_h, _run(0.005))
+
+
+@pytest.mark.parametrize("design", ["certified", "report"])
+def test_the_floor_on_real_runs(design):
+    """three-link-floor at h and h/2: under the certified design (the default) the rises of
+    V fall with h (order 2.4 measured) and Proposition 2 holds above the floor; under the
+    report's design the jump of V at tau_0 (2.433 s) keeps its size (0.023 at h, 0.020 at
+    h/2) and the floor is refused there, so (b) fails."""
+    h = 1e-3
+    runs = [fc.simulate(fc.scenarios.load("three-link-floor", design=design, h=hh),
+                        progress=False) for hh in (h, h / 2)]
+    res = weak_stability(runs[0], impact_speed=1e-6, refined=runs[1])
+    fl = res.b.floor
+    if design == "certified":
+        assert fl.accepted and fl.order > 1.5
+        assert res.holds and res.b.gamma_hat > 0.5 and res.delta_holds
+    else:
+        assert not fl.accepted and abs(fl.order) < 0.5
+        assert fl.t == pytest.approx(2.433, abs=2e-3)
+        assert not res.b.holds
