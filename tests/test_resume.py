@@ -1,8 +1,8 @@
 """The certified design resumes a transition whose contact opens after t_f.
 
-On flexible-joint-stop with the authors' t_f (3 steps of contact, ``persist_time = 0``) the
-link rebounds off the stop after the first transition's t_f (the motor still swings after
-the impact): a constrained phase without contact. The transition resumes (mode 3 -> 2),
+On flexible-joint-stop at h = 5e-4 s with the authors' t_f (3 steps of contact,
+``persist_time = 0``) the link rebounds off the stop after the first transition's t_f (the
+motor still swings after the impact): a constrained phase without contact. The transition resumes (mode 3 -> 2),
 the link comes back with a second impact, and t_f is reached again; the analysis counts
 one transition, whose impact window holds the second impact.
 """
@@ -21,7 +21,7 @@ def runs():
     out = {}
     for design in ("certified", "report"):
         sc = fc.scenarios.load("flexible-joint-stop", design=design, persist_steps=3,
-                               persist_time=0.0)
+                               persist_time=0.0, h=5e-4)
         out[design] = fc.simulate(sc, t_final=6.2)
     return out
 
@@ -36,7 +36,7 @@ def test_contact_lost_after_t_f_resumes_the_transition(runs):
     traj = runs["certified"]
     ch = _changes(traj)
     back = [c for c in ch if (c[1], c[2]) == (MODE.CONSTRAINED, MODE.POST)]
-    assert len(back) == 1  # measured: at 1.295 s
+    assert len(back) == 1  # measured: at 1.3195 s, once the t_f blend (0.1 s) is over
     t_back = back[0][0]
     i = int(np.searchsorted(traj.t, t_back))
     # The stop was open at the step that resumed: gap > 0 and no percussion.

@@ -973,6 +973,12 @@ class SwitchingController(Controller):
         fire, persist = self._exit_fires(t_, cs, contact, qnc, qnc1)
         stay = eqx.tree_at(lambda s: s.persist, cs, persist)
         if self.gains.certified:
+            # No switch while a blend into this phase goes on: the law applied is the
+            # blend, and the next hand-over starts from a single law (a phase entered late,
+            # after its cycle's end, would otherwise be left at the next step; measured:
+            # V 1.5e-6 -> 1.3e-2 at flexible-joint-stop's release at h/4).
+            blending = (t_ - cs.blend_t0 < self.gains.switch_time) & (cs.phase == cs.blend_into)
+            fire = fire & ~blending
             # A constrained phase whose contact opened (a constraint of its set off the
             # surface, no percussion: a rebound after t_f) was entered too early: the
             # transition resumes (its POST phase, the same q_d), and t_f is reached again
@@ -981,7 +987,7 @@ class SwitchingController(Controller):
             on_set = self._tab("active", cs.phase)[: self.m]
             opened = jnp.any(on_set & (self._task_values(contact.gap) > 0.0)
                              & ~self._task_values(contact.active))
-            lost = ~fire & (back >= 0) & opened
+            lost = ~fire & ~blending & (back >= 0) & opened
             # The input's q_d* on the set aims at the transition's target beyond the
             # surface again (on the surface, the links would only approach it at gamma2).
             set_n = self._tab("active", cs.phase)
