@@ -172,37 +172,35 @@ def test_proposition_2_holds_with_the_defaults(pressing):
 
 
 # ----- 2. gamma1 = 3 and 4: the transition stalls, and the run says so ---------------------
-@pytest.fixture(scope="module")
-def stalled_runs():
-    return {}
-
-
 #: Measured per gamma1: (impacts from t_0 to the stall, the fastest of them after the
 #: first (m/s), the longest run of contact steps in the transition, its contact steps).
 STALLS = {3.0: (2, 0.045, 23, 46), 4.0: (7, 0.040, 24, 144)}
 
 
 @pytest.mark.parametrize("gamma1", sorted(STALLS))
-def test_a_stalled_transition_is_named(stalled_runs, gamma1):
+def test_a_stalled_transition_is_named(gamma1):
     """With gamma1 = 3 or 4 the first impact (0.83 / 0.78 m/s at 1.331 / 1.334 s) throws the
-    tip back off the wall (off it until 2.846 / 2.455 s); it then comes back in small
-    impacts (3 at 45-26 mm/s / 6 at 40-5.5 mm/s, 90-260 ms apart) whose contact never
-    lasts 50 steps in a row (at most 23 / 24): the transition never reaches t_f by
-    persistence. At tau_0 + stall_time = 1.217 + 2 = 3.217 s the run is flagged
+    tip back off the wall (off it until 2.846 / 2.455 s); it then comes back in a few
+    small impacts (gamma1 = 3: one at 45 mm/s before the stall; gamma1 = 4: 6 from 40 down
+    to 5.5 mm/s, 90-260 ms apart) whose contact never lasts 50 steps in a row (at most
+    23 / 24 steps; 46 / 144 steps with contact of about 1,900): the transition never
+    reaches t_f by persistence. At tau_0 + stall_time = 1.217 + 2 = 3.217 s the run is flagged
     TRANSITION_STALLED, and the controller takes the next step with contact as t_f
     (3.231 s, the next impact / 3.217 s, a contact in progress). The path has re-entered
-    its domain at 2.535 s, before the stall time passed, so the constrained phase lasts
-    one step: the release (0.5 s) starts at the next one, and free motion follows. The arm
-    never presses, and the run does not say ok.
+    its domain at 2.535 s, before the stall time passed, so the constrained phase is left
+    at its first chance, after the certified design's hand-over (switch_time = 0.1 s:
+    100 steps, contact on 44 % / 80 % of them); the release (0.5 s) and free motion
+    follow. The arm never presses on the user's path, and the run does not say ok
+    (Proposition 2 is not met either: V grows at 3.310 / 3.261 s, impacts in that short
+    constrained phase).
 
     These gains are not the issue's micro-impacts every 50 ms at 5 mm/s: this arm's
     transition at gamma1 = 3 or 4 is one long rebound, then a few bounces. The issue's
     regime shows at gamma1 = 5 late in its transition (2.54-2.77 s: 5 impacts at 2-7 mm/s,
-    50-90 ms apart), which reaches 50 steps of contact at 2.817 s, within the stall time.
+    50-90 ms apart), which reaches 50 steps of contact at 2.817 s, within the stall time,
+    and says ok, although the path re-entered at 2.535 s and the arm never pressed on it.
     """
-    if gamma1 not in stalled_runs:
-        stalled_runs[gamma1] = _run(gamma1)
-    system, ctrl, traj = stalled_runs[gamma1]
+    system, ctrl, traj = _run(gamma1)
     n_impacts, fastest, longest, contact_steps = STALLS[gamma1]
     t = np.asarray(traj.t)
     rec = traj.records
@@ -238,15 +236,20 @@ def test_a_stalled_transition_is_named(stalled_runs, gamma1):
     assert touching.sum() < 0.1 * post.size           # 46 / 144 of about 1,900 steps
     assert abs(touching.sum() - contact_steps) <= 0.3 * contact_steps
 
-    # After: t_f at the first step with contact from the stall on, a one-step constrained
-    # phase (the path has already re-entered), the release, free motion; no other failure.
+    # After: t_f at the first step with contact from the stall on; the path has already
+    # re-entered its domain, so the constrained phase is left at its first chance, once the
+    # certified design's hand-over into it (switch_time) is over; the release (0.5 s), then
+    # free motion to the end; no other failure.
     kf = post[-1] + 1
     assert mode[kf] == MODE.CONSTRAINED
     assert 0.0 <= t[kf] - stall <= 0.03               # 14 ms / 0 ms
     imp = np.asarray(traj.impulses)[:, 0]
     assert imp[kf] > 0 and not np.any(imp[post][t[post] >= stall - 1e-9] > 0)
-    assert mode[kf + 1] == MODE.RELEASE
-    assert np.all(mode[kf + 2:kf + 490] == MODE.RELEASE)
-    assert np.all(mode[kf + 520:] == MODE.FREE)
+    n_on = int(np.argmax(mode[kf:] != MODE.CONSTRAINED))
+    assert 1 <= n_on <= round(float(ctrl.gains.switch_time) / H) + 1  # 100 steps
     (on_wall,) = constrained_phases(traj, PERIOD)
-    assert on_wall.steps == 1
+    assert on_wall.steps == n_on and on_wall.start == pytest.approx(t[kf])
+    k_rel = kf + n_on
+    n_rel = int(np.argmax(mode[k_rel:] != MODE.RELEASE))
+    assert mode[k_rel] == MODE.RELEASE and abs(n_rel - 500) <= 2
+    assert np.all(mode[k_rel + n_rel:] == MODE.FREE)
