@@ -365,10 +365,12 @@ def test_manifest_is_created_exclusively(tmp_path):
 
 def test_second_sweep_process_into_the_same_folder_is_refused(tmp_path):
     spec = tmp_path / "slow.toml"
-    # long enough for the C backend too (about 0.2 us per step, its members one by one):
-    # killed at the end
+    # long enough for the C backend too (about 0.2 us per step, its members one by one; a
+    # faster build on a fresh machine ended 4 members before the second sweep was refused
+    # twice): 12 members of 9e7 steps, killed at the end
     spec.write_text('scenario = "bouncing-ball"\nsave_every = 1000\n[fixed]\nt_final = 90000.0\n'
-                    '[grid]\ne = [0.1, 0.2, 0.3, 0.4]\n')
+                    '[grid]\ne = [0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, '
+                    '0.65]\n')
     out = tmp_path / "out"
     args = ["sweep", str(spec), "--out", str(out), "--no-progress", "--workers", "0",
             "--jax-cache", "none"]
