@@ -2,9 +2,9 @@
 
 On flexible-joint-stop at h = 5e-4 s with the authors' t_f (3 steps of contact,
 ``persist_time = 0``) the link rebounds off the stop after the first transition's t_f (the
-motor still swings after the impact): a constrained phase without contact. The transition resumes (mode 3 -> 2),
-the link comes back with a second impact, and t_f is reached again; the analysis counts
-one transition, whose impact window holds the second impact.
+motor still swings after the impact): a constrained phase without contact. The transition
+resumes (mode 3 -> 2), the link comes back with a second impact, and t_f is reached again;
+the analysis counts one transition, whose impact window holds the second impact.
 """
 
 import numpy as np
