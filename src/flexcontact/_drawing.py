@@ -145,7 +145,10 @@ class FigureWorker:
                "PYTHONPATH": package_root if not path else package_root + os.pathsep + path}
         # its own session: a Ctrl-C in the terminal reaches the run's process only, which
         # ends the worker (close) instead of both printing a traceback
-        self._proc = subprocess.Popen([sys.executable, "-m", "flexcontact.plots._worker"],
+        # -P: the caller's working folder (where the worker draws, for its matplotlibrc) is
+        # not put on the worker's import path, so a matplotlib.py or numpy.py there is
+        # never imported
+        self._proc = subprocess.Popen([sys.executable, "-P", "-m", "flexcontact.plots._worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                       stderr=subprocess.PIPE if relay else None,
                                       start_new_session=True)

@@ -310,7 +310,7 @@ def start(idle: float = IDLE_S, timeout: float = 120.0) -> dict:
             "else None; from flexcontact._server_process import main; main()")
     with open(log, "ab") as log_file:
         proc = subprocess.Popen(
-            [sys.executable, *flags, "-c", boot, "--socket", str(path),
+            [sys.executable, *flags, "-P", "-c", boot, "--socket", str(path),
              "--idle", repr(float(idle))],
             stdin=subprocess.DEVNULL, stdout=log_file, stderr=log_file, env=dict(ENVIRON),
             cwd=str(path.parent), start_new_session=True)
