@@ -39,6 +39,14 @@ def test_no_contraction_unless_the_setting_chooses_one():
     assert cflags[0] == "-O1" and "-ffp-contract=off" in cflags
 
 
+@pytest.mark.parametrize("blank", [" ", "", "\t"])
+def test_blank_cflags_count_as_unset(blank):
+    """A blank FLEXCONTACT_CFLAGS gave no flags at all (an -O0 build): it is unset now."""
+    assert _flags(FLEXCONTACT_CFLAGS=blank) == _flags()
+    cflags, quick = _flags(FLEXCONTACT_CFLAGS=blank)
+    assert cflags[:2] == ["-O2", "-march=native"] and quick[0] == "-O1"
+
+
 _RUN = r"""
 import json, numpy as np, flexcontact as fc
 sc = fc.scenarios.load("paper-8.1", rounds=1)

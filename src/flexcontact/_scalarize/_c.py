@@ -30,6 +30,13 @@ from ._jax import _is_const, _Scalarizer
 from ._split import separate_functions, split_source
 from ._version import supported_jax, unsupported_message
 
+
+def _user_cflags() -> str:
+    """``FLEXCONTACT_CFLAGS`` when it holds a flag; blank (spaces only) counts as unset (a
+    blank value used to give no flags at all: an -O0 build)."""
+    return (os.environ.get("FLEXCONTACT_CFLAGS") or "").strip()
+
+
 #: Compiler flags (the hash of the source, the compiler, these flags and the CPU model
 #: names the cached object: ``-march=native`` objects are built for the machine they run
 #: on). Measured on paper-8.1's step (2-core machine, shared; noisy): -O1 2.3 s to
@@ -45,7 +52,7 @@ from ._version import supported_jax, unsupported_message
 #: that has it) measured 1.62 against 1.78 us/step on paper-8.1's step (the same source,
 #: both objects alternating in one process), its runs differing at round-off
 #: (docs/performance.md).
-_USER_CFLAGS = tuple((os.environ.get("FLEXCONTACT_CFLAGS") or "-O2 -march=native").split())
+_USER_CFLAGS = tuple((_user_cflags() or "-O2 -march=native").split())
 CFLAGS = _USER_CFLAGS + ("-fPIC", "-shared") + (
     () if any(f.startswith("-ffp-contract=") for f in _USER_CFLAGS) else ("-ffp-contract=off",)
 ) + ("-fno-math-errno",)
@@ -53,8 +60,7 @@ CFLAGS = _USER_CFLAGS + ("-fPIC", "-shared") + (
 #: ``CFLAGS`` exists yet: about half the compile (paper-8.1: 1.4 s instead of 2.6 s) for
 #: a quarter more time per step (3.1 instead of 2.5 us), which a run of fewer than about
 #: two million steps gains back.
-QUICK_CFLAGS = ("-O1", "-march=native") + CFLAGS[2:] if not os.environ.get(
-    "FLEXCONTACT_CFLAGS") else CFLAGS
+QUICK_CFLAGS = ("-O1", "-march=native") + CFLAGS[2:] if not _user_cflags() else CFLAGS
 
 
 #: Most entries (scanned inputs and stacked outputs together) of a ``lax.scan`` that the
@@ -984,7 +990,7 @@ def build(source: str, include: str | None = None, quick: bool = False,
         cxx: the source is C++ (``cxx_compiler``), built with ``CFLAGS``.
     """
     cc = cxx_compiler() if cxx else compiler()
-    quick = quick and not os.environ.get("FLEXCONTACT_CFLAGS")  # set: no quick objects
+    quick = quick and not _user_cflags()  # set: no quick objects
     if cc is None:
         raise CBackendUnsupported("no C++ compiler found (set CXX, or install g++)" if cxx
                                   else "no C compiler found (set CC, or install gcc)")

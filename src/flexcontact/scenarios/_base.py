@@ -323,5 +323,9 @@ def parse_set_options(items: list[str]) -> dict:
         if "=" not in item:
             raise ConfigError(f"--set expects key=value; got {item!r}")
         key, value = item.split("=", 1)
-        out[key.strip()] = value.strip()
+        key = key.strip()
+        if key in out:
+            raise ConfigError(f"--set {key} is given twice ({out[key]!r} and {value.strip()!r}); "
+                              f"give each parameter once")
+        out[key] = value.strip()
     return out
