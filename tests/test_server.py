@@ -116,7 +116,8 @@ def test_server_runs_the_commands_of_its_environment(env, runtime, tmp_path):
     work.mkdir()
     # A run long enough to be still simulating when Ctrl-C comes, warm caches or not
     # (RUN ends within 0.2 s once its programs are cached).
-    long_run = [*RUN, "--set", "rounds=25", "--set", "h=0.0002"]
+    long_run = ["run", "flexible-joint-stop", "--set", "rounds=25", "--set", "h=0.0002",
+                "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "flexcontact", *long_run, "--out", "rel/x"],
                             cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
