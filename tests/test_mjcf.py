@@ -3,10 +3,8 @@ M(q), gravity and tip as the report's arm written by hand, the same as MuJoCo's 
 ``mj_fullM`` / ``qfrc_bias``, the same closed loop of paper-8.1, a 3-link arm dropped on
 a floor, and the elements that are refused."""
 
-import dataclasses
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +13,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 import flexcontact as fc  # noqa: E402
+from _mjcf_paper import mjcf_paper_scenario  # noqa: E402
 from flexcontact import ConfigError  # noqa: E402
 from flexcontact.analysis import impact_events  # noqa: E402
 from flexcontact.model import (  # noqa: E402
@@ -156,26 +155,6 @@ def test_model_is_jittable_and_differentiable():
 
 
 # ----- (c) the closed loop of paper-8.1 ----------------------------------------------------
-def mjcf_paper_scenario(sc):
-    """paper-8.1 with the MJCF arm in place of paper_arm(): the same flexible joints, the
-    floor and wall as half-planes on the tip site, the same task and gains."""
-    arm = from_mjcf(paper_arm_mjcf(sc.params["g"]))
-    fm = sc.system.model
-    wall_x = sc.params["wall_x"]
-    system = ContactSystem(
-        FlexibleJointModel(arm, fm.stiffness, fm.motor_inertia),
-        [arm.site_half_plane("tip", [0.0, 1.0, 0.0], 0.0, name="floor y >= 0"),
-         arm.site_half_plane("tip", [-1.0, 0.0, 0.0], -wall_x, name=f"wall x <= {wall_x:g}")],
-        restitution=sc.system.restitution)
-    # The controller with the arm and the constraints swapped (its task, gains, tables and
-    # coordinate units stay those the scenario built: the task's TipPath maps the tip's
-    # circle to the task coordinates with the constraints' rows, the same here).
-    c = sc.controller
-    coords = eqx.tree_at(lambda k: (k.rigid, k.constraints), c.coords,
-                         (arm, tuple(system.constraints)))
-    ctrl = eqx.tree_at(lambda k: (k.system, k.coords), c, (system, coords))
-    return dataclasses.replace(sc, system=system, controller=ctrl)
-
 
 def test_paper_8_1_closed_loop_same_with_mjcf_arm():
     sc = fc.scenarios.load("paper-8.1", rounds=1)

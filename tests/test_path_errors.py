@@ -225,24 +225,13 @@ def test_an_mjcf_site_is_the_tip():
     NaN where the circle is out of the arm's reach (|p| > 1 m), and the summary's tip
     errors against q_nc cover the rest (``tip_reached``)."""
     pytest.importorskip("mujoco")
-    import equinox as eqx
 
-    from flexcontact.model import ContactSystem, FlexibleJointModel, from_mjcf, paper_arm_mjcf
+    from _mjcf_paper import mjcf_paper_scenario
 
     sc = fc.scenarios.load("paper-8.1", rounds=1, design="certified", depth_law="cbrt_V",
                            nu=10.0)
-    arm = from_mjcf(paper_arm_mjcf(sc.params["g"]))
-    fm = sc.system.model
-    system = ContactSystem(
-        FlexibleJointModel(arm, fm.stiffness, fm.motor_inertia),
-        [arm.site_half_plane("tip", [0.0, 1.0, 0.0], 0.0, name="floor y >= 0"),
-         arm.site_half_plane("tip", [-1.0, 0.0, 0.0], -sc.params["wall_x"], name="wall")],
-        restitution=sc.system.restitution)
-    c = sc.controller
-    coords = eqx.tree_at(lambda k: (k.rigid, k.constraints), c.coords,
-                         (arm, tuple(system.constraints)))
-    ctrl = eqx.tree_at(lambda k: (k.system, k.coords), c, (system, coords))
-    sc_mj = dataclasses.replace(sc, system=system, controller=ctrl)
+    sc_mj = mjcf_paper_scenario(sc)
+    arm = sc_mj.system.model.rigid
     n = 7000  # the wall from 5 s; the circle out of reach from 5.6 s
     ref = fc.simulate(sc, n_steps=n, progress=False).to_numpy()
     got = fc.simulate(sc_mj, n_steps=n, progress=False).to_numpy()
