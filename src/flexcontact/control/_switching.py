@@ -304,6 +304,14 @@ _NO_PERIOD_END = 1e9
 _SEPARATING = 1e-8
 
 
+def _left_limit_time(prev: SupervisorState, t_):
+    """The time at which the law of the phase ``prev`` is read at a switch at t_: just
+    before its t_end when it ended on time during the last step (its segments are held
+    past their end), else t_."""
+    ended = (prev.t_last < prev.t_end) & (prev.t_end <= t_)
+    return jnp.where(ended, prev.t_end - 1e-9 * (1.0 + jnp.abs(prev.t_end)), t_)
+
+
 class SwitchingController(Controller):
     """The report's controller for a flexible-joint model, any task constraints, any task.
 
@@ -681,8 +689,7 @@ class SwitchingController(Controller):
             # they are held (q_d'' of a segment ending on a moving path drops to 0 there).
             # Its references are read just before t_end (the state stays at t): the law
             # applied over the last step, continued, up to O(h).
-            ended = (prev.t_last < prev.t_end) & (prev.t_end <= t_)
-            t_old = jnp.where(ended, prev.t_end - 1e-9 * (1.0 + jnp.abs(prev.t_end)), t_)
+            t_old = _left_limit_time(prev, t_)
 
             def difference():
                 _, _, (o0, o1, _), _ = self._law_series(t_old, prev, lam_now, curve, 4)
@@ -704,8 +711,7 @@ class SwitchingController(Controller):
         start = (cs.phase != prev.phase) & (((old_mode == MODE.POST)
                                              & (new_mode == MODE.CONSTRAINED))
                                             | (new_mode == MODE.RELEASE))
-        ended = (prev.t_last < prev.t_end) & (prev.t_end <= t_)
-        t_old = jnp.where(ended, prev.t_end - 1e-9 * (1.0 + jnp.abs(prev.t_end)), t_)
+        t_old = _left_limit_time(prev, t_)
 
         def snapshot():
             both = time_derivatives(lambda tt: self.desired(tt, prev), t_old, N_COEFFS - 1)
